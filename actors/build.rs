@@ -1,0 +1,28 @@
+//! Compiles native/shim.c against MuJoCo's headers and links libmujoco.so.
+//! Both come from the `mujoco==3.17.0` wheel, linked into $MLRL_MUJOCO_DIR
+//! (.deps/mujoco, set in .cargo/config.toml) by scripts/setup.sh.
+use std::path::PathBuf;
+
+fn main() {
+    let dir = PathBuf::from(std::env::var("MLRL_MUJOCO_DIR").unwrap_or_else(|_| {
+        panic!("MLRL_MUJOCO_DIR is not set: run scripts/setup.sh (it provisions .deps/mujoco)")
+    }));
+    let include = dir.join("include");
+    let lib = dir.join("lib");
+    assert!(
+        include.join("mujoco/mujoco.h").exists() && lib.join("libmujoco.so").exists(),
+        "no MuJoCo at {}: run scripts/setup.sh",
+        dir.display()
+    );
+    cc::Build::new()
+        .file("native/shim.c")
+        .include(&include)
+        .warnings(true)
+        .compile("mlrl_mujoco_shim");
+    println!("cargo:rustc-link-search=native={}", lib.display());
+    println!("cargo:rustc-link-lib=dylib=mujoco");
+    // So that this crate's own test binaries find libmujoco.so at run time.
+    println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
+    println!("cargo:rerun-if-changed=native/shim.c");
+    println!("cargo:rerun-if-env-changed=MLRL_MUJOCO_DIR");
+}

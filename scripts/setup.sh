@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Provisions everything mlrl needs to build and run, into the checkout (git-ignored
+# .deps/) and, for the Rust crates, from Debian's packages. Idempotent: a second run
+# checks stamps and exits without installing anything.
+#
+#   scripts/setup.sh          # called by ./dev run and ./dev test; safe to call by hand
+#
+# What it sets up:
+#   1. apt: Debian's packaged Rust crates (librust-*-dev), which .cargo/config.toml
+#      uses as the crates.io source, plus the C compiler for MuJoCo's shim.
+#   2. .deps/venv: python venv with scripts/requirements.txt (mujoco 3.17.0,
+#      dm_control 1.0.50, torch 2.13.0, all pinned).
+#   3. .deps/mujoco/{lib,include}: links to the wheel's libmujoco.so.3.17.0 and headers.
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+deps="$root/.deps"
+mkdir -p "$deps"
+say() { printf 'setup: %s\n' "$*" >&2; }
+
+# --- 1. Debian packages ---------------------------------------------------------
+apt_pkgs=(gcc libc6-dev
+  librust-anyhow-dev librust-cc-dev librust-clap-dev librust-crossbeam-channel-dev librust-libc-dev
+  librust-rand-dev librust-rand-chacha-dev librust-rand-distr-dev librust-serde-dev librust-serde-json-dev
+  librust-toml-dev)
+missing=()
+for p in "${apt_pkgs[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  say "installing Debian packages: ${missing[*]}"
+  sudo_=""; [ "$(id -u)" -eq 0 ] || sudo_="sudo"
+  $sudo_ apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+# --- 2. Python venv -------------------------------------------------------------
+req="$root/scripts/requirements.txt"
+stamp="$deps/venv/.mlrl-requirements.sha256"
+want=$(sha256sum "$req" | cut -d' ' -f1)
+if [ ! -x "$deps/venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+  say "creating .deps/venv from scripts/requirements.txt (a few minutes the first time)"
+  [ -x "$deps/venv/bin/python" ] || python3 -m venv "$deps/venv"
+  "$deps/venv/bin/pip" install -q --disable-pip-version-check -r "$req" 2>&1 \
+    | grep -v "is ignored: it is neither a file nor a directory" >&2 || true
+  "$deps/venv/bin/python" -c "import mujoco, dm_control, torch" \
+    || { say "the venv does not import mujoco, dm_control and torch"; exit 1; }
+  echo "$want" > "$stamp"
+fi
+
+# --- 3. MuJoCo library and headers from the wheel -------------------------------
+wheel=$("$deps/venv/bin/python" - <<'PY'
+import importlib.util, os
+print(os.path.dirname(importlib.util.find_spec("mujoco").origin))
+PY
+)
+[ -f "$wheel/libmujoco.so.3.17.0" ] || { say "no libmujoco.so.3.17.0 in $wheel"; exit 1; }
+mkdir -p "$deps/mujoco/lib"
+ln -sfn "$wheel/libmujoco.so.3.17.0" "$deps/mujoco/lib/libmujoco.so.3.17.0"
+ln -sfn libmujoco.so.3.17.0 "$deps/mujoco/lib/libmujoco.so"
+ln -sfn "$wheel/include" "$deps/mujoco/include"

@@ -1,0 +1,47 @@
+//! Every random draw in mlrl comes from a generator derived from the run's seed
+//! and a fixed purpose, so that adding a consumer never shifts another's draws.
+
+use rand::SeedableRng;
+
+/// The generator type used everywhere.
+pub type Rng = rand_chacha::ChaCha8Rng;
+
+/// What a generator is for; each purpose gets its own ChaCha stream.
+#[derive(Clone, Copy, Debug)]
+pub enum Purpose {
+    /// Episode initial states of the environment with this index.
+    EnvInit(u32),
+    /// Exploration noise / action sampling of the environment with this index.
+    Actions(u32),
+}
+
+impl Purpose {
+    fn stream(self) -> u64 {
+        match self {
+            Purpose::EnvInit(i) => (1 << 32) | i as u64,
+            Purpose::Actions(i) => (2 << 32) | i as u64,
+        }
+    }
+}
+
+/// The generator for `purpose` in the run seeded with `seed`.
+pub fn rng(seed: u64, purpose: Purpose) -> Rng {
+    let mut r = Rng::seed_from_u64(seed);
+    r.set_stream(purpose.stream());
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng as _;
+
+    #[test]
+    fn purposes_and_seeds_give_different_reproducible_streams() {
+        let draw = |seed, p| rng(seed, p).gen::<u64>();
+        assert_eq!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::EnvInit(0)));
+        assert_ne!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::EnvInit(1)));
+        assert_ne!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::Actions(0)));
+        assert_ne!(draw(1, Purpose::EnvInit(0)), draw(2, Purpose::EnvInit(0)));
+    }
+}

@@ -1,0 +1,37 @@
+//! One module per subcommand; each has `Args` (clap) and `run`.
+
+pub mod replay;
+pub mod rollout;
+
+use mlrl_actors::{Env, EnvError, TASK_NAMES};
+use mlrl_shared::{input_error, InputError};
+
+/// Builds a task, turning a bad task name into an input error (exit 2).
+pub fn make_env(task: &str) -> anyhow::Result<Env> {
+    Env::new(task).map_err(|e| match e {
+        EnvError::UnknownTask(_) => InputError(e.to_string()).into(),
+        other => anyhow::Error::new(other),
+    })
+}
+
+/// `mlrl tasks`.
+pub fn tasks() -> anyhow::Result<()> {
+    for name in TASK_NAMES {
+        let env = make_env(name)?;
+        let keys: Vec<String> = env.obs_keys().iter().map(|k| format!("{}:{}", k.name, k.size)).collect();
+        println!(
+            "{name:<18} obs {:>3} ({})  action {:>2}  substeps {:>2}  steps/episode {}",
+            env.obs_dim(),
+            keys.join(" "),
+            env.action_dim(),
+            env.n_sub_steps(),
+            env.episode_steps()
+        );
+    }
+    Ok(())
+}
+
+/// Reads a file the user named, as an input error if it cannot be read.
+pub fn read_input_file(path: &std::path::Path) -> Result<String, InputError> {
+    std::fs::read_to_string(path).map_err(|e| input_error!("cannot read {}: {e}", path.display()))
+}

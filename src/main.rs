@@ -1,0 +1,45 @@
+//! `mlrl`: the command-line front end. Each subcommand lives in `commands/`.
+//!
+//! Exit status: 0 on success, 2 for bad input (the message names the field or
+//! value and what was expected), 1 for anything else.
+
+mod commands;
+
+use clap::{Parser, Subcommand};
+use mlrl_shared::InputError;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "mlrl", version, about = "Rating-based RL (RbRL, RbRL-KL) on DeepMind Control tasks")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Replay a trace through a task and print observations and rewards as JSON
+    /// (the fidelity interface against dm_control).
+    Replay(commands::replay::Args),
+    /// Run episodes of a task with a fixed policy and print one JSON line per episode.
+    Rollout(commands::rollout::Args),
+    /// List the tasks with their observation keys and action dimensions.
+    Tasks,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Replay(args) => commands::replay::run(args),
+        Command::Rollout(args) => commands::rollout::run(args),
+        Command::Tasks => commands::tasks(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let input = e.downcast_ref::<InputError>().is_some();
+            eprintln!("mlrl: error: {e:#}");
+            ExitCode::from(if input { 2 } else { 1 })
+        }
+    }
+}
