@@ -159,3 +159,11 @@ int mlrl_name2id(const mjModel* m, int kind, const char* name) {
 }
 
 int mlrl_rk4(void) { return mjINT_RK4; }
+
+// Total count of MuJoCo warnings raised on this data (mjData.warning[*].number):
+// dm_control raises PhysicsError when it grows during a step.
+int mlrl_data_warnings(const mjData* d) {
+  int n = 0;
+  for (int i = 0; i < mjNWARNING; i++) n += d->warning[i].number;
+  return n;
+}

@@ -94,6 +94,7 @@ extern "C" {
     fn mlrl_forward_without_actuation(m: *mut MjModel, d: *mut MjData);
     fn mlrl_name2id(m: *const MjModel, kind: c_int, name: *const c_char) -> c_int;
     fn mlrl_rk4() -> c_int;
+    fn mlrl_data_warnings(d: *const MjData) -> c_int;
 
     fn mj_makeData(m: *const MjModel) -> *mut MjData;
     fn mj_deleteData(d: *mut MjData);
@@ -403,6 +404,13 @@ impl Physics {
         } else {
             Ok(id as usize)
         }
+    }
+
+    /// MuJoCo warnings raised on this data so far (unstable simulation, contact
+    /// buffer full, ...); dm_control treats any new one as a `PhysicsError`.
+    pub fn warnings(&self) -> u64 {
+        // SAFETY: valid data.
+        unsafe { mlrl_data_warnings(self.data.as_ptr()) as u64 }
     }
 
     // ---- contacts, time ----

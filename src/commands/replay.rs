@@ -3,6 +3,7 @@
 
 use super::{make_env, read_input_file};
 use mlrl_actors::Env;
+use mlrl_shared::input_error;
 use mlrl_shared::trace::Trace;
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -24,12 +25,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut obs = vec![0.0; env.obs_dim()];
     let mut out = String::with_capacity(64 * 1024);
     env.restore_reset_state(&trace.state, &mut obs);
+    if env.physics().warnings() > 0 || obs.iter().any(|x| !x.is_finite()) {
+        return Err(input_error!(
+            "{}: field \"state\" is not a valid state of {} (MuJoCo warned, see above)",
+            args.trace.display(),
+            trace.task
+        )
+        .into());
+    }
     out.push_str("{\"initial_observation\": ");
     write_obs(&mut out, &env, &obs);
     out.push_str(", \"observations\": [");
     let mut rewards = Vec::with_capacity(trace.actions.len());
     for (t, action) in trace.actions.iter().enumerate() {
         let step = env.step(action, &mut obs);
+        if step.unstable || !step.reward.is_finite() || obs.iter().any(|x| !x.is_finite()) {
+            return Err(input_error!(
+                "{}: the simulation became unstable (MuJoCo warned, see above) or non-finite at step {t}; the trace's state or actions are not physical",
+                args.trace.display()
+            )
+            .into());
+        }
         rewards.push(step.reward);
         if t > 0 {
             out.push_str(", ");

@@ -63,6 +63,9 @@ pub struct Step {
     pub reward: f64,
     /// The episode reached its time limit (none of the six tasks terminates early).
     pub last: bool,
+    /// MuJoCo raised a warning during the step (an unstable simulation, which it
+    /// may have reset): dm_control raises `PhysicsError` here.
+    pub unstable: bool,
 }
 
 /// A task with its physics: `control.Environment` for one task.
@@ -221,6 +224,7 @@ impl Env {
     pub fn step(&mut self, action: &[f64], obs: &mut [f64]) -> Step {
         assert_eq!(action.len(), self.action_dim(), "action dimension");
         self.physics.ctrl_mut().copy_from_slice(action);
+        let warnings = self.physics.warnings();
         self.physics.step(self.n_sub_steps);
         let reward = self.task.reward(&self.physics);
         self.task.observe(&self.physics, obs);
@@ -228,7 +232,15 @@ impl Env {
         Step {
             reward,
             last: self.step_count as f64 >= self.step_limit,
+            unstable: self.physics.warnings() > warnings,
         }
+    }
+
+    /// The physics part of [`Env::step`] alone (no reward, observation or episode
+    /// clock): what the physics benchmark measures.
+    pub fn step_physics_only(&mut self, action: &[f64]) {
+        self.physics.ctrl_mut().copy_from_slice(action);
+        self.physics.step(self.n_sub_steps);
     }
 
     /// Splits a flat observation into its named parts.

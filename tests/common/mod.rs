@@ -1,0 +1,53 @@
+//! Helpers shared by the integration tests: running the `mlrl` binary and the
+//! dm_control reference scripts (tests/reference/*.py, in the venv that
+//! scripts/setup.sh makes).
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The venv's python (dm_control 1.0.50, mujoco 3.17.0).
+pub fn python() -> PathBuf {
+    let venv = std::env::var("MLRL_VENV")
+        .ok()
+        .or(option_env!("MLRL_VENV").map(str::to_string))
+        .unwrap_or_else(|| repo().join(".deps/venv").display().to_string());
+    let py = Path::new(&venv).join("bin/python");
+    assert!(py.exists(), "no {}: run scripts/setup.sh", py.display());
+    py
+}
+
+/// Runs a reference script with arguments; panics with its stderr on failure.
+pub fn run_reference_script(script: &str, args: &[&str]) {
+    let out = Command::new(python())
+        .arg(repo().join("tests/reference").join(script))
+        .args(args)
+        .output()
+        .expect("start python");
+    assert!(
+        out.status.success(),
+        "{script} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Runs the `mlrl` binary built for these tests.
+pub fn mlrl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mlrl")).args(args).output().expect("start mlrl")
+}
+
+/// A fresh scratch folder under target/, unique per test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = repo().join("target/test-scratch").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
