@@ -10,7 +10,11 @@ use mlrl_shared::InputError;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "mlrl", version, about = "Rating-based RL (RbRL, RbRL-KL) on DeepMind Control tasks")]
+#[command(
+    name = "mlrl",
+    version,
+    about = "Rating-based RL (RbRL, RbRL-KL) on DeepMind Control tasks"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -7,12 +7,23 @@ use common::*;
 fn expect_input_error(args: &[&str], needles: &[&str]) {
     let out = mlrl(args);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{args:?}: expected exit 2, got {:?}; stderr: {stderr}", out.status);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{args:?}: expected exit 2, got {:?}; stderr: {stderr}",
+        out.status
+    );
     assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
     for n in needles {
-        assert!(stderr.contains(n), "{args:?}: stderr should mention {n:?}: {stderr}");
+        assert!(
+            stderr.contains(n),
+            "{args:?}: stderr should mention {n:?}: {stderr}"
+        );
     }
-    assert!(out.stdout.is_empty(), "{args:?}: nothing on stdout on error");
+    assert!(
+        out.stdout.is_empty(),
+        "{args:?}: nothing on stdout on error"
+    );
 }
 
 fn trace_file(name: &str, text: &str) -> String {
@@ -31,10 +42,26 @@ const WALKER_STATE: usize = 91;
 
 #[test]
 fn unknown_task_lists_the_valid_ones() {
-    let all = ["cartpole-balance", "ball_in_cup-catch", "finger-spin", "cheetah-run", "walker-walk", "quadruped-walk"];
-    expect_input_error(&["rollout", "--task", "walker-run"], &[&["\"walker-run\""][..], &all].concat());
-    let t = trace_file("unknown-task", r#"{"task": "hopper-hop", "state": [0], "actions": [[0]]}"#);
-    expect_input_error(&["replay", "--trace", &t], &["\"hopper-hop\"", "walker-walk"]);
+    let all = [
+        "cartpole-balance",
+        "ball_in_cup-catch",
+        "finger-spin",
+        "cheetah-run",
+        "walker-walk",
+        "quadruped-walk",
+    ];
+    expect_input_error(
+        &["rollout", "--task", "walker-run"],
+        &[&["\"walker-run\""][..], &all].concat(),
+    );
+    let t = trace_file(
+        "unknown-task",
+        r#"{"task": "hopper-hop", "state": [0], "actions": [[0]]}"#,
+    );
+    expect_input_error(
+        &["replay", "--trace", &t],
+        &["\"hopper-hop\"", "walker-walk"],
+    );
 }
 
 #[test]
@@ -42,19 +69,32 @@ fn a_valid_trace_is_accepted() {
     // The bad cases below differ from this one in one thing each.
     let t = trace_file("valid", &walker_trace(WALKER_STATE, "[[0,0,0,0,0,0]]"));
     let out = mlrl(&["replay", "--trace", &t]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
 fn wrong_state_length() {
-    let t = trace_file("state-length", &walker_trace(WALKER_STATE - 1, "[[0,0,0,0,0,0]]"));
+    let t = trace_file(
+        "state-length",
+        &walker_trace(WALKER_STATE - 1, "[[0,0,0,0,0,0]]"),
+    );
     expect_input_error(&["replay", "--trace", &t], &["\"state\"", "90", "91"]);
 }
 
 #[test]
 fn wrong_action_dimension_and_count() {
-    let t = trace_file("action-dim", &walker_trace(WALKER_STATE, "[[0,0,0,0,0,0],[0,0,0]]"));
-    expect_input_error(&["replay", "--trace", &t], &["\"actions\"[1]", "has 3 values", "6"]);
+    let t = trace_file(
+        "action-dim",
+        &walker_trace(WALKER_STATE, "[[0,0,0,0,0,0],[0,0,0]]"),
+    );
+    expect_input_error(
+        &["replay", "--trace", &t],
+        &["\"actions\"[1]", "has 3 values", "6"],
+    );
     let t = trace_file("action-count", &walker_trace(WALKER_STATE, "[]"));
     expect_input_error(&["replay", "--trace", &t], &["\"actions\" is empty"]);
 }
@@ -65,14 +105,25 @@ fn non_finite_values() {
     expect_input_error(&["replay", "--trace", &t], &["NaN or Infinity"]);
     let t = trace_file("inf", &walker_trace(WALKER_STATE, "[[0,0,Infinity,0,0,0]]"));
     expect_input_error(&["replay", "--trace", &t], &["NaN or Infinity"]);
-    let t = trace_file("overflow", &walker_trace(WALKER_STATE, "[[0,0,1e999,0,0,0]]"));
+    let t = trace_file(
+        "overflow",
+        &walker_trace(WALKER_STATE, "[[0,0,1e999,0,0,0]]"),
+    );
     expect_input_error(&["replay", "--trace", &t], &["not a valid trace"]);
 }
 
 #[test]
 fn unphysical_state_is_an_input_error_not_garbage_output() {
-    let t = trace_file("unphysical", &walker_trace(WALKER_STATE, "[[0,0,0,0,0,0]]").replace("[0.0,", "[0.0,1e300,"));
-    let t = trace_file("unphysical", &std::fs::read_to_string(&t).unwrap().replacen(",0.0]", "]", 1));
+    let t = trace_file(
+        "unphysical",
+        &walker_trace(WALKER_STATE, "[[0,0,0,0,0,0]]").replace("[0.0,", "[0.0,1e300,"),
+    );
+    let t = trace_file(
+        "unphysical",
+        &std::fs::read_to_string(&t)
+            .unwrap()
+            .replacen(",0.0]", "]", 1),
+    );
     expect_input_error(&["replay", "--trace", &t], &["unstable", "at step 0"]);
 }
 
@@ -80,19 +131,37 @@ fn unphysical_state_is_an_input_error_not_garbage_output() {
 fn invalid_json_and_missing_fields() {
     let t = trace_file("truncated", r#"{"task": "walker-walk", "state": [0.0,"#);
     expect_input_error(&["replay", "--trace", &t], &["not a valid trace", "line 1"]);
-    let t = trace_file("missing-field", r#"{"task": "walker-walk", "state": [0.0]}"#);
+    let t = trace_file(
+        "missing-field",
+        r#"{"task": "walker-walk", "state": [0.0]}"#,
+    );
     expect_input_error(&["replay", "--trace", &t], &["missing field `actions`"]);
-    let t = trace_file("wrong-type", r#"{"task": "walker-walk", "state": "zero", "actions": [[0]]}"#);
-    expect_input_error(&["replay", "--trace", &t], &["not a valid trace", "invalid type"]);
+    let t = trace_file(
+        "wrong-type",
+        r#"{"task": "walker-walk", "state": "zero", "actions": [[0]]}"#,
+    );
+    expect_input_error(
+        &["replay", "--trace", &t],
+        &["not a valid trace", "invalid type"],
+    );
 }
 
 #[test]
 fn missing_file() {
-    expect_input_error(&["replay", "--trace", "/nonexistent/trace.json"], &["cannot read /nonexistent/trace.json"]);
+    expect_input_error(
+        &["replay", "--trace", "/nonexistent/trace.json"],
+        &["cannot read /nonexistent/trace.json"],
+    );
 }
 
 #[test]
 fn bad_flags_exit_2() {
-    expect_input_error(&["rollout", "--task", "walker-walk", "--episodes", "many"], &["--episodes"]);
-    expect_input_error(&["rollout", "--task", "walker-walk", "--policy", "clever"], &["clever"]);
+    expect_input_error(
+        &["rollout", "--task", "walker-walk", "--episodes", "many"],
+        &["--episodes"],
+    );
+    expect_input_error(
+        &["rollout", "--task", "walker-walk", "--policy", "clever"],
+        &["clever"],
+    );
 }

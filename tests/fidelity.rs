@@ -10,7 +10,11 @@ use serde_json::Value;
 const TOLERANCE: f64 = 1e-6;
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect()
 }
 
 /// Max abs difference between two observation dicts, checking key order.
@@ -34,30 +38,59 @@ fn check_task(task: &str) {
     let dir = scratch(&format!("fidelity-{task}"));
     run_reference_script(
         "make_traces.py",
-        &["--out", dir.to_str().unwrap(), "--tasks", task, "--seeds", "0,1", "--steps", "300"],
+        &[
+            "--out",
+            dir.to_str().unwrap(),
+            "--tasks",
+            task,
+            "--seeds",
+            "0,1",
+            "--steps",
+            "300",
+        ],
     );
     for seed in [0, 1] {
         let path = dir.join(format!("{task}_seed{seed}.json"));
         let reference = read_json(&path);
         let out = mlrl(&["replay", "--trace", path.to_str().unwrap()]);
-        assert!(out.status.success(), "replay failed: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "replay failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let ours: Value = serde_json::from_slice(&out.stdout).expect("replay prints JSON");
         let what = format!("{task} seed {seed}");
 
-        let d0 = obs_diff(&ours["initial_observation"], &reference["initial_observation"], &what);
-        assert!(d0 <= TOLERANCE, "{what}: initial observation differs by {d0:e}");
+        let d0 = obs_diff(
+            &ours["initial_observation"],
+            &reference["initial_observation"],
+            &what,
+        );
+        assert!(
+            d0 <= TOLERANCE,
+            "{what}: initial observation differs by {d0:e}"
+        );
 
-        let (oo, ro) = (ours["observations"].as_array().unwrap(), reference["observations"].as_array().unwrap());
+        let (oo, ro) = (
+            ours["observations"].as_array().unwrap(),
+            reference["observations"].as_array().unwrap(),
+        );
         assert_eq!(oo.len(), 300, "{what}: one observation per action");
         assert_eq!(oo.len(), ro.len());
         for (t, (a, b)) in oo.iter().zip(ro).enumerate() {
             let d = obs_diff(a, b, &what);
-            assert!(d <= TOLERANCE, "{what}: observation after step {t} differs by {d:e}");
+            assert!(
+                d <= TOLERANCE,
+                "{what}: observation after step {t} differs by {d:e}"
+            );
         }
         let (rw, rr) = (floats(&ours["rewards"]), floats(&reference["rewards"]));
         assert_eq!(rw.len(), rr.len());
         for (t, (a, b)) in rw.iter().zip(&rr).enumerate() {
-            assert!((a - b).abs() <= TOLERANCE, "{what}: reward at step {t}: {a} vs dm_control {b}");
+            assert!(
+                (a - b).abs() <= TOLERANCE,
+                "{what}: reward at step {t}: {a} vs dm_control {b}"
+            );
         }
     }
 }

@@ -24,24 +24,62 @@ fn check_task(task: &str) {
     let n = REFERENCE_EPISODES.to_string();
     run_reference_script(
         "random_returns.py",
-        &["--out", file.to_str().unwrap(), "--tasks", task, "--episodes", &n, "--seed", "0"],
+        &[
+            "--out",
+            file.to_str().unwrap(),
+            "--tasks",
+            task,
+            "--episodes",
+            &n,
+            "--seed",
+            "0",
+        ],
     );
     let reference = &read_json(&file)["tasks"][task];
-    let (dm_mean, dm_se) = (reference["mean"].as_f64().unwrap(), reference["se"].as_f64().unwrap());
-    let dm_lengths: Vec<u64> = reference["lengths"].as_array().unwrap().iter().map(|l| l.as_u64().unwrap()).collect();
+    let (dm_mean, dm_se) = (
+        reference["mean"].as_f64().unwrap(),
+        reference["se"].as_f64().unwrap(),
+    );
+    let dm_lengths: Vec<u64> = reference["lengths"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_u64().unwrap())
+        .collect();
 
-    let out = mlrl(&["rollout", "--task", task, "--policy", "random", "--episodes", &OUR_EPISODES.to_string(), "--seed", "0"]);
-    assert!(out.status.success(), "rollout failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = mlrl(&[
+        "rollout",
+        "--task",
+        task,
+        "--policy",
+        "random",
+        "--episodes",
+        &OUR_EPISODES.to_string(),
+        "--seed",
+        "0",
+    ]);
+    assert!(
+        out.status.success(),
+        "rollout failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let lines: Vec<Value> = String::from_utf8(out.stdout)
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
         .collect();
     assert_eq!(lines.len(), OUR_EPISODES);
-    let returns: Vec<f64> = lines.iter().map(|l| l["return"].as_f64().unwrap()).collect();
+    let returns: Vec<f64> = lines
+        .iter()
+        .map(|l| l["return"].as_f64().unwrap())
+        .collect();
     for (i, l) in lines.iter().enumerate() {
         assert_eq!(l["episode"].as_u64(), Some(i as u64));
-        assert_eq!(l["length"].as_u64(), Some(dm_lengths[0]), "{task}: episode length differs from dm_control's");
+        assert_eq!(
+            l["length"].as_u64(),
+            Some(dm_lengths[0]),
+            "{task}: episode length differs from dm_control's"
+        );
     }
     let (mean, se) = mean_se(&returns);
     let bound = 3.0 * (se * se + dm_se * dm_se).sqrt();

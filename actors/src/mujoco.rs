@@ -214,7 +214,13 @@ impl Physics {
         };
         // SAFETY: reads a constant.
         let rk4 = m.integrator == unsafe { mlrl_rk4() };
-        Ok(Physics { model, data, m, d, rk4 })
+        Ok(Physics {
+            model,
+            data,
+            m,
+            d,
+            rk4,
+        })
     }
 
     // ---- sizes ----

@@ -75,7 +75,13 @@ pub fn sigmoid(x: f64, value_at_1: f64, kind: Sigmoid) -> f64 {
 
 /// `tolerance(x, bounds, margin, sigmoid, value_at_margin)`: 1 inside the
 /// inclusive `bounds`, falling off with the distance to the nearest bound.
-pub fn tolerance(x: f64, bounds: (f64, f64), margin: f64, kind: Sigmoid, value_at_margin: f64) -> f64 {
+pub fn tolerance(
+    x: f64,
+    bounds: (f64, f64),
+    margin: f64,
+    kind: Sigmoid,
+    value_at_margin: f64,
+) -> f64 {
     let (lower, upper) = bounds;
     assert!(lower <= upper, "lower bound must be <= upper bound");
     assert!(margin >= 0.0, "margin must be non-negative");
@@ -92,7 +98,13 @@ pub fn tolerance(x: f64, bounds: (f64, f64), margin: f64, kind: Sigmoid, value_a
 
 /// `tolerance` with a margin and the defaults (gaussian, value 0.1 at the margin).
 pub fn tol(x: f64, bounds: (f64, f64), margin: f64) -> f64 {
-    tolerance(x, bounds, margin, Sigmoid::Gaussian, DEFAULT_VALUE_AT_MARGIN)
+    tolerance(
+        x,
+        bounds,
+        margin,
+        Sigmoid::Gaussian,
+        DEFAULT_VALUE_AT_MARGIN,
+    )
 }
 
 #[cfg(test)]
@@ -102,12 +114,21 @@ mod tests {
     #[test]
     fn one_inside_bounds_and_value_at_margin_outside() {
         assert_eq!(tol(0.5, (0.0, 1.0), 1.0), 1.0);
-        for kind in [Sigmoid::Gaussian, Sigmoid::Hyperbolic, Sigmoid::LongTail, Sigmoid::Reciprocal, Sigmoid::TanhSquared] {
+        for kind in [
+            Sigmoid::Gaussian,
+            Sigmoid::Hyperbolic,
+            Sigmoid::LongTail,
+            Sigmoid::Reciprocal,
+            Sigmoid::TanhSquared,
+        ] {
             let v = tolerance(2.0, (0.0, 1.0), 1.0, kind, 0.1);
             assert!((v - 0.1).abs() < 1e-12, "{kind:?}: {v}");
         }
         for kind in [Sigmoid::Cosine, Sigmoid::Linear, Sigmoid::Quadratic] {
-            assert!((tolerance(-1.5, (-0.5, 0.5), 1.0, kind, 0.0)).abs() < 1e-12, "{kind:?}");
+            assert!(
+                (tolerance(-1.5, (-0.5, 0.5), 1.0, kind, 0.0)).abs() < 1e-12,
+                "{kind:?}"
+            );
         }
         assert_eq!(tolerance(1.5, (0.0, 1.0), 0.0, Sigmoid::Gaussian, 0.1), 0.0);
         // Halfway to the margin, gaussian: 0.1^(1/4).

@@ -42,10 +42,15 @@ impl Trace {
             ));
         }
         if let Some(i) = self.state.iter().position(|x| !x.is_finite()) {
-            return Err(input_error!("field \"state\"[{i}] is {}, expected a finite number", self.state[i]));
+            return Err(input_error!(
+                "field \"state\"[{i}] is {}, expected a finite number",
+                self.state[i]
+            ));
         }
         if self.actions.is_empty() {
-            return Err(input_error!("field \"actions\" is empty; expected at least one action"));
+            return Err(input_error!(
+                "field \"actions\" is empty; expected at least one action"
+            ));
         }
         for (t, a) in self.actions.iter().enumerate() {
             if a.len() != action_dim {
@@ -56,7 +61,10 @@ impl Trace {
                 ));
             }
             if let Some(i) = a.iter().position(|x| !x.is_finite()) {
-                return Err(input_error!("field \"actions\"[{t}][{i}] is {}, expected a finite number", a[i]));
+                return Err(input_error!(
+                    "field \"actions\"[{t}][{i}] is {}, expected a finite number",
+                    a[i]
+                ));
             }
         }
         Ok(())
@@ -91,10 +99,22 @@ mod tests {
 
     #[test]
     fn parse_and_validate() {
-        let t = Trace::parse(r#"{"task":"x","state":[0.0,1.0],"actions":[[0.5]],"seed":3}"#, "t").unwrap();
+        let t = Trace::parse(
+            r#"{"task":"x","state":[0.0,1.0],"actions":[[0.5]],"seed":3}"#,
+            "t",
+        )
+        .unwrap();
         assert!(t.validate(2, 1).is_ok());
-        assert!(t.validate(3, 1).unwrap_err().0.contains("\"state\" has 2 values"));
-        assert!(t.validate(2, 2).unwrap_err().0.contains("\"actions\"[0] has 1 values"));
+        assert!(t
+            .validate(3, 1)
+            .unwrap_err()
+            .0
+            .contains("\"state\" has 2 values"));
+        assert!(t
+            .validate(2, 2)
+            .unwrap_err()
+            .0
+            .contains("\"actions\"[0] has 1 values"));
     }
 
     #[test]
@@ -102,7 +122,10 @@ mod tests {
         let e = Trace::parse(r#"{"task":"x","state":[NaN],"actions":[[0]]}"#, "t").unwrap_err();
         assert!(e.0.contains("NaN or Infinity"), "{e}");
         let e = Trace::parse(r#"{"task":"NaN","state":[1e999],"actions":[[0]]}"#, "t").unwrap_err();
-        assert!(!e.0.contains("NaN or Infinity") && e.0.contains("not a valid trace"), "{e}");
+        assert!(
+            !e.0.contains("NaN or Infinity") && e.0.contains("not a valid trace"),
+            "{e}"
+        );
         let e = Trace::parse("{\"task\": ", "t").unwrap_err();
         assert!(e.0.contains("not a valid trace"), "{e}");
     }

@@ -18,7 +18,11 @@ pub fn make_env(task: &str) -> anyhow::Result<Env> {
 pub fn tasks() -> anyhow::Result<()> {
     for name in TASK_NAMES {
         let env = make_env(name)?;
-        let keys: Vec<String> = env.obs_keys().iter().map(|k| format!("{}:{}", k.name, k.size)).collect();
+        let keys: Vec<String> = env
+            .obs_keys()
+            .iter()
+            .map(|k| format!("{}:{}", k.name, k.size))
+            .collect();
         println!(
             "{name:<18} obs {:>3} ({})  action {:>2}  substeps {:>2}  steps/episode {}",
             env.obs_dim(),

@@ -37,7 +37,10 @@ pub fn run_reference_script(script: &str, args: &[&str]) {
 
 /// Runs the `mlrl` binary built for these tests.
 pub fn mlrl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mlrl")).args(args).output().expect("start mlrl")
+    Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(args)
+        .output()
+        .expect("start mlrl")
 }
 
 /// A fresh scratch folder under target/, unique per test.

@@ -10,8 +10,14 @@ use rand_distr::StandardNormal;
 use std::path::Path;
 
 const KEYS: &[ObsKey] = &[
-    ObsKey { name: "position", size: 3 },
-    ObsKey { name: "velocity", size: 2 },
+    ObsKey {
+        name: "position",
+        size: 3,
+    },
+    ObsKey {
+        name: "velocity",
+        size: 2,
+    },
 ];
 
 struct Balance {
@@ -27,7 +33,11 @@ pub fn balance(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
         // `xmat[2:]`: the pole is body 2 (world, cart, pole_1).
         pole_body: 2,
     };
-    assert_eq!(physics.nbody(), 3, "one-pole cartpole has world, cart and pole");
+    assert_eq!(
+        physics.nbody(),
+        3,
+        "one-pole cartpole has world, cart and pole"
+    );
     Ok((physics, Box::new(task)))
 }
 

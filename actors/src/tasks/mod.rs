@@ -93,7 +93,11 @@ impl std::fmt::Display for EnvError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             EnvError::UnknownTask(t) => {
-                write!(f, "unknown task {t:?}; expected one of: {}", TASK_NAMES.join(", "))
+                write!(
+                    f,
+                    "unknown task {t:?}; expected one of: {}",
+                    TASK_NAMES.join(", ")
+                )
             }
             EnvError::Suite(e) => write!(f, "{e}"),
             EnvError::Model { task, message } => write!(f, "cannot build {task}: {message}"),
@@ -133,7 +137,10 @@ impl Env {
             return Err(EnvError::UnknownTask(name.to_string()));
         };
         let dir = suite_dir()?;
-        let model_err = |message: String| EnvError::Model { task: name, message };
+        let model_err = |message: String| EnvError::Model {
+            task: name,
+            message,
+        };
         let (physics, task): (Physics, Box<dyn Task>) = match name {
             "cartpole-balance" => cartpole::balance(&dir),
             "ball_in_cup-catch" => ball_in_cup::catch(&dir),

@@ -35,7 +35,10 @@ pub fn suite_dir() -> Result<PathBuf, SuiteError> {
         .ok_or_else(|| SuiteError("MLRL_VENV is not set: run scripts/setup.sh".into()))?;
     let lib = Path::new(&venv).join("lib");
     let entries = std::fs::read_dir(&lib).map_err(|e| {
-        SuiteError(format!("cannot read {}: {e}; run scripts/setup.sh", lib.display()))
+        SuiteError(format!(
+            "cannot read {}: {e}; run scripts/setup.sh",
+            lib.display()
+        ))
     })?;
     for entry in entries.flatten() {
         let dir = entry.path().join("site-packages/dm_control/suite");
