@@ -19,7 +19,7 @@ say() { printf 'setup: %s\n' "$*" >&2; }
 
 # --- 1. Debian packages ---------------------------------------------------------
 apt_pkgs=(gcc libc6-dev
-  librust-anyhow-dev librust-cc-dev librust-clap-dev librust-crossbeam-channel-dev librust-libc-dev
+  librust-anyhow-dev librust-cc-dev librust-clap-dev librust-crossbeam-channel-dev librust-indexmap-dev librust-libc-dev
   librust-rand-dev librust-rand-chacha-dev librust-rand-distr-dev librust-serde-dev librust-serde-json-dev
   librust-toml-dev)
 missing=()
