@@ -205,6 +205,11 @@ impl Env {
     pub fn physics(&self) -> &Physics {
         &self.physics
     }
+    /// Mutable access for benchmarks and tools; what it changes mid-episode is
+    /// the caller's responsibility.
+    pub fn physics_mut(&mut self) -> &mut Physics {
+        &mut self.physics
+    }
 
     /// `Environment.reset()`: `Physics.reset()`, `initialize_episode`,
     /// `after_reset()`; writes the first observation into `obs`.

@@ -1,69 +1,106 @@
 //! Raw physics throughput per task: agent steps per second, no policy — the
 //! floor under every later throughput claim.
 //!
-//!     cargo run --release -p mlrl-bench --bin physics [-- --seconds S]
+//!     cargo run --release -p mlrl-bench --bin physics [-- --seconds S --repeats R]
 //!
-//! Per task: `physics` steps MuJoCo only (dm_control's step with its substeps,
-//! controls from a fixed table of random actions); `env` is the whole
-//! `Env::step` (physics, reward, observation) with resets at episode ends.
-//! Both on one core, then `env` on every core at once (one thread and one
-//! environment per core), the floor for a machine-wide rollout figure.
-//! Prints a table, then one JSON line with the figures.
+//! Per task, all with controls from a fixed table of random actions and a reset
+//! at every episode end (1000 agent steps):
+//! - `mj_step`: MuJoCo's `mj_step` once per substep, nothing else (the engine);
+//! - `physics`: dm_control's step (the same plus one `mj_step1` per agent step,
+//!   which keeps position-dependent fields current for the observation);
+//! - `env`: the whole `Env::step` (physics, reward, observation);
+//! - `env, all cores`: `env` on one thread and environment per core at once.
+//!
+//! Each figure is the median of R runs of S seconds (the VM's timings wander by
+//! tens of percent between runs). Prints a table, then one JSON line.
 
 use mlrl_actors::{Env, TASK_NAMES};
 use mlrl_shared::seeding::{rng, Purpose};
 use rand::Rng;
 use std::time::{Duration, Instant};
 
-fn main() {
-    let seconds: f64 = std::env::args()
-        .skip_while(|a| a != "--seconds")
+fn arg(name: &str, default: f64) -> f64 {
+    std::env::args()
+        .skip_while(|a| a != name)
         .nth(1)
-        .map(|s| s.parse().expect("--seconds takes a number"))
-        .unwrap_or(2.0);
-    let budget = Duration::from_secs_f64(seconds);
+        .map(|s| {
+            s.parse()
+                .unwrap_or_else(|_| panic!("{name} takes a number, got {s:?}"))
+        })
+        .unwrap_or(default)
+}
+
+#[derive(Clone, Copy)]
+enum Kind {
+    MjStep,
+    Physics,
+    Env,
+}
+
+fn main() {
+    let budget = Duration::from_secs_f64(arg("--seconds", 1.0));
+    let repeats = arg("--repeats", 3.0) as usize;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let all_cores_title = format!("env, {cores} cores");
     println!(
-        "{:<18} {:>9} {:>13} {:>13} {:>11} {:>15}",
-        "task",
-        "substeps",
-        "physics sps",
-        "env sps",
-        "us/step",
-        format!("env sps {cores} cores")
+        "{:<18} {:>8} {:>12} {:>12} {:>12} {:>9} {:>15}",
+        "task", "substeps", "mj_step sps", "physics sps", "env sps", "us/step", all_cores_title
     );
     let mut figures = serde_json::Map::new();
     for task in TASK_NAMES {
         let mut bench = Bench::new(task, 0);
-        let env_sps = bench.env_steps(budget);
-        let physics_sps = bench.physics_steps(budget);
-        let all_cores: f64 = std::thread::scope(|s| {
-            let handles: Vec<_> = (0..cores)
-                .map(|i| s.spawn(move || Bench::new(task, i as u32).env_steps(budget)))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("bench thread"))
-                .sum()
-        });
+        let mut one_core = |kind| median((0..repeats).map(|_| bench.run(kind, budget)).collect());
+        let (mj_step, physics, env) = (
+            one_core(Kind::MjStep),
+            one_core(Kind::Physics),
+            one_core(Kind::Env),
+        );
+        let all_cores = median(
+            (0..repeats)
+                .map(|_| {
+                    std::thread::scope(|s| {
+                        let handles: Vec<_> = (0..cores)
+                            .map(|i| {
+                                s.spawn(move || Bench::new(task, i as u32).run(Kind::Env, budget))
+                            })
+                            .collect();
+                        handles
+                            .into_iter()
+                            .map(|h| h.join().expect("bench thread"))
+                            .sum()
+                    })
+                })
+                .collect(),
+        );
+        let substeps = bench.env.n_sub_steps();
         println!(
-            "{task:<18} {:>9} {physics_sps:>13.0} {env_sps:>13.0} {:>11.1} {all_cores:>15.0}",
-            bench.env.n_sub_steps(),
-            1e6 / env_sps
+            "{task:<18} {substeps:>8} {mj_step:>12.0} {physics:>12.0} {env:>12.0} {:>9.1} {all_cores:>15.0}",
+            1e6 / env
         );
         figures.insert(
             task.to_string(),
             serde_json::json!({
-                "physics_steps_per_s": physics_sps.round(),
-                "env_steps_per_s": env_sps.round(),
+                "substeps": substeps,
+                "mj_step_agent_steps_per_s": mj_step.round(),
+                "physics_agent_steps_per_s": physics.round(),
+                "env_steps_per_s": env.round(),
                 "env_steps_per_s_all_cores": all_cores.round(),
             }),
         );
     }
-    println!(
-        "{}",
-        serde_json::json!({"bench": "physics", "cores": cores, "seconds_per_figure": seconds, "tasks": figures})
-    );
+    let summary = serde_json::json!({
+        "bench": "physics",
+        "cores": cores,
+        "seconds_per_run": budget.as_secs_f64(),
+        "repeats": repeats,
+        "tasks": figures,
+    });
+    println!("{summary}");
+}
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
 }
 
 struct Bench {
@@ -75,8 +112,7 @@ struct Bench {
 
 impl Bench {
     fn new(task: &str, index: u32) -> Bench {
-        let mut env = Env::new(task).expect("task builds");
-        let mut init = rng(0, Purpose::EnvInit(index));
+        let env = Env::new(task).expect("task builds");
         let mut act = rng(0, Purpose::Actions(index));
         let (low, high) = env.action_bounds();
         let actions = (0..1024)
@@ -87,8 +123,8 @@ impl Bench {
                     .collect()
             })
             .collect();
-        let mut obs = vec![0.0; env.obs_dim()];
-        env.reset(&mut init, &mut obs);
+        let obs = vec![0.0; env.obs_dim()];
+        let init = rng(0, Purpose::EnvInit(index));
         Bench {
             env,
             init,
@@ -97,36 +133,32 @@ impl Bench {
         }
     }
 
-    fn env_steps(&mut self, budget: Duration) -> f64 {
-        measure(budget, |i| {
-            let s = self
-                .env
-                .step(&self.actions[i % self.actions.len()], &mut self.obs);
-            if s.last {
-                self.env.reset(&mut self.init, &mut self.obs);
+    /// Agent steps per second of `kind` over `budget`, resetting every episode.
+    fn run(&mut self, kind: Kind, budget: Duration) -> f64 {
+        let episode = self.env.episode_steps();
+        let substeps = self.env.n_sub_steps();
+        let start = Instant::now();
+        let mut n = 0;
+        while start.elapsed() < budget {
+            self.env.reset(&mut self.init, &mut self.obs);
+            for t in 0..episode {
+                let action = &self.actions[(n + t) % self.actions.len()];
+                match kind {
+                    Kind::MjStep => {
+                        let p = self.env.physics_mut();
+                        p.ctrl_mut().copy_from_slice(action);
+                        for _ in 0..substeps {
+                            p.mj_step();
+                        }
+                    }
+                    Kind::Physics => self.env.step_physics_only(action),
+                    Kind::Env => {
+                        self.env.step(action, &mut self.obs);
+                    }
+                }
             }
-        })
-    }
-
-    fn physics_steps(&mut self, budget: Duration) -> f64 {
-        self.env.reset(&mut self.init, &mut self.obs);
-        measure(budget, |i| {
-            self.env
-                .step_physics_only(&self.actions[i % self.actions.len()])
-        })
-    }
-}
-
-/// Calls `f(i)` for i = 0, 1, ... in batches until `budget` has passed;
-/// returns calls per second.
-fn measure(budget: Duration, mut f: impl FnMut(usize)) -> f64 {
-    let start = Instant::now();
-    let mut n = 0;
-    while start.elapsed() < budget {
-        for _ in 0..100 {
-            f(n);
-            n += 1;
+            n += episode;
         }
+        n as f64 / start.elapsed().as_secs_f64()
     }
-    n as f64 / start.elapsed().as_secs_f64()
 }
