@@ -22,6 +22,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Print a run configuration as resolved: the file with its `base` files and
+    /// the --set overrides, validated, as TOML.
+    Config(commands::config::Args),
     /// Replay a trace through a task and print observations and rewards as JSON
     /// (the fidelity interface against dm_control).
     Replay(commands::replay::Args),
@@ -34,6 +37,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Config(args) => commands::config::run(args),
         Command::Replay(args) => commands::replay::run(args),
         Command::Rollout(args) => commands::rollout::run(args),
         Command::Tasks => commands::tasks(),

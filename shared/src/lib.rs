@@ -1,6 +1,8 @@
 //! Types shared by mlrl's processes: file and wire formats and their validation,
-//! and the seeding rule. No behaviour beyond layout and validation lives here.
+//! the seeding rule, and the run configuration. No behaviour beyond layout and
+//! validation lives here.
 
+pub mod config;
 pub mod seeding;
 pub mod trace;
 

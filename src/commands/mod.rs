@@ -1,5 +1,6 @@
 //! One module per subcommand; each has `Args` (clap) and `run`.
 
+pub mod config;
 pub mod replay;
 pub mod rollout;
 

@@ -24,15 +24,9 @@ pub use suite::{suite_dir, SuiteError};
 /// The generator every task draws from; seeded from the run's seed.
 pub type TaskRng = mlrl_shared::seeding::Rng;
 
-/// The tasks, by the names the command line and configs use.
-pub const TASK_NAMES: [&str; 6] = [
-    "cartpole-balance",
-    "ball_in_cup-catch",
-    "finger-spin",
-    "cheetah-run",
-    "walker-walk",
-    "quadruped-walk",
-];
+/// The tasks, by the names the command line and configs use (one list, kept
+/// in `mlrl_shared::config` so that config validation knows it too).
+pub const TASK_NAMES: [&str; 6] = mlrl_shared::config::TASKS;
 
 /// One observation key: dm_control's name and its flattened size.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

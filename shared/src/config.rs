@@ -1,0 +1,381 @@
+//! The typed run configuration: `configs/*.toml`, read by [`Config::load`].
+//!
+//! ```toml
+//! base = "base.toml"          # inherit from this file (relative to this one)
+//! [run]
+//! task = "walker-walk"
+//! [ppo]
+//! minibatch = 64
+//! ```
+//!
+//! Loading reads the file and, recursively, its `base`; tables merge key by key
+//! with the child winning (a list is one value: it is replaced, not merged).
+//! Overrides (`--set ppo.clip_range=0.2`) are then merged into the same tree,
+//! the tree is deserialised, a missing `run.name` is derived from task and seed,
+//! and [`Config::validate`] checks every range. Every struct rejects unknown
+//! fields and every error is an [`InputError`] (exit 2) naming the field: a
+//! file's errors name the file, the key and the line; an override's name the
+//! `--set` argument.
+
+mod validate;
+
+#[cfg(test)]
+mod tests;
+
+use crate::{input_error, InputError};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use toml::Value;
+
+/// The six tasks, the one list of them: `mlrl_actors::TASK_NAMES` is this.
+pub const TASKS: [&str; 6] = [
+    "cartpole-balance",
+    "ball_in_cup-catch",
+    "finger-spin",
+    "cheetah-run",
+    "walker-walk",
+    "quadruped-walk",
+];
+
+/// A training run. Sections: `[run]`, `[actors]`, `[ppo]`, `[eval]`; each may
+/// be omitted, as may any field in it (the defaults are below and in
+/// `configs/base.toml`), except `run.task`, which validation requires.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub run: RunConfig,
+    pub actors: ActorsConfig,
+    pub ppo: PpoConfig,
+    pub eval: EvalConfig,
+}
+
+/// `[run]`: what to train and for how long.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// One of [`TASKS`]. Empty by default, which validation rejects.
+    pub task: String,
+    /// The run's seed; every random draw derives from it (`seeding.rs`).
+    pub seed: u64,
+    /// Environment steps over all actors.
+    pub total_steps: u64,
+    /// The run's name (its directory); `load` fills in [`RunConfig::default_name`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+}
+
+/// `[actors]`: the rollout processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorsConfig {
+    /// K: actor processes.
+    pub processes: usize,
+    /// E: environments stepped by each process.
+    pub envs_per_process: usize,
+}
+
+/// `[ppo]`: the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Rollout length per environment; a rollout is K × E × this many steps.
+    pub steps_per_env: usize,
+    /// Passes over each rollout.
+    pub epochs: usize,
+    /// Minibatch size in steps.
+    pub minibatch: usize,
+    pub gamma: f64,
+    pub gae_lambda: f64,
+    pub clip_range: f64,
+    pub clip_schedule: Schedule,
+    pub learning_rate: f64,
+    pub lr_schedule: Schedule,
+    pub entropy_coef: f64,
+    pub value_coef: f64,
+    pub max_grad_norm: f64,
+    /// Hidden layer sizes of the policy MLP.
+    pub policy_hidden: Vec<usize>,
+    /// Hidden layer sizes of the (separate) value MLP.
+    pub value_hidden: Vec<usize>,
+    pub activation: Activation,
+    /// Normalise observations with running mean and variance.
+    pub normalize_obs: bool,
+    /// Initial log standard deviation of the Gaussian policy.
+    pub log_std_init: f64,
+    /// State-dependent exploration (gSDE).
+    pub gsde: bool,
+    /// Resample gSDE's noise matrix every this many steps.
+    pub gsde_sample_freq: usize,
+}
+
+/// `[eval]`: evaluation episodes with the true reward.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Evaluate every this many environment steps.
+    pub every_steps: u64,
+    pub episodes: usize,
+    /// Act with the policy's mean instead of sampling.
+    pub deterministic: bool,
+}
+
+/// How a value changes over training: `"linear"` (from its value to 0 at
+/// `run.total_steps`) or `"constant"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    Linear,
+    Constant,
+}
+
+/// Hidden-layer activation: `"tanh"`, `"relu"` or `"leaky_relu"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Tanh,
+    Relu,
+    LeakyRelu,
+}
+
+// The defaults; configs/base.toml writes them out with their sources.
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            task: String::new(),
+            seed: 0,
+            total_steps: 4_000_000,
+            name: None,
+        }
+    }
+}
+
+impl Default for ActorsConfig {
+    fn default() -> Self {
+        ActorsConfig {
+            processes: 2,
+            envs_per_process: 16,
+        }
+    }
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            steps_per_env: 500,
+            epochs: 20,
+            minibatch: 128,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_range: 0.4,
+            clip_schedule: Schedule::Linear,
+            learning_rate: 5e-5,
+            lr_schedule: Schedule::Linear,
+            entropy_coef: 0.0,
+            value_coef: 0.5,
+            max_grad_norm: 0.5,
+            policy_hidden: vec![256, 256, 256],
+            value_hidden: vec![256, 256, 256],
+            activation: Activation::Tanh,
+            normalize_obs: true,
+            log_std_init: 0.0,
+            gsde: false,
+            gsde_sample_freq: 4,
+        }
+    }
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            every_steps: 100_000,
+            episodes: 10,
+            deterministic: true,
+        }
+    }
+}
+
+impl RunConfig {
+    /// The name a run gets when the config gives none: `<task>-seed<seed>`.
+    pub fn default_name(&self) -> String {
+        format!("{}-seed{}", self.task, self.seed)
+    }
+}
+
+impl Config {
+    /// Reads `path` with its chain of `base` files, applies `overrides`
+    /// (`key.path=value`, in order), fills in the default run name and validates.
+    pub fn load(path: impl AsRef<Path>, overrides: &[String]) -> Result<Config, InputError> {
+        let path = path.as_ref();
+        let mut tree = load_tree(path, None, &mut Vec::new())?;
+        for raw in overrides {
+            merge(&mut tree, parse_override(raw)?);
+        }
+        // Every layer and override was checked against the schema on its own,
+        // so this only fails if merging broke something; name the file anyway.
+        let mut config =
+            Config::deserialize(tree).map_err(|e| input_error!("{}: {e}", path.display()))?;
+        if config.run.name.is_none() {
+            config.run.name = Some(config.run.default_name());
+        }
+        let with = if overrides.is_empty() {
+            ""
+        } else {
+            " with the --set overrides"
+        };
+        config
+            .validate()
+            .map_err(|e| input_error!("{}{with}: {e}", path.display()))?;
+        Ok(config)
+    }
+
+    /// Checks every value's range (and the few that depend on each other).
+    /// Errors read `section.field = value: expected ...`.
+    pub fn validate(&self) -> Result<(), InputError> {
+        validate::config(self)
+    }
+
+    /// The config as a TOML document (for the run directory and `mlrl config`);
+    /// [`Config::load`] reads it back equal for every config that `load` returns.
+    pub fn to_toml_string(&self) -> String {
+        // Plain structs of numbers, strings, lists and enums, tables last:
+        // nothing here that the TOML serialiser can refuse.
+        toml::to_string(self).expect("a Config always serialises to TOML")
+    }
+
+    /// Environment steps in one rollout: K × E × `ppo.steps_per_env`.
+    pub fn rollout_steps(&self) -> u128 {
+        self.actors.processes as u128
+            * self.actors.envs_per_process as u128
+            * self.ppo.steps_per_env as u128
+    }
+}
+
+/// A config file as written: a [`Config`] layer plus its optional `base`.
+/// Deserialising the file's text into this checks its keys and types with
+/// toml's own messages (key path, line and column) before the layers merge.
+/// Keep its sections in step with [`Config`]'s.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // read only for the check
+struct Layer {
+    #[serde(default)]
+    base: Option<String>,
+    #[serde(default)]
+    run: RunConfig,
+    #[serde(default)]
+    actors: ActorsConfig,
+    #[serde(default)]
+    ppo: PpoConfig,
+    #[serde(default)]
+    eval: EvalConfig,
+}
+
+/// A file read so far while following `base`: as canonicalised (to detect
+/// cycles) and as named (for messages).
+struct Visited {
+    canonical: PathBuf,
+    shown: PathBuf,
+}
+
+/// Reads `path` and its bases into one merged tree, without `base` keys.
+/// `referrer` is the file whose `base` named this one.
+fn load_tree(
+    path: &Path,
+    referrer: Option<&Path>,
+    chain: &mut Vec<Visited>,
+) -> Result<Value, InputError> {
+    let via = referrer
+        .map(|r| format!(" (the base of {})", r.display()))
+        .unwrap_or_default();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| input_error!("cannot read config {}{via}: {e}", path.display()))?;
+    let canonical = path
+        .canonicalize()
+        .map_err(|e| input_error!("cannot read config {}{via}: {e}", path.display()))?;
+    if let Some(i) = chain.iter().position(|v| v.canonical == canonical) {
+        let cycle: Vec<String> = chain[i..]
+            .iter()
+            .map(|v| v.shown.display().to_string())
+            .chain([path.display().to_string()])
+            .collect();
+        return Err(input_error!(
+            "config files inherit in a cycle through `base`: {}",
+            cycle.join(" -> ")
+        ));
+    }
+    chain.push(Visited {
+        canonical,
+        shown: path.to_path_buf(),
+    });
+
+    let layer: Layer =
+        toml::from_str(&text).map_err(|e| input_error!("{}: {e}", path.display()))?;
+    let mut tree: Value = text
+        .parse()
+        .map_err(|e| input_error!("{}: {e}", path.display()))?;
+    if let Some(table) = tree.as_table_mut() {
+        table.remove("base");
+    }
+    let Some(base) = layer.base else {
+        return Ok(tree);
+    };
+    let base_path = path.parent().unwrap_or(Path::new("")).join(base);
+    let mut merged = load_tree(&base_path, Some(path), chain)?;
+    merge(&mut merged, tree);
+    Ok(merged)
+}
+
+/// Merges `top` into `bottom`: tables key by key (recursively), anything else
+/// replaced by `top`'s value.
+fn merge(bottom: &mut Value, top: Value) {
+    match (bottom, top) {
+        (Value::Table(bottom), Value::Table(top)) => {
+            for (key, value) in top {
+                match bottom.get_mut(&key) {
+                    Some(existing) => merge(existing, value),
+                    None => {
+                        bottom.insert(key, value);
+                    }
+                }
+            }
+        }
+        (bottom, top) => *bottom = top,
+    }
+}
+
+/// Parses `key.path=value` into a tree holding just that value, checked
+/// against the schema (unknown key, wrong type) with the argument named.
+fn parse_override(raw: &str) -> Result<Value, InputError> {
+    let Some((key, value)) = raw.split_once('=') else {
+        return Err(input_error!(
+            "--set {raw:?}: expected KEY=VALUE, e.g. ppo.clip_range=0.2"
+        ));
+    };
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').map(str::trim).collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(input_error!(
+            "--set {raw:?}: the key {key:?} is empty or has an empty part; expected a dotted path such as ppo.clip_range"
+        ));
+    }
+    let mut tree = parse_value(value.trim());
+    for part in parts.iter().rev() {
+        let mut table = toml::map::Map::new();
+        table.insert(part.to_string(), tree);
+        tree = Value::Table(table);
+    }
+    Config::deserialize(tree.clone()).map_err(|e| input_error!("--set {raw:?}: {e}"))?;
+    Ok(tree)
+}
+
+/// A TOML value (`0.2`, `[64, 64]`, `true`, `"walker-walk"`), or else the text
+/// itself as a string (`walker-walk`).
+fn parse_value(text: &str) -> Value {
+    match format!("v = {text}").parse::<Value>() {
+        Ok(Value::Table(mut table)) if table.len() == 1 => {
+            table.remove("v").expect("the one key is v")
+        }
+        _ => Value::String(text.to_string()),
+    }
+}

@@ -1,0 +1,399 @@
+//! Unit tests of config.rs: defaults, validation messages, unknown fields,
+//! overrides, inheritance, round trip.
+//!
+//! `TASKS` must match `mlrl_actors::TASK_NAMES`; shared cannot see the actors
+//! crate, so that cross-check lives in the main crate's tests.
+
+use super::*;
+use std::fs;
+
+/// A fresh folder for one test's files.
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mlrl-config-{}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&d);
+    fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn write(dir: &Path, file: &str, text: &str) -> PathBuf {
+    let p = dir.join(file);
+    if let Some(parent) = p.parent() {
+        fs::create_dir_all(parent).unwrap();
+    }
+    fs::write(&p, text).unwrap();
+    p
+}
+
+fn sets(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| s.to_string()).collect()
+}
+
+/// A one-file config with the given text, loaded with overrides.
+fn load_text(name: &str, text: &str, overrides: &[&str]) -> Result<Config, InputError> {
+    let d = dir(name);
+    Config::load(write(&d, "run.toml", text), &sets(overrides))
+}
+
+const WALKER: &str = "[run]\ntask = \"walker-walk\"\n";
+
+fn walker() -> Config {
+    let mut c = Config::default();
+    c.run.task = "walker-walk".into();
+    c
+}
+
+#[test]
+fn defaults_are_the_papers_and_the_prior_implementations() {
+    let c = Config::default();
+    assert_eq!((c.run.seed, c.run.total_steps), (0, 4_000_000));
+    assert_eq!((c.actors.processes, c.actors.envs_per_process), (2, 16));
+    let p = &c.ppo;
+    assert_eq!((p.steps_per_env, p.epochs, p.minibatch), (500, 20, 128));
+    assert_eq!((p.gamma, p.gae_lambda), (0.99, 0.95));
+    assert_eq!((p.clip_range, p.clip_schedule), (0.4, Schedule::Linear));
+    assert_eq!((p.learning_rate, p.lr_schedule), (5e-5, Schedule::Linear));
+    assert_eq!(
+        (p.entropy_coef, p.value_coef, p.max_grad_norm),
+        (0.0, 0.5, 0.5)
+    );
+    assert_eq!(p.policy_hidden, vec![256, 256, 256]);
+    assert_eq!(p.value_hidden, vec![256, 256, 256]);
+    assert_eq!(p.activation, Activation::Tanh);
+    assert!(p.normalize_obs);
+    assert_eq!(
+        (p.log_std_init, p.gsde, p.gsde_sample_freq),
+        (0.0, false, 4)
+    );
+    assert_eq!((c.eval.every_steps, c.eval.episodes), (100_000, 10));
+    assert!(c.eval.deterministic);
+    walker().validate().unwrap();
+}
+
+#[test]
+fn a_minimal_file_gets_the_defaults_and_a_derived_name() {
+    let c = load_text("minimal", "[run]\ntask = \"finger-spin\"\nseed = 7\n", &[]).unwrap();
+    let mut expected = Config::default();
+    expected.run.task = "finger-spin".into();
+    expected.run.seed = 7;
+    expected.run.name = Some("finger-spin-seed7".into());
+    assert_eq!(c, expected);
+    let named = load_text("named", &format!("{WALKER}name = \"mine\"\n"), &[]).unwrap();
+    assert_eq!(named.run.name.as_deref(), Some("mine"));
+}
+
+#[test]
+fn every_validation_error_names_its_field_and_value() {
+    // (override on a valid walker config, the start of the validation message)
+    let cases = [
+        (
+            "run.task=\"\"",
+            "run.task is not set: expected one of cartpole-balance",
+        ),
+        (
+            "run.task=walker-run",
+            "run.task = \"walker-run\": expected one of cartpole-balance",
+        ),
+        ("run.name=a/b", "run.name = \"a/b\": expected a name of"),
+        ("run.name=\"\"", "run.name = \"\": expected"),
+        ("run.name=.hidden", "run.name = \".hidden\": expected"),
+        (
+            "run.total_steps=1000",
+            "run.total_steps = 1000: expected at least one rollout",
+        ),
+        (
+            "actors.processes=0",
+            "actors.processes = 0: expected an integer ≥ 1",
+        ),
+        (
+            "actors.envs_per_process=0",
+            "actors.envs_per_process = 0: expected",
+        ),
+        ("ppo.steps_per_env=0", "ppo.steps_per_env = 0: expected"),
+        ("ppo.epochs=0", "ppo.epochs = 0: expected"),
+        (
+            "ppo.minibatch=0",
+            "ppo.minibatch = 0: expected an integer from 1",
+        ),
+        ("ppo.minibatch=16001", "ppo.minibatch = 16001: expected"),
+        ("ppo.gamma=0", "ppo.gamma = 0: expected a number in (0, 1]"),
+        ("ppo.gamma=1.01", "ppo.gamma = 1.01: expected"),
+        (
+            "ppo.gae_lambda=nan",
+            "ppo.gae_lambda = NaN: expected a number in (0, 1]",
+        ),
+        (
+            "ppo.clip_range=1.5",
+            "ppo.clip_range = 1.5: expected a number in (0, 1)",
+        ),
+        ("ppo.clip_range=0", "ppo.clip_range = 0: expected"),
+        (
+            "ppo.learning_rate=0",
+            "ppo.learning_rate = 0: expected a finite number > 0",
+        ),
+        ("ppo.learning_rate=inf", "ppo.learning_rate = inf: expected"),
+        (
+            "ppo.entropy_coef=-0.1",
+            "ppo.entropy_coef = -0.1: expected a finite number ≥ 0",
+        ),
+        ("ppo.value_coef=0", "ppo.value_coef = 0: expected"),
+        ("ppo.max_grad_norm=-1", "ppo.max_grad_norm = -1: expected"),
+        (
+            "ppo.policy_hidden=[]",
+            "ppo.policy_hidden = []: expected a non-empty list",
+        ),
+        (
+            "ppo.value_hidden=[64, 0]",
+            "ppo.value_hidden = [64, 0]: expected",
+        ),
+        (
+            "ppo.log_std_init=-inf",
+            "ppo.log_std_init = -inf: expected a finite number",
+        ),
+        (
+            "ppo.gsde_sample_freq=0",
+            "ppo.gsde_sample_freq = 0: expected",
+        ),
+        ("eval.every_steps=0", "eval.every_steps = 0: expected"),
+        ("eval.episodes=0", "eval.episodes = 0: expected"),
+    ];
+    for (set, message) in cases {
+        let e = load_text("validate", WALKER, &[set]).expect_err(set).0;
+        let (prefix, rest) = e.split_once(": ").unwrap();
+        assert!(prefix.ends_with("run.toml with the --set overrides"), "{e}");
+        assert!(
+            rest.starts_with(message),
+            "--set {set}: {e:?} should say {message:?}"
+        );
+    }
+    // The minibatch bound is the rollout size, K × E × steps_per_env.
+    load_text("validate", WALKER, &["ppo.minibatch=16000"]).unwrap();
+    let mut c = walker();
+    c.ppo.clip_range = 1.0;
+    let e = c.validate().unwrap_err().0;
+    assert!(e.starts_with("ppo.clip_range = 1: expected"), "{e}");
+}
+
+#[test]
+fn unknown_fields_and_wrong_types_name_file_key_and_line() {
+    let e = load_text("unknown", &format!("{WALKER}[ppo]\nclip_rang = 0.2\n"), &[])
+        .unwrap_err()
+        .0;
+    for needle in [
+        "run.toml",
+        "unknown field `clip_rang`",
+        "`clip_range`",
+        "for key `ppo` at line 3",
+    ] {
+        assert!(e.contains(needle), "{e:?} lacks {needle:?}");
+    }
+    let e = load_text("section", &format!("{WALKER}[learner]\nx = 1\n"), &[])
+        .unwrap_err()
+        .0;
+    assert!(e.contains("unknown field `learner`"), "{e}");
+    let e = load_text("type", &format!("{WALKER}[ppo]\nepochs = \"ten\"\n"), &[])
+        .unwrap_err()
+        .0;
+    for needle in ["run.toml", "ppo.epochs", "line 4"] {
+        assert!(e.contains(needle), "{e:?} lacks {needle:?}");
+    }
+    let e = load_text(
+        "enum",
+        &format!("{WALKER}[ppo]\nactivation = \"gelu\"\n"),
+        &[],
+    )
+    .unwrap_err()
+    .0;
+    assert!(
+        e.contains("gelu") && e.contains("leaky_relu") && e.contains("ppo.activation"),
+        "{e}"
+    );
+    let e = load_text("negative", "[run]\nseed = -1\n", &[])
+        .unwrap_err()
+        .0;
+    assert!(e.contains("run.seed") && e.contains("-1"), "{e}");
+    let e = load_text("syntax", "[run\ntask = 1\n", &[]).unwrap_err().0;
+    assert!(e.contains("run.toml") && e.contains("line 1"), "{e}");
+}
+
+#[test]
+fn a_missing_file_is_an_input_error_naming_it() {
+    let e = Config::load("/nonexistent/run.toml", &[]).unwrap_err().0;
+    assert!(
+        e.contains("cannot read config /nonexistent/run.toml"),
+        "{e}"
+    );
+}
+
+#[test]
+fn overrides_set_numbers_lists_bools_and_strings() {
+    let c = load_text(
+        "overrides",
+        WALKER,
+        &[
+            "ppo.clip_range=0.2",
+            "ppo.policy_hidden=[64, 64]",
+            "ppo.gsde = true",
+            "run.task=cheetah-run",
+            "run.name=\"quoted\"",
+            "ppo.lr_schedule=constant",
+            "actors.processes=1",
+            "actors.processes=4",
+            "ppo.learning_rate=1",
+        ],
+    )
+    .unwrap();
+    assert_eq!(c.ppo.clip_range, 0.2);
+    assert_eq!(c.ppo.policy_hidden, vec![64, 64]);
+    assert!(c.ppo.gsde);
+    assert_eq!(c.run.task, "cheetah-run");
+    assert_eq!(c.run.name.as_deref(), Some("quoted"));
+    assert_eq!(c.ppo.lr_schedule, Schedule::Constant);
+    assert_eq!(c.actors.processes, 4, "the last override wins");
+    assert_eq!(c.ppo.learning_rate, 1.0);
+    // The rest of the section stays as it was.
+    assert_eq!(c.ppo.value_hidden, vec![256, 256, 256]);
+    // The derived name follows overridden task and seed.
+    let c = load_text("override-name", WALKER, &["run.seed=3"]).unwrap();
+    assert_eq!(c.run.name.as_deref(), Some("walker-walk-seed3"));
+}
+
+#[test]
+fn bad_overrides_name_the_argument() {
+    let cases: &[(&str, &[&str])] = &[
+        (
+            "ppo.clip_range",
+            &["\"ppo.clip_range\"", "expected KEY=VALUE"],
+        ),
+        ("=0.2", &["\"=0.2\"", "empty"]),
+        ("ppo..clip_range=0.2", &["ppo..clip_range", "empty part"]),
+        (
+            "ppo.clip_rang=0.2",
+            &["ppo.clip_rang=0.2", "unknown field `clip_rang`"],
+        ),
+        ("learner.lr=1", &["learner.lr=1", "unknown field `learner`"]),
+        ("base=other.toml", &["unknown field `base`"]),
+        (
+            "ppo.epochs=ten",
+            &["ppo.epochs=ten", "invalid type: string \"ten\""],
+        ),
+        (
+            "ppo.clip_range.x=1",
+            &["ppo.clip_range.x=1", "invalid type"],
+        ),
+        (
+            "ppo.clip_range=1.5",
+            &["ppo.clip_range = 1.5: expected a number in (0, 1)"],
+        ),
+    ];
+    for (raw, needles) in cases {
+        let e = load_text("bad-override", WALKER, &[raw]).expect_err(raw).0;
+        for needle in *needles {
+            assert!(e.contains(needle), "--set {raw}: {e:?} lacks {needle:?}");
+        }
+    }
+}
+
+#[test]
+fn inheritance_merges_key_by_key_child_winning() {
+    let d = dir("inherit");
+    write(
+        &d,
+        "base.toml",
+        "[ppo]\nclip_range = 0.3\nepochs = 5\npolicy_hidden = [8, 8, 8]\n[eval]\nepisodes = 3\n",
+    );
+    write(
+        &d,
+        "mid/mid.toml",
+        "base = \"../base.toml\"\n[ppo]\nepochs = 7\npolicy_hidden = [4]\n",
+    );
+    let top = write(
+        &d,
+        "mid/top.toml",
+        "base = \"mid.toml\"\n[run]\ntask = \"walker-walk\"\n[ppo]\nclip_range = 0.25\n",
+    );
+    let c = Config::load(&top, &[]).unwrap();
+    assert_eq!(c.ppo.clip_range, 0.25, "child wins");
+    assert_eq!(c.ppo.epochs, 7, "middle layer wins over base");
+    assert_eq!(
+        c.ppo.policy_hidden,
+        vec![4],
+        "lists are replaced, not merged"
+    );
+    assert_eq!(c.eval.episodes, 3, "untouched base values survive");
+    assert_eq!(c.ppo.gamma, 0.99, "unset everywhere: the default");
+    // An override beats every file.
+    let c = Config::load(&top, &sets(&["ppo.epochs=9"])).unwrap();
+    assert_eq!(c.ppo.epochs, 9);
+}
+
+#[test]
+fn errors_in_a_base_name_the_base_file() {
+    let d = dir("base-errors");
+    write(&d, "base.toml", "[ppo]\nepoch = 5\n");
+    let top = write(&d, "top.toml", &format!("base = \"base.toml\"\n{WALKER}"));
+    let e = Config::load(&top, &[]).unwrap_err().0;
+    assert!(
+        e.contains("base.toml") && e.contains("`epoch`") && e.contains("line 1"),
+        "{e}"
+    );
+    let missing = write(&d, "missing.toml", "base = \"nope.toml\"\n");
+    let e = Config::load(&missing, &[]).unwrap_err().0;
+    assert!(
+        e.contains("nope.toml") && e.contains("the base of") && e.contains("missing.toml"),
+        "{e}"
+    );
+    let not_string = write(&d, "number.toml", "base = 3\n");
+    let e = Config::load(&not_string, &[]).unwrap_err().0;
+    assert!(e.contains("number.toml") && e.contains("base"), "{e}");
+}
+
+#[test]
+fn inheritance_cycles_are_detected() {
+    let d = dir("cycle");
+    let a = write(&d, "a.toml", "base = \"b.toml\"\n");
+    write(&d, "b.toml", "base = \"sub/../a.toml\"\n");
+    fs::create_dir_all(d.join("sub")).unwrap();
+    let e = Config::load(&a, &[]).unwrap_err().0;
+    assert!(
+        e.contains("cycle") && e.contains("a.toml -> ") && e.contains("b.toml"),
+        "{e}"
+    );
+    let own = write(&d, "self.toml", "base = \"self.toml\"\n");
+    let e = Config::load(&own, &[]).unwrap_err().0;
+    assert!(e.contains("cycle"), "{e}");
+    // A chain that passes through files without returning is no cycle.
+    write(&d, "root.toml", WALKER);
+    write(&d, "left.toml", "base = \"root.toml\"\n");
+    let right = write(
+        &d,
+        "right.toml",
+        "base = \"left.toml\"\n[ppo]\nepochs = 2\n",
+    );
+    assert_eq!(Config::load(&right, &[]).unwrap().ppo.epochs, 2);
+}
+
+#[test]
+fn to_toml_string_round_trips() {
+    let d = dir("round-trip");
+    let src = write(&d, "run.toml", WALKER);
+    let overrides = sets(&[
+        "ppo.learning_rate=3e-5",
+        "ppo.clip_range=0.123456789012345",
+        "ppo.activation=leaky_relu",
+        "ppo.clip_schedule=constant",
+        "ppo.value_hidden=[7]",
+        "ppo.log_std_init=-0.5",
+        "eval.deterministic=false",
+        "run.seed=18446744073709551615",
+    ]);
+    let c = Config::load(&src, &overrides);
+    // u64::MAX does not fit TOML's i64 integers: an input error, not a panic.
+    let e = c.unwrap_err().0;
+    assert!(e.contains("run.seed"), "{e}");
+    let c = Config::load(&src, &overrides[..overrides.len() - 1]).unwrap();
+    let text = c.to_toml_string();
+    let again = Config::load(write(&d, "resolved.toml", &text), &[]).unwrap();
+    assert_eq!(again, c, "{text}");
+    assert_eq!(again.to_toml_string(), text);
+    assert!(text.contains("activation = \"leaky_relu\""), "{text}");
+}

@@ -1,0 +1,144 @@
+//! [`Config::validate`]: every range, with errors that read
+//! `section.field = value: expected ...`.
+
+use super::{Config, TASKS};
+use crate::{input_error, InputError};
+use std::fmt::Display;
+
+pub(super) fn config(c: &Config) -> Result<(), InputError> {
+    let (run, actors, ppo, eval) = (&c.run, &c.actors, &c.ppo, &c.eval);
+    let rollout = c.rollout_steps();
+    let rollout_is = format!(
+        "actors.processes × actors.envs_per_process × ppo.steps_per_env = {} × {} × {} = {rollout}",
+        actors.processes, actors.envs_per_process, ppo.steps_per_env
+    );
+
+    // [run]
+    if run.task.is_empty() {
+        return Err(input_error!(
+            "run.task is not set: expected one of {}",
+            TASKS.join(", ")
+        ));
+    }
+    let task_ok = TASKS.contains(&run.task.as_str());
+    check("run.task", quoted(&run.task), task_ok, &tasks_expected())?;
+    if let Some(name) = &run.name {
+        let ok = !name.is_empty()
+            && !name.starts_with('.')
+            && name
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || "._-".contains(ch));
+        check(
+            "run.name",
+            quoted(name),
+            ok,
+            "a name of ASCII letters, digits, '.', '_' and '-', not starting with '.' (it names the run's directory)",
+        )?;
+    }
+
+    // [actors]
+    at_least_one("actors.processes", actors.processes)?;
+    at_least_one("actors.envs_per_process", actors.envs_per_process)?;
+
+    // [ppo]
+    at_least_one("ppo.steps_per_env", ppo.steps_per_env)?;
+    check(
+        "run.total_steps",
+        run.total_steps,
+        run.total_steps as u128 >= rollout,
+        &format!("at least one rollout, {rollout_is} steps"),
+    )?;
+    at_least_one("ppo.epochs", ppo.epochs)?;
+    check(
+        "ppo.minibatch",
+        ppo.minibatch,
+        ppo.minibatch >= 1 && ppo.minibatch as u128 <= rollout,
+        &format!("an integer from 1 to the rollout's size, {rollout_is}"),
+    )?;
+    unit_half_open("ppo.gamma", ppo.gamma)?;
+    unit_half_open("ppo.gae_lambda", ppo.gae_lambda)?;
+    check(
+        "ppo.clip_range",
+        ppo.clip_range,
+        ppo.clip_range > 0.0 && ppo.clip_range < 1.0,
+        "a number in (0, 1)",
+    )?;
+    positive("ppo.learning_rate", ppo.learning_rate)?;
+    check(
+        "ppo.entropy_coef",
+        ppo.entropy_coef,
+        ppo.entropy_coef.is_finite() && ppo.entropy_coef >= 0.0,
+        "a finite number ≥ 0",
+    )?;
+    positive("ppo.value_coef", ppo.value_coef)?;
+    positive("ppo.max_grad_norm", ppo.max_grad_norm)?;
+    hidden("ppo.policy_hidden", &ppo.policy_hidden)?;
+    hidden("ppo.value_hidden", &ppo.value_hidden)?;
+    check(
+        "ppo.log_std_init",
+        ppo.log_std_init,
+        ppo.log_std_init.is_finite(),
+        "a finite number",
+    )?;
+    at_least_one("ppo.gsde_sample_freq", ppo.gsde_sample_freq)?;
+
+    // [eval]
+    check(
+        "eval.every_steps",
+        eval.every_steps,
+        eval.every_steps >= 1,
+        "an integer ≥ 1",
+    )?;
+    at_least_one("eval.episodes", eval.episodes)?;
+    Ok(())
+}
+
+/// `field = value: expected what` unless `ok`.
+fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Result<(), InputError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(input_error!("{field} = {value}: expected {expected}"))
+    }
+}
+
+fn at_least_one(field: &str, value: usize) -> Result<(), InputError> {
+    check(field, value, value >= 1, "an integer ≥ 1")
+}
+
+/// In (0, 1] (NaN fails).
+fn unit_half_open(field: &str, value: f64) -> Result<(), InputError> {
+    check(
+        field,
+        value,
+        value > 0.0 && value <= 1.0,
+        "a number in (0, 1]",
+    )
+}
+
+/// Finite and > 0 (NaN fails).
+fn positive(field: &str, value: f64) -> Result<(), InputError> {
+    check(
+        field,
+        value,
+        value.is_finite() && value > 0.0,
+        "a finite number > 0",
+    )
+}
+
+fn hidden(field: &str, sizes: &[usize]) -> Result<(), InputError> {
+    check(
+        field,
+        format!("{sizes:?}"),
+        !sizes.is_empty() && sizes.iter().all(|&n| n >= 1),
+        "a non-empty list of layer sizes, each ≥ 1",
+    )
+}
+
+fn quoted(s: &str) -> String {
+    format!("{s:?}")
+}
+
+fn tasks_expected() -> String {
+    format!("one of {}", TASKS.join(", "))
+}
