@@ -5,6 +5,7 @@
 pub mod config;
 pub mod seeding;
 pub mod trace;
+pub mod wire;
 
 /// An error in what the user gave us (a file, a flag, a config value): the CLI
 /// prints it and exits with status 2. The message names the problem.
