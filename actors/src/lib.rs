@@ -8,7 +8,9 @@
 //!
 //! Not here: the learner, the reward model, raters.
 
+pub mod actor;
 pub mod mujoco;
+pub mod policy;
 pub mod rewards;
 pub mod tasks;
 

@@ -1,0 +1,144 @@
+//! Rollout throughput: agent steps per second that K actors with E
+//! environments each collect with a 3×256 tanh policy (and value network),
+//! writing chunks, on this machine's cores — as a fraction of the physics
+//! floor (`Env::step` alone on as many threads).
+//!
+//!     cargo run --release -p mlrl-bench --bin rollout [-- --seconds S --tasks a,b]
+//!
+//! Actors run as threads here, one chunk buffer each: the shared-memory
+//! transport between actor processes and the learner is not part of it (see
+//! actors/src/actor.rs). Prints a table, then one JSON line with the figures.
+
+use mlrl_actors::actor::{Actor, ActorSpec};
+use mlrl_actors::policy::Activation;
+use mlrl_actors::{Env, TASK_NAMES};
+use mlrl_shared::seeding::{rng, Purpose};
+use mlrl_shared::wire::ChunkHeader;
+use rand::Rng;
+use std::time::{Duration, Instant};
+
+const LAYOUTS: [(usize, usize); 5] = [(1, 1), (1, 16), (2, 1), (2, 8), (2, 16)];
+const CHUNK_STEPS: usize = 100;
+
+fn arg(name: &str) -> Option<String> {
+    std::env::args().skip_while(|a| a != name).nth(1)
+}
+
+fn main() {
+    let budget =
+        Duration::from_secs_f64(arg("--seconds").map_or(2.0, |s| s.parse().expect("--seconds N")));
+    let tasks: Vec<String> = arg("--tasks")
+        .map_or(TASK_NAMES.iter().map(|t| t.to_string()).collect(), |t| {
+            t.split(',').map(str::to_string).collect()
+        });
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "{:<18} {:>6} {:>12} {:>12} {:>9}",
+        "task", "K×E", "steps/s", "floor", "of floor"
+    );
+    let mut figures = serde_json::Map::new();
+    for task in &tasks {
+        let floor = env_floor(task, cores, budget);
+        let mut rows = serde_json::Map::new();
+        for (k, e) in LAYOUTS {
+            let sps = rollout(task, k, e, budget);
+            let floor_k = floor * k.min(cores) as f64 / cores as f64;
+            println!(
+                "{task:<18} {:>6} {sps:>12.0} {floor_k:>12.0} {:>8.0}%",
+                format!("{k}×{e}"),
+                100.0 * sps / floor_k
+            );
+            rows.insert(
+                format!("{k}x{e}"),
+                serde_json::json!({"steps_per_s": sps.round(), "floor_steps_per_s": floor_k.round(), "fraction_of_floor": (sps / floor_k * 1000.0).round() / 1000.0}),
+            );
+        }
+        figures.insert(task.clone(), serde_json::Value::Object(rows));
+    }
+    let summary = serde_json::json!({
+        "bench": "rollout",
+        "cores": cores,
+        "policy": "3x256 tanh + 3x256 value",
+        "chunk_steps": CHUNK_STEPS,
+        "seconds_per_figure": budget.as_secs_f64(),
+        "tasks": figures,
+    });
+    println!("{summary}");
+}
+
+/// `Env::step` with random actions on `threads` threads at once: steps/s in all.
+fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|i| {
+                s.spawn(move || {
+                    let mut env = Env::new(task).expect("task");
+                    let mut init = rng(0, Purpose::EnvInit(i as u32));
+                    let mut act = rng(0, Purpose::Actions(i as u32));
+                    let (low, high) = env.action_bounds();
+                    let (low, high) = (low.to_vec(), high.to_vec());
+                    let mut obs = vec![0.0; env.obs_dim()];
+                    let mut action = vec![0.0; env.action_dim()];
+                    env.reset(&mut init, &mut obs);
+                    let (start, mut n) = (Instant::now(), 0usize);
+                    while start.elapsed() < budget {
+                        for (a, (&l, &h)) in action.iter_mut().zip(low.iter().zip(&high)) {
+                            *a = l + (h - l) * act.gen::<f64>();
+                        }
+                        if env.step(&action, &mut obs).last {
+                            env.reset(&mut init, &mut obs);
+                        }
+                        n += 1;
+                    }
+                    n as f64 / start.elapsed().as_secs_f64()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("floor thread"))
+            .sum()
+    })
+}
+
+/// K actor threads with E environments each: steps/s in all.
+fn rollout(task: &str, k: usize, e: usize, budget: Duration) -> f64 {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..k)
+            .map(|index| {
+                s.spawn(move || {
+                    let spec = ActorSpec {
+                        task: task.to_string(),
+                        index: index as u32,
+                        envs: e,
+                        steps: CHUNK_STEPS,
+                        seed: 0,
+                        policy_hidden: vec![256; 3],
+                        value_hidden: vec![256; 3],
+                        activation: Activation::Tanh,
+                    };
+                    let mut actor = Actor::new(spec).expect("actor");
+                    let (p, v) = actor.num_params();
+                    let mut r = rng(1, Purpose::Actions(100 + index as u32));
+                    let mut policy: Vec<f32> = (0..p).map(|_| r.gen_range(-0.05..0.05)).collect();
+                    let o = actor.layout().obs_dim;
+                    policy[p - o..].iter_mut().for_each(|x| *x = 1.0); // obs var
+                    let value: Vec<f32> = (0..v).map(|_| r.gen_range(-0.05..0.05)).collect();
+                    actor.load_weights(1, &policy, &value).expect("weights");
+                    let mut header = ChunkHeader::default();
+                    let mut payload = vec![0.0; actor.layout().len()];
+                    let (start, mut n) = (Instant::now(), 0usize);
+                    while start.elapsed() < budget {
+                        actor.collect(&mut header, &mut payload);
+                        n += e * CHUNK_STEPS;
+                    }
+                    n as f64 / start.elapsed().as_secs_f64()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("actor thread"))
+            .sum()
+    })
+}
