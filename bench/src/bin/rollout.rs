@@ -3,11 +3,12 @@
 //! writing chunks, on this machine's cores — as a fraction of the physics
 //! floor (`Env::step` alone on as many threads).
 //!
-//!     cargo run --release -p mlrl-bench --bin rollout [-- --seconds S --tasks a,b]
+//!     cargo run --release -p mlrl-bench --bin rollout [-- --seconds S --repeats R --tasks a,b]
 //!
 //! Actors run as threads here, one chunk buffer each: the shared-memory
 //! transport between actor processes and the learner is not part of it (see
-//! actors/src/actor.rs). Prints a table, then one JSON line with the figures.
+//! actors/src/actor.rs). Each figure is the median of R repeats; the fraction
+//! is the median of per-repeat ratios. Prints a table, then one JSON line with the figures.
 
 use mlrl_actors::actor::{Actor, ActorSpec};
 use mlrl_actors::policy::Activation;
@@ -31,6 +32,7 @@ fn main() {
         .map_or(TASK_NAMES.iter().map(|t| t.to_string()).collect(), |t| {
             t.split(',').map(str::to_string).collect()
         });
+    let repeats: usize = arg("--repeats").map_or(3, |s| s.parse().expect("--repeats N"));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "{:<18} {:>6} {:>12} {:>12} {:>9}",
@@ -38,19 +40,33 @@ fn main() {
     );
     let mut figures = serde_json::Map::new();
     for task in &tasks {
-        let floor = env_floor(task, cores, budget);
+        // Each repeat measures the floor and then every layout, so that a ratio
+        // compares figures taken close together on this VM's drifting clock.
+        let mut samples: Vec<Vec<(f64, f64)>> = vec![Vec::new(); LAYOUTS.len()];
+        for _ in 0..repeats {
+            let floor = env_floor(task, cores, budget);
+            for (j, &(k, e)) in LAYOUTS.iter().enumerate() {
+                let floor_k = floor * k.min(cores) as f64 / cores as f64;
+                samples[j].push((rollout(task, k, e, budget), floor_k));
+            }
+        }
         let mut rows = serde_json::Map::new();
-        for (k, e) in LAYOUTS {
-            let sps = rollout(task, k, e, budget);
-            let floor_k = floor * k.min(cores) as f64 / cores as f64;
+        for (j, &(k, e)) in LAYOUTS.iter().enumerate() {
+            let sps = median(samples[j].iter().map(|s| s.0).collect());
+            let floor_k = median(samples[j].iter().map(|s| s.1).collect());
+            let ratio = median(samples[j].iter().map(|s| s.0 / s.1).collect());
             println!(
                 "{task:<18} {:>6} {sps:>12.0} {floor_k:>12.0} {:>8.0}%",
                 format!("{k}×{e}"),
-                100.0 * sps / floor_k
+                100.0 * ratio
             );
             rows.insert(
                 format!("{k}x{e}"),
-                serde_json::json!({"steps_per_s": sps.round(), "floor_steps_per_s": floor_k.round(), "fraction_of_floor": (sps / floor_k * 1000.0).round() / 1000.0}),
+                serde_json::json!({
+                    "steps_per_s": sps.round(),
+                    "floor_steps_per_s": floor_k.round(),
+                    "fraction_of_floor": (ratio * 1000.0).round() / 1000.0,
+                }),
             );
         }
         figures.insert(task.clone(), serde_json::Value::Object(rows));
@@ -61,9 +77,15 @@ fn main() {
         "policy": "3x256 tanh + 3x256 value",
         "chunk_steps": CHUNK_STEPS,
         "seconds_per_figure": budget.as_secs_f64(),
+        "repeats": repeats,
         "tasks": figures,
     });
     println!("{summary}");
+}
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
 }
 
 /// `Env::step` with random actions on `threads` threads at once: steps/s in all.
