@@ -42,14 +42,7 @@ const WALKER_STATE: usize = 91;
 
 #[test]
 fn unknown_task_lists_the_valid_ones() {
-    let all = [
-        "cartpole-balance",
-        "ball_in_cup-catch",
-        "finger-spin",
-        "cheetah-run",
-        "walker-walk",
-        "quadruped-walk",
-    ];
+    let all = mlrl_shared::config::TASKS;
     expect_input_error(
         &["rollout", "--task", "walker-run"],
         &[&["\"walker-run\""][..], &all].concat(),

@@ -2,7 +2,7 @@
 //! `BallInCup` task).
 
 use super::randomizers::uniform;
-use super::{suite, ObsKey, Task, TaskRng};
+use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics};
 use std::path::Path;
 
@@ -16,6 +16,12 @@ const KEYS: &[ObsKey] = &[
         size: 4,
     },
 ];
+
+const SPEC: TaskSpec = TaskSpec {
+    obs_keys: KEYS,
+    time_limit: 20.0,
+    control_timestep: Some(0.02),
+};
 
 struct BallInCup {
     ball_x_qpos: usize,
@@ -61,14 +67,8 @@ impl BallInCup {
 }
 
 impl Task for BallInCup {
-    fn obs_keys(&self) -> &'static [ObsKey] {
-        KEYS
-    }
-    fn time_limit(&self) -> f64 {
-        20.0
-    }
-    fn control_timestep(&self) -> Option<f64> {
-        Some(0.02)
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {

@@ -2,7 +2,7 @@
 //! `swing_up=False`, `sparse=False`).
 
 use super::randomizers::uniform;
-use super::{suite, ObsKey, Task, TaskRng};
+use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics};
 use crate::rewards::{tol, tolerance, Sigmoid};
 use rand::Rng;
@@ -19,6 +19,12 @@ const KEYS: &[ObsKey] = &[
         size: 2,
     },
 ];
+
+const SPEC: TaskSpec = TaskSpec {
+    obs_keys: KEYS,
+    time_limit: 10.0,
+    control_timestep: None,
+};
 
 struct Balance {
     slider_qpos: usize,
@@ -51,14 +57,8 @@ impl Balance {
 }
 
 impl Task for Balance {
-    fn obs_keys(&self) -> &'static [ObsKey] {
-        KEYS
-    }
-    fn time_limit(&self) -> f64 {
-        10.0
-    }
-    fn control_timestep(&self) -> Option<f64> {
-        None
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {

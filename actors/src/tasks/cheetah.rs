@@ -1,7 +1,7 @@
 //! `cheetah-run` (dm_control/suite/cheetah.py: `run`).
 
 use super::randomizers::uniform;
-use super::{suite, ObsKey, Task, TaskRng};
+use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics};
 use crate::rewards::{tolerance, Sigmoid};
 use std::path::Path;
@@ -19,6 +19,12 @@ const KEYS: &[ObsKey] = &[
         size: 9,
     },
 ];
+
+const SPEC: TaskSpec = TaskSpec {
+    obs_keys: KEYS,
+    time_limit: 10.0,
+    control_timestep: None,
+};
 
 struct Run {
     /// `torso_subtreelinvel`.
@@ -50,14 +56,8 @@ impl Run {
 }
 
 impl Task for Run {
-    fn obs_keys(&self) -> &'static [ObsKey] {
-        KEYS
-    }
-    fn time_limit(&self) -> f64 {
-        10.0
-    }
-    fn control_timestep(&self) -> Option<f64> {
-        None
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {

@@ -1,7 +1,7 @@
 //! `finger-spin` (dm_control/suite/finger.py: `spin`, the `Spin` task).
 
 use super::randomizers::randomize_limited_and_rotational_joints;
-use super::{suite, ObsKey, Task, TaskRng};
+use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics};
 use std::path::Path;
 
@@ -19,6 +19,12 @@ const KEYS: &[ObsKey] = &[
         size: 2,
     },
 ];
+
+const SPEC: TaskSpec = TaskSpec {
+    obs_keys: KEYS,
+    time_limit: 20.0,
+    control_timestep: Some(0.02),
+};
 
 /// Spinning faster than this (radian/second, clockwise) earns the reward.
 const SPIN_VELOCITY: f64 = 15.0;
@@ -76,14 +82,8 @@ impl Spin {
 }
 
 impl Task for Spin {
-    fn obs_keys(&self) -> &'static [ObsKey] {
-        KEYS
-    }
-    fn time_limit(&self) -> f64 {
-        20.0
-    }
-    fn control_timestep(&self) -> Option<f64> {
-        Some(0.02)
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {

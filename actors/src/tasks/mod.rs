@@ -35,15 +35,22 @@ pub struct ObsKey {
     pub size: usize,
 }
 
+/// A task's fixed facts: observation keys and dm_control's episode timing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TaskSpec {
+    /// The observation keys, in dm_control's order.
+    pub obs_keys: &'static [ObsKey],
+    /// dm_control's `time_limit`, seconds.
+    pub time_limit: f64,
+    /// dm_control's `control_timestep`, seconds; `None`: one physics step per
+    /// agent step.
+    pub control_timestep: Option<f64>,
+}
+
 /// What a task defines beyond its model. Observations are written flat, keys in
 /// dm_control's order, each value flattened row-major.
 pub trait Task: Send {
-    /// The observation keys, in order.
-    fn obs_keys(&self) -> &'static [ObsKey];
-    /// dm_control's `time_limit` (seconds) and `control_timestep` (seconds; `None`
-    /// means one physics step per agent step).
-    fn time_limit(&self) -> f64;
-    fn control_timestep(&self) -> Option<f64>;
+    fn spec(&self) -> &'static TaskSpec;
     /// `initialize_episode`, run between `Physics.reset()` and `after_reset()`.
     fn initialize_episode(&mut self, physics: &mut Physics, rng: &mut TaskRng);
     /// `get_observation`, flattened into `out` (length = sum of key sizes).
@@ -146,12 +153,13 @@ impl Env {
             _ => unreachable!("TASK_NAMES and this match list the same tasks"),
         }
         .map_err(model_err)?;
-        let n_sub_steps = match task.control_timestep() {
+        let spec = task.spec();
+        let n_sub_steps = match spec.control_timestep {
             Some(dt) => compute_n_steps(dt, physics.timestep()).map_err(model_err)?,
             None => 1,
         };
-        let step_limit = task.time_limit() / (physics.timestep() * n_sub_steps as f64);
-        let obs_dim = task.obs_keys().iter().map(|k| k.size).sum();
+        let step_limit = spec.time_limit / (physics.timestep() * n_sub_steps as f64);
+        let obs_dim = spec.obs_keys.iter().map(|k| k.size).sum();
         let (mut action_low, mut action_high) = (Vec::new(), Vec::new());
         for a in 0..physics.nu() {
             let r = physics.actuator_ctrlrange_all();
@@ -176,7 +184,7 @@ impl Env {
         self.name
     }
     pub fn obs_keys(&self) -> &'static [ObsKey] {
-        self.task.obs_keys()
+        self.task.spec().obs_keys
     }
     /// Length of the flat observation.
     pub fn obs_dim(&self) -> usize {

@@ -7,7 +7,7 @@
 //! [`xml`]: set the floor's size, remove the four walls, the ball body, the
 //! target site, the terrain geom and every `<rangefinder>` sensor.
 
-use super::{mjcf_edit, suite, ObsKey, Task, TaskRng};
+use super::{mjcf_edit, suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics, JNT_HINGE};
 use crate::rewards::{tolerance, Sigmoid};
 use rand::Rng;
@@ -42,6 +42,12 @@ const KEYS: &[ObsKey] = &[
         size: 24,
     },
 ];
+
+const SPEC: TaskSpec = TaskSpec {
+    obs_keys: KEYS,
+    time_limit: DEFAULT_TIME_LIMIT,
+    control_timestep: Some(CONTROL_TIMESTEP),
+};
 
 /// `IMU` sensors (types gyro and accelerometer), in model (sensor id) order, as
 /// `Physics._get_sensor_names` lists them.
@@ -174,14 +180,8 @@ impl Move {
 }
 
 impl Task for Move {
-    fn obs_keys(&self) -> &'static [ObsKey] {
-        KEYS
-    }
-    fn time_limit(&self) -> f64 {
-        DEFAULT_TIME_LIMIT
-    }
-    fn control_timestep(&self) -> Option<f64> {
-        Some(CONTROL_TIMESTEP)
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {

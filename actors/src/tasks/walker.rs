@@ -2,7 +2,7 @@
 //! `move_speed = _WALK_SPEED`).
 
 use super::randomizers::randomize_limited_and_rotational_joints;
-use super::{suite, ObsKey, Task, TaskRng};
+use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics};
 use crate::rewards::{tol, tolerance, Sigmoid};
 use std::path::Path;
@@ -26,6 +26,12 @@ const KEYS: &[ObsKey] = &[
         size: 9,
     },
 ];
+
+const SPEC: TaskSpec = TaskSpec {
+    obs_keys: KEYS,
+    time_limit: 25.0,
+    control_timestep: Some(0.025),
+};
 
 struct Walk {
     torso_body: usize,
@@ -67,14 +73,8 @@ impl Walk {
 }
 
 impl Task for Walk {
-    fn obs_keys(&self) -> &'static [ObsKey] {
-        KEYS
-    }
-    fn time_limit(&self) -> f64 {
-        25.0
-    }
-    fn control_timestep(&self) -> Option<f64> {
-        Some(0.025)
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {

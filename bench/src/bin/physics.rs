@@ -15,20 +15,9 @@
 //! tens of percent between runs). Prints a table, then one JSON line.
 
 use mlrl_actors::{Env, TASK_NAMES};
+use mlrl_bench::{median, num_arg, random_actions};
 use mlrl_shared::seeding::{rng, Purpose};
-use rand::Rng;
 use std::time::{Duration, Instant};
-
-fn arg(name: &str, default: f64) -> f64 {
-    std::env::args()
-        .skip_while(|a| a != name)
-        .nth(1)
-        .map(|s| {
-            s.parse()
-                .unwrap_or_else(|_| panic!("{name} takes a number, got {s:?}"))
-        })
-        .unwrap_or(default)
-}
 
 #[derive(Clone, Copy)]
 enum Kind {
@@ -38,8 +27,8 @@ enum Kind {
 }
 
 fn main() {
-    let budget = Duration::from_secs_f64(arg("--seconds", 1.0));
-    let repeats = arg("--repeats", 3.0) as usize;
+    let budget = Duration::from_secs_f64(num_arg("--seconds", 1.0));
+    let repeats = num_arg("--repeats", 3.0) as usize;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let all_cores_title = format!("env, {cores} cores");
     println!(
@@ -98,11 +87,6 @@ fn main() {
     println!("{summary}");
 }
 
-fn median(mut xs: Vec<f64>) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    xs[xs.len() / 2]
-}
-
 struct Bench {
     env: Env,
     init: mlrl_shared::seeding::Rng,
@@ -114,15 +98,7 @@ impl Bench {
     fn new(task: &str, index: u32) -> Bench {
         let env = Env::new(task).expect("task builds");
         let mut act = rng(0, Purpose::Actions(index));
-        let (low, high) = env.action_bounds();
-        let actions = (0..1024)
-            .map(|_| {
-                low.iter()
-                    .zip(high)
-                    .map(|(&l, &h)| l + (h - l) * act.gen::<f64>())
-                    .collect()
-            })
-            .collect();
+        let actions = random_actions(&env, 1024, &mut act);
         let obs = vec![0.0; env.obs_dim()];
         let init = rng(0, Purpose::EnvInit(index));
         Bench {

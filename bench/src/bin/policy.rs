@@ -17,6 +17,7 @@
 
 use mlrl_actors::policy::{Activation, GaussianPolicy};
 use mlrl_actors::Env;
+use mlrl_bench::num_arg;
 use mlrl_shared::seeding::{rng, Purpose};
 use rand::Rng;
 use std::hint::black_box;
@@ -24,17 +25,6 @@ use std::time::{Duration, Instant};
 
 const HIDDEN: [usize; 3] = [256, 256, 256];
 const BATCHES: [usize; 6] = [1, 4, 8, 16, 32, 64];
-
-fn arg(name: &str, default: f64) -> f64 {
-    std::env::args()
-        .skip_while(|a| a != name)
-        .nth(1)
-        .map(|s| {
-            s.parse()
-                .unwrap_or_else(|_| panic!("{name} takes a number, got {s:?}"))
-        })
-        .unwrap_or(default)
-}
 
 /// The median of `xs`, or with `--min` the minimum.
 fn summary(mut xs: Vec<f64>) -> f64 {
@@ -71,8 +61,8 @@ fn time_us(budget: Duration, repeats: usize, fs: &mut [&mut dyn FnMut()]) -> Vec
 }
 
 fn main() {
-    let budget = Duration::from_secs_f64(arg("--seconds", 0.2));
-    let repeats = arg("--repeats", 5.0) as usize;
+    let budget = Duration::from_secs_f64(num_arg("--seconds", 0.2));
+    let repeats = num_arg("--repeats", 5.0) as usize;
     let max_e = BATCHES[BATCHES.len() - 1];
     println!(
         "{:<15} {:>3} {:>12} {:>10} {:>8} {:>11} {:>14} {:>8}",

@@ -13,6 +13,7 @@
 use mlrl_actors::actor::{Actor, ActorSpec};
 use mlrl_actors::policy::Activation;
 use mlrl_actors::{Env, TASK_NAMES};
+use mlrl_bench::{arg, median, random_actions};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::wire::ChunkHeader;
 use rand::Rng;
@@ -20,10 +21,6 @@ use std::time::{Duration, Instant};
 
 const LAYOUTS: [(usize, usize); 5] = [(1, 1), (1, 16), (2, 1), (2, 8), (2, 16)];
 const CHUNK_STEPS: usize = 100;
-
-fn arg(name: &str) -> Option<String> {
-    std::env::args().skip_while(|a| a != name).nth(1)
-}
 
 fn main() {
     let budget =
@@ -83,11 +80,6 @@ fn main() {
     println!("{summary}");
 }
 
-fn median(mut xs: Vec<f64>) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    xs[xs.len() / 2]
-}
-
 /// `Env::step` with random actions on `threads` threads at once: steps/s in all.
 fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
     std::thread::scope(|s| {
@@ -97,17 +89,12 @@ fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
                     let mut env = Env::new(task).expect("task");
                     let mut init = rng(0, Purpose::EnvInit(i as u32));
                     let mut act = rng(0, Purpose::Actions(i as u32));
-                    let (low, high) = env.action_bounds();
-                    let (low, high) = (low.to_vec(), high.to_vec());
+                    let actions = random_actions(&env, 1024, &mut act);
                     let mut obs = vec![0.0; env.obs_dim()];
-                    let mut action = vec![0.0; env.action_dim()];
                     env.reset(&mut init, &mut obs);
                     let (start, mut n) = (Instant::now(), 0usize);
                     while start.elapsed() < budget {
-                        for (a, (&l, &h)) in action.iter_mut().zip(low.iter().zip(&high)) {
-                            *a = l + (h - l) * act.gen::<f64>();
-                        }
-                        if env.step(&action, &mut obs).last {
+                        if env.step(&actions[n % actions.len()], &mut obs).last {
                             env.reset(&mut init, &mut obs);
                         }
                         n += 1;

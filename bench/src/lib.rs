@@ -1,0 +1,39 @@
+//! What mlrl's benchmark binaries share: flags, medians, random action tables.
+
+use mlrl_actors::Env;
+use mlrl_shared::seeding::Rng;
+use rand::Rng as _;
+
+/// The value after `--name` on the command line, if any.
+pub fn arg(name: &str) -> Option<String> {
+    std::env::args().skip_while(|a| a != name).nth(1)
+}
+
+/// The number after `--name`, or `default`; panics with the flag named if it
+/// is not a number (benchmarks are tools for developers).
+pub fn num_arg(name: &str, default: f64) -> f64 {
+    arg(name).map_or(default, |s| {
+        s.parse()
+            .unwrap_or_else(|_| panic!("{name} takes a number, got {s:?}"))
+    })
+}
+
+/// The median (upper median for even lengths).
+pub fn median(mut xs: Vec<f64>) -> f64 {
+    assert!(!xs.is_empty(), "median of nothing");
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
+}
+
+/// `n` actions uniform in `env`'s action bounds.
+pub fn random_actions(env: &Env, n: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
+    let (low, high) = env.action_bounds();
+    (0..n)
+        .map(|_| {
+            low.iter()
+                .zip(high)
+                .map(|(&l, &h)| l + (h - l) * rng.gen::<f64>())
+                .collect()
+        })
+        .collect()
+}
