@@ -10,4 +10,5 @@
 //! To come (issues 3–5): PPO in tch, the rating reward model, per-class
 //! Gaussian statistics and the bounded KL push-away.
 
+pub mod batch;
 pub mod gae;
