@@ -9,6 +9,10 @@
 //! Seeding: environment `i` of actor `k` (global index `k·E + i`) draws its
 //! initial states from `Purpose::EnvInit(k·E + i)`; actor `k` draws its action
 //! noise from `Purpose::Actions(k)`. A run is reproducible for a fixed K and E.
+//!
+//! A step that MuJoCo flags unstable (dm_control would raise `PhysicsError`)
+//! ends its episode as terminal — no bootstrap from a state MuJoCo may have
+//! reset — and is counted in [`Actor::unstable_episodes`] for the metrics.
 
 use crate::policy::{Activation, GaussianPolicy, Mlp, Scratch};
 use crate::tasks::{Env, EnvError};
