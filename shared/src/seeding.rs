@@ -13,6 +13,8 @@ pub enum Purpose {
     EnvInit(u32),
     /// Exploration noise / action sampling of the environment with this index.
     Actions(u32),
+    /// The noise draws of the simulated rater with this id (`mlrl-raters`).
+    Rater(u32),
 }
 
 impl Purpose {
@@ -20,6 +22,7 @@ impl Purpose {
         match self {
             Purpose::EnvInit(i) => (1 << 32) | i as u64,
             Purpose::Actions(i) => (2 << 32) | i as u64,
+            Purpose::Rater(i) => (3 << 32) | i as u64,
         }
     }
 }
@@ -43,5 +46,18 @@ mod tests {
         assert_ne!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::EnvInit(1)));
         assert_ne!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::Actions(0)));
         assert_ne!(draw(1, Purpose::EnvInit(0)), draw(2, Purpose::EnvInit(0)));
+        assert_eq!(draw(1, Purpose::Rater(0)), draw(1, Purpose::Rater(0)));
+        assert_ne!(draw(1, Purpose::Rater(0)), draw(1, Purpose::Rater(1)));
+        assert_ne!(draw(1, Purpose::Rater(0)), draw(1, Purpose::EnvInit(0)));
+        assert_ne!(draw(1, Purpose::Rater(0)), draw(1, Purpose::Actions(0)));
+        assert_ne!(draw(1, Purpose::Rater(0)), draw(2, Purpose::Rater(0)));
+    }
+
+    #[test]
+    fn stream_ids_are_fixed() {
+        // Changing one would change every earlier run's draws for that purpose.
+        assert_eq!(Purpose::EnvInit(5).stream(), (1 << 32) | 5);
+        assert_eq!(Purpose::Actions(5).stream(), (2 << 32) | 5);
+        assert_eq!(Purpose::Rater(5).stream(), (3 << 32) | 5);
     }
 }

@@ -1,0 +1,342 @@
+//! [`RaterConfig`]: what a simulated rater does, as a serde struct (a TOML
+//! table such as `[rater]`) with validation whose errors name the field.
+//!
+//! ```toml
+//! classes = 4              # required
+//! range = [0.0, 30.0]      # optional; default [0, L] for segments of L steps
+//! rationality = 2.0        # optional β; absent: deterministic
+//! mistake = 0.1            # ε, default 0
+//! myopic_gamma = 0.99      # γ, default 1 (no discounting)
+//! skip_below = 5.0         # optional
+//! [calibration]            # optional: quantile bins
+//! history = 1000
+//! min_count = 100
+//! ```
+
+use mlrl_shared::{input_error, InputError};
+use serde::{Deserialize, Serialize};
+use std::fmt::Display;
+
+/// The section name validation errors start with (`rater.classes = …`).
+const SECTION: &str = "rater";
+
+/// A simulated rater's configuration. Every noise model is off by default,
+/// which is RbRL's rater: `classes` equal-width bins of the true return over
+/// [0, L]. Unknown fields are errors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RaterConfig {
+    /// n: the number of rating classes, 2 to 10; class 0 is the lowest.
+    pub classes: u32,
+    /// `[lo, hi]`: the range of the true (undiscounted) segment return that
+    /// the fixed bins divide; absent, `[0, L]` for a segment of L steps (DMC
+    /// rewards are in [0, 1]). Returns outside it get the outer classes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<[f64; 2]>,
+    /// β > 0 of the stochastic rater: the class is drawn with probability
+    /// ∝ exp(−β × distance from the return to its bin). Absent: the
+    /// deterministic rater (β → ∞).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rationality: Option<f64>,
+    /// ε in [0, 1]: the probability that the class moves to a neighbour.
+    #[serde(default)]
+    pub mistake: f64,
+    /// γ in (0, 1]: the myopic rater judges `Σ_t γ^(L−1−t) r_t`; 1 is the
+    /// plain sum.
+    #[serde(default = "one")]
+    pub myopic_gamma: f64,
+    /// No rating for a segment whose true (undiscounted) return is below this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skip_below: Option<f64>,
+    /// Bins at the quantiles of recent returns instead of the fixed range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
+}
+
+/// Calibrated bins: edges at the k/n quantiles of the judged (after myopic
+/// discounting) returns of the last `history` rated segments, used once at
+/// least `min_count` have been rated; the fixed range until then.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Calibration {
+    /// How many of the most recent returns are kept (a ring buffer).
+    pub history: usize,
+    /// How many returns are needed before the quantiles replace the fixed range.
+    pub min_count: usize,
+}
+
+impl Default for Calibration {
+    /// 1000 returns (RbRL's whole walker budget), from the 100th on (after
+    /// RbRL's first round of 100 ratings).
+    fn default() -> Self {
+        Calibration {
+            history: 1000,
+            min_count: 100,
+        }
+    }
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl RaterConfig {
+    /// RbRL's rater: `classes` equal-width bins of the true return over
+    /// [0, L], no noise.
+    pub fn new(classes: u32) -> RaterConfig {
+        RaterConfig {
+            classes,
+            range: None,
+            rationality: None,
+            mistake: 0.0,
+            myopic_gamma: 1.0,
+            skip_below: None,
+            calibration: None,
+        }
+    }
+
+    /// Checks every range; the error reads `rater.field = value: expected …`.
+    pub fn validate(&self) -> Result<(), InputError> {
+        let n = self.classes;
+        check(
+            "classes",
+            n,
+            (2..=10).contains(&n),
+            "an integer from 2 to 10",
+        )?;
+        if let Some([lo, hi]) = self.range {
+            check(
+                "range",
+                format!("[{lo}, {hi}]"),
+                lo.is_finite() && hi.is_finite() && lo < hi,
+                "[lo, hi] with finite lo < hi",
+            )?;
+        }
+        if let Some(beta) = self.rationality {
+            check(
+                "rationality",
+                beta,
+                beta.is_finite() && beta > 0.0,
+                "a finite number > 0 (leave it out for the deterministic rater)",
+            )?;
+        }
+        let eps = self.mistake;
+        check(
+            "mistake",
+            eps,
+            (0.0..=1.0).contains(&eps),
+            "a number in [0, 1]",
+        )?;
+        let gamma = self.myopic_gamma;
+        check(
+            "myopic_gamma",
+            gamma,
+            gamma > 0.0 && gamma <= 1.0,
+            "a number in (0, 1]",
+        )?;
+        if let Some(t) = self.skip_below {
+            check("skip_below", t, t.is_finite(), "a finite number")?;
+        }
+        if let Some(c) = &self.calibration {
+            check(
+                "calibration.min_count",
+                c.min_count,
+                c.min_count >= 2,
+                "an integer ≥ 2 (quantiles of one return are all equal)",
+            )?;
+            check(
+                "calibration.history",
+                c.history,
+                c.history >= c.min_count,
+                &format!(
+                    "an integer ≥ {SECTION}.calibration.min_count = {}",
+                    c.min_count
+                ),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// `rater.field = value: expected what` unless `ok`.
+fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Result<(), InputError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(input_error!(
+            "{SECTION}.{field} = {value}: expected {expected}"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<RaterConfig, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    fn error_of(c: &RaterConfig) -> String {
+        c.validate().expect_err("should be invalid").0
+    }
+
+    #[test]
+    fn defaults_are_rbrl_s_rater() {
+        let c = parse("classes = 4").unwrap();
+        assert_eq!(c, RaterConfig::new(4));
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn a_full_table_parses_and_round_trips() {
+        let text = "classes = 5\nrange = [0.0, 30.0]\nrationality = 2.0\nmistake = 0.1\n\
+                    myopic_gamma = 0.9\nskip_below = 5.0\n[calibration]\nhistory = 200\nmin_count = 20\n";
+        let c = parse(text).unwrap();
+        assert_eq!(
+            c,
+            RaterConfig {
+                classes: 5,
+                range: Some([0.0, 30.0]),
+                rationality: Some(2.0),
+                mistake: 0.1,
+                myopic_gamma: 0.9,
+                skip_below: Some(5.0),
+                calibration: Some(Calibration {
+                    history: 200,
+                    min_count: 20
+                }),
+            }
+        );
+        c.validate().unwrap();
+        assert_eq!(parse(&toml::to_string(&c).unwrap()).unwrap(), c);
+        // An empty [calibration] table takes its defaults.
+        let c = parse("classes = 3\n[calibration]\n").unwrap();
+        assert_eq!(c.calibration, Some(Calibration::default()));
+    }
+
+    #[test]
+    fn unknown_and_missing_fields_are_named() {
+        let e = parse("classes = 4\nmistakes = 0.1").unwrap_err();
+        assert!(e.contains("mistakes"), "{e}");
+        let e = parse("classes = 4\n[calibration]\nhistroy = 9").unwrap_err();
+        assert!(e.contains("histroy"), "{e}");
+        let e = parse("mistake = 0.1").unwrap_err();
+        assert!(e.contains("classes"), "{e}");
+    }
+
+    #[test]
+    fn validation_errors_name_the_field() {
+        let base = RaterConfig::new(4);
+        let cases: Vec<(RaterConfig, &str)> = vec![
+            (RaterConfig::new(1), "rater.classes = 1:"),
+            (RaterConfig::new(11), "rater.classes = 11:"),
+            (
+                RaterConfig {
+                    range: Some([5.0, 5.0]),
+                    ..base.clone()
+                },
+                "rater.range = [5, 5]:",
+            ),
+            (
+                RaterConfig {
+                    range: Some([0.0, f64::INFINITY]),
+                    ..base.clone()
+                },
+                "rater.range = [0, inf]:",
+            ),
+            (
+                RaterConfig {
+                    rationality: Some(0.0),
+                    ..base.clone()
+                },
+                "rater.rationality = 0:",
+            ),
+            (
+                RaterConfig {
+                    rationality: Some(f64::NAN),
+                    ..base.clone()
+                },
+                "rater.rationality = NaN:",
+            ),
+            (
+                RaterConfig {
+                    mistake: 1.5,
+                    ..base.clone()
+                },
+                "rater.mistake = 1.5:",
+            ),
+            (
+                RaterConfig {
+                    mistake: -0.1,
+                    ..base.clone()
+                },
+                "rater.mistake = -0.1:",
+            ),
+            (
+                RaterConfig {
+                    myopic_gamma: 0.0,
+                    ..base.clone()
+                },
+                "rater.myopic_gamma = 0:",
+            ),
+            (
+                RaterConfig {
+                    myopic_gamma: 1.01,
+                    ..base.clone()
+                },
+                "rater.myopic_gamma = 1.01:",
+            ),
+            (
+                RaterConfig {
+                    skip_below: Some(f64::NAN),
+                    ..base.clone()
+                },
+                "rater.skip_below = NaN:",
+            ),
+            (
+                RaterConfig {
+                    calibration: Some(Calibration {
+                        history: 10,
+                        min_count: 1,
+                    }),
+                    ..base.clone()
+                },
+                "rater.calibration.min_count = 1:",
+            ),
+            (
+                RaterConfig {
+                    calibration: Some(Calibration {
+                        history: 50,
+                        min_count: 100,
+                    }),
+                    ..base.clone()
+                },
+                "rater.calibration.history = 50: expected an integer ≥ rater.calibration.min_count = 100",
+            ),
+        ];
+        for (c, start) in cases {
+            let e = error_of(&c);
+            assert!(e.starts_with(start), "{e:?} should start with {start:?}");
+        }
+        // The edges of the accepted ranges pass.
+        for c in [
+            RaterConfig::new(2),
+            RaterConfig::new(10),
+            RaterConfig {
+                mistake: 1.0,
+                myopic_gamma: 1.0,
+                ..base.clone()
+            },
+            RaterConfig {
+                calibration: Some(Calibration {
+                    history: 2,
+                    min_count: 2,
+                }),
+                ..base
+            },
+        ] {
+            c.validate().unwrap();
+        }
+    }
+}

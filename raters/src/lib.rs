@@ -1,0 +1,50 @@
+//! Raters: who puts a 50-step segment of a training run into one of n classes.
+//!
+//! Raters are separate processes that attach to a running training and answer
+//! its rating queries: a simulated one now, a web page for people later. They
+//! must never load libtorch (keep this crate's dependencies free of tch and of
+//! anything that links it). This crate holds the rating logic only, not the
+//! transport that carries queries and ratings between processes.
+//!
+//! # The simulated rater
+//!
+//! RbRL's simulated rater bins a segment's true return: the sum of its
+//! per-step DeepMind Control rewards, each in [0, 1], so in [0, L] for a
+//! segment of L steps. Class i of n (class 0 the lowest) is the i-th of n
+//! equal-width bins over [0, L] (or over a configured range). On top of that,
+//! [`SimulatedRater`] has the noise models of B-Pref (Lee et al. 2021),
+//! adapted from preferences to ratings, each off by default. One call of
+//! [`SimulatedRater::rate`] composes them in this order:
+//!
+//! 1. **skip** ([`RaterConfig::skip_below`]): no rating (`None`) when the true,
+//!    undiscounted return is below the threshold.
+//! 2. **myopic** ([`RaterConfig::myopic_gamma`] = γ): the return the rater
+//!    judges is `Σ_t γ^(L−1−t) r_t`, heaviest at the end of the segment; the
+//!    fixed range is scaled by `Σ_{k<L} γ^k / L` so the bins cover the same
+//!    share of what is possible ([`noise::myopic_return`], [`noise::discount_mass`]).
+//! 3. **bins**: equal-width edges over the (scaled) fixed range, or, with
+//!    [`RaterConfig::calibration`], the k/n quantiles of the judged returns of
+//!    the last `history` rated segments, once there are `min_count` of them
+//!    ([`bins::equal_width_edges`], [`bins::quantile_edges`]).
+//! 4. **class**: deterministic ([`bins::class_of`]), or, with
+//!    [`RaterConfig::rationality`] = β, drawn from a softmax over −β × the
+//!    distance from the return to each bin ([`noise::class_probabilities`]).
+//! 5. **mistake** ([`RaterConfig::mistake`] = ε): with probability ε the class
+//!    moves to a random neighbour, one up or one down, staying inside 0..n
+//!    ([`noise::apply_mistake`]).
+//!
+//! Every step is a pure function in [`bins`] or [`noise`]; the rater only
+//! holds the configuration, its seeded generator
+//! (`mlrl_shared::seeding::Purpose::Rater(id)`) and the calibration history.
+//!
+//! Not here: choosing which segments to query (the learner does that), the
+//! reward model, and the RbRL fact that quadruped needed hand-set thresholds
+//! (give a `range`, or use calibration).
+
+pub mod bins;
+pub mod config;
+pub mod noise;
+mod rater;
+
+pub use config::{Calibration, RaterConfig};
+pub use rater::SimulatedRater;
