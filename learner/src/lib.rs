@@ -4,11 +4,24 @@
 //! actor and rater processes must not load (a CUDA build of torch and Mesa's
 //! renderer have been seen to crash one process together).
 //!
+//! - [`batch`]: one PPO iteration's batch from the actors' chunks, in the fixed
+//!   order actor → environment → step.
 //! - [`gae`]: generalised advantage estimation, with time-limit truncation
 //!   bootstrapped from the final observation's value.
+//! - [`segments`]: cutting rollout chunks into fixed-length segments that stay
+//!   inside one episode, and the bounded pool of unrated candidates.
+//! - [`likelihood`]: the RbRL rating likelihood of one minibatch (reference,
+//!   f64) with its analytic gradient.
+//! - [`stats`]: f64 statistics — per-class moments, regularised covariances,
+//!   the closed-form Gaussian KL, and the observation normaliser's running
+//!   mean and variance.
 //!
-//! To come (issues 3–5): PPO in tch, the rating reward model, per-class
-//! Gaussian statistics and the bounded KL push-away.
+//! To come (issues 3–5), once tch can be built: PPO, the rating reward model
+//! (trained with [`likelihood`]'s bounds), and the bounded KL push-away on the
+//! policy side (against [`stats`]' class Gaussians).
 
 pub mod batch;
 pub mod gae;
+pub mod likelihood;
+pub mod segments;
+pub mod stats;
