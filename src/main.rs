@@ -4,6 +4,8 @@
 //! value and what was expected), 1 for anything else.
 
 mod commands;
+#[allow(dead_code)] // used by `mlrl report` (issue 6)
+mod report;
 
 use clap::{Parser, Subcommand};
 use mlrl_shared::InputError;

@@ -1,0 +1,266 @@
+//! [`Tables`] as text: Markdown (one document with Table 2, Table 3 and the
+//! missing runs), CSV (one file per table, full precision) and LaTeX
+//! (booktabs tables and a list of missing runs).
+//!
+//! For: layout only; every number comes from [`super::tables`].
+//! Not for: computing anything.
+//!
+//! Markdown and LaTeX print returns and percentages to 0.01 (as the paper),
+//! signed differences with a sign, p-values to 0.001 (`<0.001` below), and a
+//! missing value as "—" (LaTeX `---`). CSV leaves a missing value empty, so
+//! that every field is a number or nothing; it prints numbers in Rust's
+//! shortest round-trip form, except p-values: seven significant digits in
+//! exponent form (`5.653840e-2`), which tiny ones need.
+
+use super::tables::{MissingRun, Tables};
+use std::fmt::Write;
+
+const DASH: &str = "—";
+
+fn fixed(x: Option<f64>) -> Option<String> {
+    x.map(|x| format!("{x:.2}"))
+}
+
+fn signed(x: Option<f64>) -> Option<String> {
+    // Rounds first, so that −0.001 prints as +0.00, not -0.00.
+    x.map(|x| format!("{:+.2}", (x * 100.0).round() / 100.0 + 0.0))
+}
+
+fn p_value(p: Option<f64>) -> Option<String> {
+    p.map(|p| {
+        if p < 0.001 {
+            "<0.001".into()
+        } else {
+            format!("{p:.3}")
+        }
+    })
+}
+
+fn mean_se(s: Option<super::stats::Summary>, pm: &str) -> Option<String> {
+    s.map(|s| format!("{:.2}{pm}{:.2}", s.mean, s.se))
+}
+
+fn missing_line(m: &MissingRun) -> String {
+    format!("{} {} n={}: {}", m.task, m.algorithm.label(), m.n, m.reason)
+}
+
+/// The Markdown report: `## Table 2`, `## Table 3`, `## Missing runs`.
+pub fn markdown(t: &Tables) -> String {
+    let cell = |x: Option<String>| x.unwrap_or_else(|| DASH.into());
+    let esc = |s: &str| s.replace('|', "\\|");
+    let mut out = String::new();
+    out += "## Table 2: final return, mean ± SE over seeds\n\n";
+    out += "| task | algorithm | n | seeds | ours | paper | Δ | Δ/SE |\n";
+    out += "|---|---|---:|---:|---:|---:|---:|---:|\n";
+    for r in &t.table2 {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            esc(&r.task),
+            r.algorithm.label(),
+            r.n,
+            r.seeds,
+            cell(mean_se(r.ours, " ± ")),
+            cell(mean_se(r.paper, " ± ")),
+            cell(signed(r.diff())),
+            cell(signed(r.z())),
+        );
+    }
+    out += "\nΔ: ours − paper; Δ/SE: Δ over √(SE_ours² + SE_paper²). The paper's numbers are over 10 seeds.\n\n";
+    out += "## Table 3: improvement of RbRL-KL over RbRL (%)\n\n";
+    out += "| task | n | ours (%) | Welch p | paper (%) | Δ (pp) | paper's Welch p |\n";
+    out += "|---|---:|---:|---:|---:|---:|---:|\n";
+    for r in &t.table3 {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            esc(&r.task),
+            r.n,
+            cell(fixed(r.ours_pct)),
+            cell(p_value(r.ours_welch.map(|w| w.p))),
+            cell(fixed(r.paper_pct)),
+            cell(signed(r.diff_pp())),
+            cell(p_value(r.paper_welch.map(|w| w.p))),
+        );
+    }
+    out += "\nImprovement: 100 (mean RbRL-KL − mean RbRL) / mean RbRL. Welch p: two-sided, \
+            RbRL-KL against RbRL. Paper: Table 3 as printed; its p from Table 2's mean ± SE \
+            with 10 seeds per cell.\n\n";
+    out += "## Missing runs\n\n";
+    if t.missing.is_empty() {
+        let _ = writeln!(out, "None: every cell has {} seeds.", t.expected_seeds);
+    } else {
+        let _ = writeln!(
+            out,
+            "Cells with fewer than {} seeds (the tables show {DASH} below 2):\n",
+            t.expected_seeds
+        );
+        for m in &t.missing {
+            let _ = writeln!(out, "- {}", esc(&missing_line(m)));
+        }
+    }
+    out
+}
+
+/// One CSV field, quoted (RFC 4180) if it holds a comma, quote or newline.
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn num(x: Option<f64>) -> String {
+    x.map(|x| format!("{x}")).unwrap_or_default()
+}
+
+fn num_e(x: Option<f64>) -> String {
+    x.map(|x| format!("{x:.6e}")).unwrap_or_default()
+}
+
+/// Table 2 as CSV, one row per task × algorithm × n.
+pub fn table2_csv(t: &Tables) -> String {
+    let mut out = String::from("task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z\n");
+    for r in &t.table2 {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{}",
+            csv_field(&r.task),
+            r.algorithm.name(),
+            r.n,
+            r.seeds,
+            num(r.ours.map(|s| s.mean)),
+            num(r.ours.map(|s| s.se)),
+            num(r.paper.map(|s| s.mean)),
+            num(r.paper.map(|s| s.se)),
+            num(r.diff()),
+            num(r.z()),
+        );
+    }
+    out
+}
+
+/// Table 3 as CSV, one row per task × n.
+pub fn table3_csv(t: &Tables) -> String {
+    let mut out = String::from(
+        "task,n,improvement_pct,welch_t,welch_df,welch_p,paper_improvement_pct,diff_pp,paper_welch_p\n",
+    );
+    for r in &t.table3 {
+        let w = r.ours_welch;
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{}",
+            csv_field(&r.task),
+            r.n,
+            num(r.ours_pct),
+            num(w.map(|w| w.t)),
+            num(w.map(|w| w.df)),
+            num_e(w.map(|w| w.p)),
+            num(r.paper_pct),
+            num(r.diff_pp()),
+            num_e(r.paper_welch.map(|w| w.p)),
+        );
+    }
+    out
+}
+
+/// The missing runs as CSV.
+pub fn missing_csv(t: &Tables) -> String {
+    let mut out = String::from("task,algorithm,n,seeds,reason\n");
+    for m in &t.missing {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{}",
+            csv_field(&m.task),
+            m.algorithm.name(),
+            m.n,
+            m.seeds,
+            csv_field(&m.reason)
+        );
+    }
+    out
+}
+
+/// Escapes LaTeX's special characters in text.
+pub fn latex_escape(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for ch in s.chars() {
+        match ch {
+            '\\' => out += r"\textbackslash{}",
+            '~' => out += r"\textasciitilde{}",
+            '^' => out += r"\textasciicircum{}",
+            '&' | '%' | '$' | '#' | '_' | '{' | '}' => {
+                out.push('\\');
+                out.push(ch);
+            }
+            _ => out.push(ch),
+        }
+    }
+    out
+}
+
+/// Table 2 and Table 3 as booktabs `table` environments, then the missing runs.
+pub fn latex(t: &Tables) -> String {
+    let math = |x: Option<String>| x.map_or_else(|| "---".into(), |x| format!("${x}$"));
+    let p = |x: Option<f64>| math(p_value(x));
+    let mut out = String::new();
+    out += "\\begin{table}[ht]\n\\centering\n";
+    out += "\\caption{Final return, mean $\\pm$ SE over seeds, beside the paper's Table~2 (10 seeds); \
+            $\\Delta$ = ours $-$ paper, $\\Delta/\\mathrm{SE}$ over $\\sqrt{\\mathrm{SE}_\\mathrm{ours}^2 + \
+            \\mathrm{SE}_\\mathrm{paper}^2}$.}\n";
+    out += "\\label{tab:report-returns}\n\\begin{tabular}{llrrrrrr}\n\\toprule\n";
+    out += "Task & Algorithm & $n$ & Seeds & Ours & Paper & $\\Delta$ & $\\Delta/\\mathrm{SE}$ \\\\\n\\midrule\n";
+    for (i, r) in t.table2.iter().enumerate() {
+        if i > 0 && t.table2[i - 1].task != r.task {
+            out += "\\midrule\n";
+        }
+        let _ = writeln!(
+            out,
+            "{} & {} & {} & {} & {} & {} & {} & {} \\\\",
+            latex_escape(&r.task),
+            r.algorithm.label(),
+            r.n,
+            r.seeds,
+            math(mean_se(r.ours, " \\pm ")),
+            math(mean_se(r.paper, " \\pm ")),
+            math(signed(r.diff())),
+            math(signed(r.z())),
+        );
+    }
+    out += "\\bottomrule\n\\end{tabular}\n\\end{table}\n\n";
+    out += "\\begin{table}[ht]\n\\centering\n";
+    out +=
+        "\\caption{Improvement of RbRL-KL over RbRL (\\%) with Welch's two-sided $p$, beside the \
+            paper's Table~3 (its $p$ from Table~2, 10 seeds per cell).}\n";
+    out += "\\label{tab:report-improvement}\n\\begin{tabular}{lrrrrrr}\n\\toprule\n";
+    out += "Task & $n$ & Ours (\\%) & $p$ & Paper (\\%) & $\\Delta$ (pp) & Paper's $p$ \\\\\n\\midrule\n";
+    for r in &t.table3 {
+        let _ = writeln!(
+            out,
+            "{} & {} & {} & {} & {} & {} & {} \\\\",
+            latex_escape(&r.task),
+            r.n,
+            math(fixed(r.ours_pct)),
+            p(r.ours_welch.map(|w| w.p)),
+            math(fixed(r.paper_pct)),
+            math(signed(r.diff_pp())),
+            p(r.paper_welch.map(|w| w.p)),
+        );
+    }
+    out += "\\bottomrule\n\\end{tabular}\n\\end{table}\n\n\\paragraph{Missing runs}\n";
+    if t.missing.is_empty() {
+        let _ = writeln!(out, "None: every cell has {} seeds.", t.expected_seeds);
+    } else {
+        out += "\\begin{itemize}\n";
+        for m in &t.missing {
+            let _ = writeln!(out, "\\item {}", latex_escape(&missing_line(m)));
+        }
+        out += "\\end{itemize}\n";
+    }
+    out
+}
+
+#[cfg(test)]
+#[path = "render_tests.rs"]
+mod tests;

@@ -1,0 +1,210 @@
+//! Exact output of [`super`] for a small synthetic set: two tasks, n = 3, 4,
+//! both algorithms, one cell with too few seeds and one absent. Every cell
+//! has four seeds with deviations (−3, 1, 1, 1)·k from its mean, so its SE is
+//! exactly k (s² = 12k²/3, SE = 2k/2). The expected numbers were computed
+//! independently in Python: scipy.stats.ttest_ind(kl, rbrl, equal_var=False)
+//! for our p, scipy.stats.ttest_ind_from_stats(m_kl, se_kl·√10, 10, m_rb,
+//! se_rb·√10, 10, equal_var=False) for the paper's, repr() for CSV numbers.
+
+use super::*;
+use crate::report::paper::PaperTable;
+use crate::report::tables::{build, Cell, Grid};
+use crate::report::Algorithm::{self, Rbrl, RbrlKl};
+
+fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f64]) -> Cell {
+    Cell {
+        task: task.into(),
+        algorithm,
+        n,
+        final_returns: final_returns.to_vec(),
+    }
+}
+
+fn synthetic() -> Tables {
+    let cells = [
+        cell(
+            "ball_in_cup-catch",
+            RbrlKl,
+            3,
+            &[872.0, 824.0, 872.0, 872.0],
+        ), // 860 ± 12
+        cell("ball_in_cup-catch", Rbrl, 3, &[685.0, 705.0, 705.0, 705.0]), // 700 ± 5
+        cell("ball_in_cup-catch", Rbrl, 4, &[800.0, f64::NAN]),
+        cell("cartpole-balance", Rbrl, 3, &[295.0, 355.0, 355.0, 355.0]), // 340 ± 15
+        cell("cartpole-balance", RbrlKl, 3, &[340.0, 420.0, 420.0, 420.0]), // 400 ± 20
+        cell("cartpole-balance", Rbrl, 4, &[382.0, 406.0, 406.0, 406.0]), // 400 ± 6
+        cell("cartpole-balance", RbrlKl, 4, &[396.0, 428.0, 428.0, 428.0]), // 420 ± 8
+    ];
+    build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 4).unwrap()
+}
+
+#[test]
+fn markdown_exact() {
+    let want = "\
+## Table 2: final return, mean ± SE over seeds
+
+| task | algorithm | n | seeds | ours | paper | Δ | Δ/SE |
+|---|---|---:|---:|---:|---:|---:|---:|
+| cartpole-balance | RbRL | 3 | 4 | 340.00 ± 15.00 | 341.50 ± 47.77 | -1.50 | -0.03 |
+| cartpole-balance | RbRL | 4 | 4 | 400.00 ± 6.00 | 402.55 ± 60.65 | -2.55 | -0.04 |
+| cartpole-balance | RbRL-KL | 3 | 4 | 400.00 ± 20.00 | 394.62 ± 41.30 | +5.38 | +0.12 |
+| cartpole-balance | RbRL-KL | 4 | 4 | 420.00 ± 8.00 | 417.54 ± 58.89 | +2.46 | +0.04 |
+| ball_in_cup-catch | RbRL | 3 | 4 | 700.00 ± 5.00 | 706.20 ± 104.26 | -6.20 | -0.06 |
+| ball_in_cup-catch | RbRL | 4 | 1 | — | 789.30 ± 84.62 | — | — |
+| ball_in_cup-catch | RbRL-KL | 3 | 4 | 860.00 ± 12.00 | 856.25 ± 77.26 | +3.75 | +0.05 |
+| ball_in_cup-catch | RbRL-KL | 4 | 0 | — | 861.47 ± 33.34 | — | — |
+
+Δ: ours − paper; Δ/SE: Δ over √(SE_ours² + SE_paper²). The paper's numbers are over 10 seeds.
+
+## Table 3: improvement of RbRL-KL over RbRL (%)
+
+| task | n | ours (%) | Welch p | paper (%) | Δ (pp) | paper's Welch p |
+|---|---:|---:|---:|---:|---:|---:|
+| cartpole-balance | 3 | 17.65 | 0.057 | 15.54 | +2.11 | 0.412 |
+| cartpole-balance | 4 | 5.00 | 0.096 | 3.72 | +1.28 | 0.861 |
+| ball_in_cup-catch | 3 | 22.86 | <0.001 | 21.27 | +1.59 | 0.264 |
+| ball_in_cup-catch | 4 | — | — | 9.14 | — | 0.443 |
+
+Improvement: 100 (mean RbRL-KL − mean RbRL) / mean RbRL. Welch p: two-sided, RbRL-KL against RbRL. \
+Paper: Table 3 as printed; its p from Table 2's mean ± SE with 10 seeds per cell.
+
+## Missing runs
+
+Cells with fewer than 4 seeds (the tables show — below 2):
+
+- ball_in_cup-catch RbRL n=4: 1 of 4 seeds (at least 2 needed); 1 non-finite return dropped
+- ball_in_cup-catch RbRL-KL n=4: absent
+";
+    assert_eq!(markdown(&synthetic()), want);
+}
+
+#[test]
+fn csv_exact() {
+    let t = synthetic();
+    assert_eq!(
+        table2_csv(&t),
+        "\
+task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z
+cartpole-balance,rbrl,3,4,340,15,341.5,47.77,-1.5,-0.029958249915478116
+cartpole-balance,rbrl,4,4,400,6,402.55,60.65,-2.5500000000000114,-0.04184027494406042
+cartpole-balance,rbrl-kl,3,4,400,20,394.62,41.3,5.3799999999999955,0.11724249672552157
+cartpole-balance,rbrl-kl,4,4,420,8,417.54,58.89,2.4599999999999795,0.04139260757584834
+ball_in_cup-catch,rbrl,3,4,700,5,706.2,104.26,-6.2000000000000455,-0.059398452488096797
+ball_in_cup-catch,rbrl,4,1,,,789.3,84.62,,
+ball_in_cup-catch,rbrl-kl,3,4,860,12,856.25,77.26,3.75,0.04796232721724662
+ball_in_cup-catch,rbrl-kl,4,0,,,861.47,33.34,,
+"
+    );
+    assert_eq!(
+        table3_csv(&t),
+        "\
+task,n,improvement_pct,welch_t,welch_df,welch_p,paper_improvement_pct,diff_pp,paper_welch_p
+cartpole-balance,3,17.647058823529413,2.4,5.5637982195845685,5.653840e-2,15.54,2.107058823529414,4.115002e-1
+cartpole-balance,4,5,2,5.56379821958457,9.615916e-2,3.72,1.2799999999999998,8.612393e-1
+ball_in_cup-catch,3,22.857142857142858,12.307692307692308,4.011188614765227,2.463357e-4,21.27,1.587142857142858,2.639304e-1
+ball_in_cup-catch,4,,,,,9.14,,4.432424e-1
+"
+    );
+    assert_eq!(
+        missing_csv(&t),
+        "\
+task,algorithm,n,seeds,reason
+ball_in_cup-catch,rbrl,4,1,1 of 4 seeds (at least 2 needed); 1 non-finite return dropped
+ball_in_cup-catch,rbrl-kl,4,0,absent
+"
+    );
+}
+
+#[test]
+fn latex_exact() {
+    let want = r"\begin{table}[ht]
+\centering
+\caption{Final return, mean $\pm$ SE over seeds, beside the paper's Table~2 (10 seeds); $\Delta$ = ours $-$ paper, $\Delta/\mathrm{SE}$ over $\sqrt{\mathrm{SE}_\mathrm{ours}^2 + \mathrm{SE}_\mathrm{paper}^2}$.}
+\label{tab:report-returns}
+\begin{tabular}{llrrrrrr}
+\toprule
+Task & Algorithm & $n$ & Seeds & Ours & Paper & $\Delta$ & $\Delta/\mathrm{SE}$ \\
+\midrule
+cartpole-balance & RbRL & 3 & 4 & $340.00 \pm 15.00$ & $341.50 \pm 47.77$ & $-1.50$ & $-0.03$ \\
+cartpole-balance & RbRL & 4 & 4 & $400.00 \pm 6.00$ & $402.55 \pm 60.65$ & $-2.55$ & $-0.04$ \\
+cartpole-balance & RbRL-KL & 3 & 4 & $400.00 \pm 20.00$ & $394.62 \pm 41.30$ & $+5.38$ & $+0.12$ \\
+cartpole-balance & RbRL-KL & 4 & 4 & $420.00 \pm 8.00$ & $417.54 \pm 58.89$ & $+2.46$ & $+0.04$ \\
+\midrule
+ball\_in\_cup-catch & RbRL & 3 & 4 & $700.00 \pm 5.00$ & $706.20 \pm 104.26$ & $-6.20$ & $-0.06$ \\
+ball\_in\_cup-catch & RbRL & 4 & 1 & --- & $789.30 \pm 84.62$ & --- & --- \\
+ball\_in\_cup-catch & RbRL-KL & 3 & 4 & $860.00 \pm 12.00$ & $856.25 \pm 77.26$ & $+3.75$ & $+0.05$ \\
+ball\_in\_cup-catch & RbRL-KL & 4 & 0 & --- & $861.47 \pm 33.34$ & --- & --- \\
+\bottomrule
+\end{tabular}
+\end{table}
+
+\begin{table}[ht]
+\centering
+\caption{Improvement of RbRL-KL over RbRL (\%) with Welch's two-sided $p$, beside the paper's Table~3 (its $p$ from Table~2, 10 seeds per cell).}
+\label{tab:report-improvement}
+\begin{tabular}{lrrrrrr}
+\toprule
+Task & $n$ & Ours (\%) & $p$ & Paper (\%) & $\Delta$ (pp) & Paper's $p$ \\
+\midrule
+cartpole-balance & 3 & $17.65$ & $0.057$ & $15.54$ & $+2.11$ & $0.412$ \\
+cartpole-balance & 4 & $5.00$ & $0.096$ & $3.72$ & $+1.28$ & $0.861$ \\
+ball\_in\_cup-catch & 3 & $22.86$ & $<0.001$ & $21.27$ & $+1.59$ & $0.264$ \\
+ball\_in\_cup-catch & 4 & --- & --- & $9.14$ & --- & $0.443$ \\
+\bottomrule
+\end{tabular}
+\end{table}
+
+\paragraph{Missing runs}
+\begin{itemize}
+\item ball\_in\_cup-catch RbRL n=4: 1 of 4 seeds (at least 2 needed); 1 non-finite return dropped
+\item ball\_in\_cup-catch RbRL-KL n=4: absent
+\end{itemize}
+";
+    assert_eq!(latex(&synthetic()), want);
+}
+
+#[test]
+fn nothing_missing() {
+    let cells = [cell("walker-walk", Rbrl, 3, &[1.0, 2.0])];
+    let t = build(
+        &cells,
+        &Grid {
+            tasks: vec![],
+            ns: vec![],
+        },
+        &PaperTable::bundled(),
+        2,
+    )
+    .unwrap();
+    let t = Tables {
+        missing: vec![],
+        ..t
+    }; // RbRL-KL is absent; pretend it is not
+    assert!(markdown(&t).ends_with("## Missing runs\n\nNone: every cell has 2 seeds.\n"));
+    assert!(latex(&t).ends_with("\\paragraph{Missing runs}\nNone: every cell has 2 seeds.\n"));
+}
+
+#[test]
+fn escaping() {
+    assert_eq!(latex_escape("ball_in_cup-catch"), r"ball\_in\_cup-catch");
+    assert_eq!(
+        latex_escape(r"a&b%c$d#e{f}g~h^i\j"),
+        r"a\&b\%c\$d\#e\{f\}g\textasciitilde{}h\textasciicircum{}i\textbackslash{}j"
+    );
+    assert_eq!(csv_field("plain"), "plain");
+    assert_eq!(csv_field("a,b"), "\"a,b\"");
+    assert_eq!(csv_field("say \"hi\""), "\"say \"\"hi\"\"\"");
+    let t = build(
+        &[cell("odd|task,x", Rbrl, 3, &[1.0, 3.0])],
+        &Grid::paper(),
+        &PaperTable::bundled(),
+        2,
+    )
+    .unwrap();
+    assert!(markdown(&t).contains("| odd\\|task,x | RbRL | 3 | 2 | 2.00 ± 1.00 | — | — | — |\n"));
+    assert!(table2_csv(&t).contains("\n\"odd|task,x\",rbrl,3,2,2,1,,,,\n"));
+    assert!(
+        signed(Some(-0.001)) == Some("+0.00".into())
+            && signed(Some(-0.006)) == Some("-0.01".into())
+    );
+}

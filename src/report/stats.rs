@@ -1,0 +1,362 @@
+//! Summary statistics and Welch's t-test for `mlrl report`, by hand in f64.
+//!
+//! For: mean, sample standard deviation and standard error of one cell's
+//! per-seed final returns; Welch's unequal-variance t-test between two cells
+//! (from the samples or from printed mean ± SE, as in the paper's Table 2);
+//! Student's t distribution through the regularised incomplete beta function
+//! (Lentz's continued fraction, as in Numerical Recipes) and ln Γ (Lanczos).
+//! Not for: anything that needs other distributions, or streaming moments
+//! (`mlrl_learner::stats` has those).
+//!
+//! Degenerate inputs give `None`, never NaN and never a panic: an empty sample
+//! has no mean, fewer than two values have no standard deviation, a t-test
+//! needs two values per group. The one degenerate case that still has an
+//! answer — both groups with zero variance — is documented at [`welch`].
+
+/// Arithmetic mean; `None` for an empty slice.
+pub fn mean(xs: &[f64]) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    Some(xs.iter().sum::<f64>() / xs.len() as f64)
+}
+
+/// Sample standard deviation (divisor `len − 1`, two-pass); `None` below two values.
+pub fn sample_sd(xs: &[f64]) -> Option<f64> {
+    if xs.len() < 2 {
+        return None;
+    }
+    let m = mean(xs)?;
+    let ss: f64 = xs.iter().map(|x| (x - m) * (x - m)).sum();
+    Some((ss / (xs.len() - 1) as f64).sqrt())
+}
+
+/// Standard error of the mean, `sd / √len`; `None` below two values.
+pub fn standard_error(xs: &[f64]) -> Option<f64> {
+    Some(sample_sd(xs)? / (xs.len() as f64).sqrt())
+}
+
+/// What a t-test needs to know of one group: size, mean and standard error.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Summary {
+    pub count: usize,
+    pub mean: f64,
+    pub se: f64,
+}
+
+impl Summary {
+    /// The summary of a sample; `None` below two values.
+    pub fn of(xs: &[f64]) -> Option<Summary> {
+        Some(Summary {
+            count: xs.len(),
+            mean: mean(xs)?,
+            se: standard_error(xs)?,
+        })
+    }
+}
+
+/// Welch's t-test between groups `a` and `b`: `t = (mean_a − mean_b) / √(se_a² + se_b²)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Welch {
+    pub t: f64,
+    /// Welch–Satterthwaite degrees of freedom.
+    pub df: f64,
+    /// Two-sided p-value from Student's t distribution with `df` degrees of freedom.
+    pub p: f64,
+}
+
+/// Welch's test from two summaries (each `se` is `sd/√count`, so `se²` is
+/// `s²/n`). `None` if a group has fewer than two values, or a mean or
+/// standard error is not finite, or a standard error is negative.
+///
+/// Both standard errors zero (no variance in either group): `df` is
+/// `count_a + count_b − 2` (the pooled test's), and `t = 0, p = 1` for equal
+/// means, `t = ±∞, p = 0` otherwise — the limits as the variances shrink.
+pub fn welch(a: &Summary, b: &Summary) -> Option<Welch> {
+    let ok = |s: &Summary| s.count >= 2 && s.mean.is_finite() && s.se.is_finite() && s.se >= 0.0;
+    if !ok(a) || !ok(b) {
+        return None;
+    }
+    let (va, vb) = (a.se * a.se, b.se * b.se);
+    let diff = a.mean - b.mean;
+    if va + vb == 0.0 {
+        let df = (a.count + b.count - 2) as f64;
+        return Some(if diff == 0.0 {
+            Welch { t: 0.0, df, p: 1.0 }
+        } else {
+            Welch {
+                t: diff.signum() * f64::INFINITY,
+                df,
+                p: 0.0,
+            }
+        });
+    }
+    let t = diff / (va + vb).sqrt();
+    let df = (va + vb).powi(2) / (va * va / (a.count - 1) as f64 + vb * vb / (b.count - 1) as f64);
+    Some(Welch {
+        t,
+        df,
+        p: t_two_sided_p(t, df)?,
+    })
+}
+
+/// Welch's test on two samples; `None` if either has fewer than two values
+/// (see [`welch`] for zero variances).
+pub fn welch_samples(a: &[f64], b: &[f64]) -> Option<Welch> {
+    welch(&Summary::of(a)?, &Summary::of(b)?)
+}
+
+/// Two-sided p-value `P(|T| ≥ |t|)` of Student's t with `df` degrees of
+/// freedom: `I_x(df/2, 1/2)` with `x = df / (df + t²)`. `t = ±∞` gives 0.
+/// `None` for NaN `t` or `df` not finite and positive.
+pub fn t_two_sided_p(t: f64, df: f64) -> Option<f64> {
+    if t.is_nan() || !(df.is_finite() && df > 0.0) {
+        return None;
+    }
+    if t.is_infinite() {
+        return Some(0.0);
+    }
+    let t2 = t * t;
+    // x and 1 − x computed separately, so that small |t| loses no digits.
+    let (x, y) = (df / (df + t2), t2 / (df + t2));
+    Some(inc_beta(df / 2.0, 0.5, x, y).clamp(0.0, 1.0))
+}
+
+/// Student's t CDF `P(T ≤ t)`; `None` as for [`t_two_sided_p`].
+pub fn t_cdf(t: f64, df: f64) -> Option<f64> {
+    let tail = t_two_sided_p(t, df)? / 2.0;
+    Some(if t > 0.0 { 1.0 - tail } else { tail })
+}
+
+/// ln Γ(x) for x > 0 (Lanczos, g = 7, nine coefficients; relative error
+/// ~1e-15). Arguments below 1/2 go through `Γ(x) = Γ(x + 1) / x`.
+pub fn ln_gamma(x: f64) -> f64 {
+    const G: f64 = 7.0;
+    const C: [f64; 9] = [
+        0.999_999_999_999_809_9,
+        676.520_368_121_885_1,
+        -1_259.139_216_722_402_8,
+        771.323_428_777_653_1,
+        -176.615_029_162_140_6,
+        12.507_343_278_686_905,
+        -0.138_571_095_265_720_12,
+        9.984_369_578_019_572e-6,
+        1.505_632_735_149_311_6e-7,
+    ];
+    debug_assert!(x > 0.0, "ln_gamma needs x > 0, got {x}");
+    if x < 0.5 {
+        return ln_gamma(x + 1.0) - x.ln();
+    }
+    let z = x - 1.0;
+    let mut a = C[0];
+    for (i, c) in C.iter().enumerate().skip(1) {
+        a += c / (z + i as f64);
+    }
+    let t = z + G + 0.5;
+    0.5 * (2.0 * std::f64::consts::PI).ln() + (z + 0.5) * t.ln() - t + a.ln()
+}
+
+/// Regularised incomplete beta `I_x(a, b)` for a, b > 0 and x in [0, 1],
+/// with `y = 1 − x` given separately (so that x near 1 keeps its digits).
+/// Numerical Recipes' `betai`: the continued fraction converges fast for
+/// `x < (a + 1)/(a + b + 2)`; otherwise `I_x(a, b) = 1 − I_y(b, a)`.
+pub fn inc_beta(a: f64, b: f64, x: f64, y: f64) -> f64 {
+    if x <= 0.0 {
+        return 0.0;
+    }
+    if y <= 0.0 {
+        return 1.0;
+    }
+    let ln_front = ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * y.ln();
+    if x < (a + 1.0) / (a + b + 2.0) {
+        ln_front.exp() * beta_cf(a, b, x) / a
+    } else {
+        1.0 - ln_front.exp() * beta_cf(b, a, y) / b
+    }
+}
+
+/// The continued fraction of `I_x(a, b)` by the modified Lentz method
+/// (Numerical Recipes' `betacf`), to a relative step below 1e-15.
+fn beta_cf(a: f64, b: f64, x: f64) -> f64 {
+    const MAX_ITER: usize = 10_000;
+    const EPS: f64 = 1e-15;
+    const TINY: f64 = 1e-300;
+    let guard = |v: f64| if v.abs() < TINY { TINY } else { v };
+    let (qab, qap, qam) = (a + b, a + 1.0, a - 1.0);
+    let mut c = 1.0;
+    let mut d = 1.0 / guard(1.0 - qab * x / qap);
+    let mut h = d;
+    for m in 1..=MAX_ITER {
+        let m = m as f64;
+        let m2 = 2.0 * m;
+        // Even step: d_{2m}.
+        let aa = m * (b - m) * x / ((qam + m2) * (a + m2));
+        d = 1.0 / guard(1.0 + aa * d);
+        c = guard(1.0 + aa / c);
+        h *= d * c;
+        // Odd step: d_{2m+1}.
+        let aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2));
+        d = 1.0 / guard(1.0 + aa * d);
+        c = guard(1.0 + aa / c);
+        let step = d * c;
+        h *= step;
+        if (step - 1.0).abs() < EPS {
+            break;
+        }
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(got: f64, want: f64, tol: f64) {
+        assert!((got - want).abs() <= tol, "got {got:e}, want {want:e}");
+    }
+
+    #[test]
+    fn mean_sd_and_se_by_hand() {
+        let xs = [1.0, 2.0, 3.0, 4.0, 5.0];
+        // Σ(x − 3)² = 10, s² = 10/4, SE = √(2.5/5) = √0.5.
+        assert_eq!(mean(&xs), Some(3.0));
+        close(sample_sd(&xs).unwrap(), 2.5f64.sqrt(), 1e-15);
+        close(standard_error(&xs).unwrap(), 0.5f64.sqrt(), 1e-15);
+        let s = Summary::of(&[10.0, 14.0]).unwrap();
+        // s² = 8, SE = √(8/2) = 2.
+        assert_eq!((s.count, s.mean), (2, 12.0));
+        close(s.se, 2.0, 1e-15);
+    }
+
+    #[test]
+    fn too_few_values_give_none() {
+        assert_eq!(mean(&[]), None);
+        assert_eq!(mean(&[7.0]), Some(7.0));
+        assert_eq!(sample_sd(&[7.0]), None);
+        assert_eq!(standard_error(&[]), None);
+        assert_eq!(Summary::of(&[7.0]), None);
+        assert_eq!(welch_samples(&[1.0], &[1.0, 2.0, 3.0]), None);
+        let bad = Summary {
+            count: 5,
+            mean: f64::NAN,
+            se: 1.0,
+        };
+        assert_eq!(welch(&bad, &Summary::of(&[1.0, 2.0]).unwrap()), None);
+    }
+
+    #[test]
+    fn welch_by_hand() {
+        // a: mean 3, s² = 5/2, n 5 → se² = 1/2; b = 2a ∪ {12}: mean 7, s² = 14,
+        // n 6 → se² = 7/3. t = −4/√(17/6); df = (17/6)² / ((1/2)²/4 + (7/3)²/5)
+        // = 5780/829. scipy.stats.ttest_ind(a, b, equal_var=False) gives
+        // statistic −2.3763541031440183, df 6.972255729794934,
+        // pvalue 0.04928433820673053.
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0];
+        let b = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0];
+        let w = welch_samples(&a, &b).unwrap();
+        close(w.t, -4.0 / (17.0f64 / 6.0).sqrt(), 1e-14);
+        close(w.df, 5780.0 / 829.0, 1e-12);
+        close(w.p, 0.04928433820673053, 1e-8);
+        // Swapping the groups flips t only.
+        let r = welch_samples(&b, &a).unwrap();
+        assert_eq!((r.t, r.df, r.p), (-w.t, w.df, w.p));
+    }
+
+    #[test]
+    fn welch_with_no_variance() {
+        let w = welch_samples(&[5.0, 5.0, 5.0], &[5.0, 5.0]).unwrap();
+        assert_eq!((w.t, w.df, w.p), (0.0, 3.0, 1.0));
+        let w = welch_samples(&[5.0, 5.0, 5.0], &[4.0, 4.0]).unwrap();
+        assert_eq!((w.t, w.df, w.p), (f64::INFINITY, 3.0, 0.0));
+        // One group without variance: df is the other group's n − 1.
+        let w = welch_samples(&[5.0, 5.0, 5.0], &[1.0, 3.0]).unwrap();
+        // (5 − 2) / se_b with se_b² = 2/2; scipy.stats.ttest_ind([5, 5, 5],
+        // [1, 3], equal_var=False): statistic 3, df 1, pvalue 0.20483276469913345.
+        close(w.t, 3.0, 1e-15);
+        close(w.df, 1.0, 1e-15);
+        close(w.p, 0.20483276469913345, 1e-8);
+    }
+
+    #[test]
+    fn two_sided_p_matches_scipy() {
+        // Each want is 2 * scipy.stats.t.sf(abs(t), df) (scipy 1.17.1), to 1e-8;
+        // they agree to 1e-13 (checked once with that tolerance).
+        let cases = [
+            (2.228, 10.0, 0.05001177181711132),
+            (0.0, 5.0, 1.0),
+            (1.0, 1.0, 0.5000000000000001),
+            (1.0, 3.5, 0.3813372535634453),
+            (-2.5, 7.3, 0.03965023466560043),
+            (10.0, 4.0, 0.000562003622715991),
+            (0.1, 100.0, 0.9205445310958512),
+            (3.0, 2.0, 0.09546596626670913),
+            (1e-4, 9.0, 0.9999223930183694),
+        ];
+        for (t, df, want) in cases {
+            close(t_two_sided_p(t, df).unwrap(), want, 1e-8);
+        }
+        // Far tails, relative to the value: 2 * scipy.stats.t.sf(40, 18) and
+        // 2 * scipy.stats.t.sf(50, 1000).
+        for (t, df, want) in [
+            (40.0, 18.0, 4.865261692304997e-19),
+            (50.0, 1000.0, 2.758672412325172e-274),
+        ] {
+            let got = t_two_sided_p(t, df).unwrap();
+            assert!(
+                (got / want - 1.0).abs() < 1e-8,
+                "t {t} df {df}: {got:e} vs {want:e}"
+            );
+        }
+        assert_eq!(t_two_sided_p(f64::NEG_INFINITY, 3.0), Some(0.0));
+    }
+
+    #[test]
+    fn cdf_matches_scipy() {
+        // scipy.stats.t.cdf(t, df).
+        close(t_cdf(2.228, 10.0).unwrap(), 0.9749941140914443, 1e-8);
+        close(t_cdf(-2.5, 7.3).unwrap(), 0.019825117332800214, 1e-8);
+        close(t_cdf(0.0, 5.0).unwrap(), 0.5, 1e-15);
+    }
+
+    #[test]
+    fn bad_t_or_df_give_none() {
+        assert_eq!(t_two_sided_p(f64::NAN, 3.0), None);
+        for df in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(t_two_sided_p(1.0, df), None, "df {df}");
+        }
+    }
+
+    #[test]
+    fn ln_gamma_matches_scipy() {
+        // scipy.special.gammaln(x).
+        let cases = [
+            (0.01, 4.599479878042022),
+            (0.5, 0.5723649429247),
+            (1.0, 0.0),
+            (1.5, -0.12078223763524526),
+            (2.5, 0.2846828704729192),
+            (4.75, 2.808571418575737),
+            (10.0, 12.801827480081469), // ln 9!
+            (100.3, 360.5147057290581),
+        ];
+        for (x, want) in cases {
+            close(ln_gamma(x), want, 1e-13 * want.abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn inc_beta_matches_scipy() {
+        // scipy.special.betainc(a, b, x); I_0.4(2, 3) = 0.5248 exactly.
+        let cases = [
+            (2.0, 3.0, 0.4, 0.5248),
+            (0.5, 5.0, 0.2, 0.8550723945959195),
+            (5.0, 0.5, 0.99, 0.7571581091015623),
+            (30.0, 0.5, 0.7, 4.077210994660554e-06),
+        ];
+        for (a, b, x, want) in cases {
+            close(inc_beta(a, b, x, 1.0 - x), want, 1e-13);
+        }
+        assert_eq!(inc_beta(2.0, 3.0, 0.0, 1.0), 0.0);
+        assert_eq!(inc_beta(2.0, 3.0, 1.0, 0.0), 1.0);
+    }
+}
