@@ -7,7 +7,8 @@
 #
 # What it sets up:
 #   1. apt: Debian's packaged Rust crates (librust-*-dev), which .cargo/config.toml
-#      uses as the crates.io source, plus the C compiler for MuJoCo's shim.
+#      uses as the crates.io source, the C compiler for MuJoCo's shim, and EGL
+#      with Mesa's software OpenGL for headless rendering of segments.
 #   2. .deps/venv: python venv with scripts/requirements.txt (mujoco 3.17.0,
 #      dm_control 1.0.50, torch 2.13.0, all pinned).
 #   3. .deps/mujoco/{lib,include}: links to the wheel's libmujoco.so.3.17.0 and headers.
@@ -18,7 +19,7 @@ mkdir -p "$deps"
 say() { printf 'setup: %s\n' "$*" >&2; }
 
 # --- 1. Debian packages ---------------------------------------------------------
-apt_pkgs=(gcc libc6-dev
+apt_pkgs=(gcc libc6-dev libegl1 libgl1-mesa-dri libegl-dev
   librust-anyhow-dev librust-cc-dev librust-clap-dev librust-crossbeam-channel-dev librust-indexmap-dev librust-libc-dev
   librust-rand-dev librust-rand-chacha-dev librust-rand-distr-dev librust-serde-dev librust-serde-json-dev
   librust-toml-dev)

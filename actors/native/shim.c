@@ -70,6 +70,7 @@ typedef struct {
   int* sensor_adr;
   int* sensor_dim;
   mjtNum* body_mass;
+  float* site_rgba;
 } MlrlModelView;
 
 void mlrl_model_view(const mjModel* m, MlrlModelView* v) {
@@ -91,6 +92,7 @@ void mlrl_model_view(const mjModel* m, MlrlModelView* v) {
   v->sensor_adr = m->sensor_adr;
   v->sensor_dim = m->sensor_dim;
   v->body_mass = m->body_mass;
+  v->site_rgba = m->site_rgba;
 }
 
 typedef struct {

@@ -10,12 +10,14 @@
 use std::ffi::{c_char, c_int, CString};
 use std::ptr::NonNull;
 
+/// MuJoCo's `mjModel`, opaque (crate-visible for the renderer's C calls).
 #[repr(C)]
-struct MjModel {
+pub(crate) struct MjModel {
     _private: [u8; 0],
 }
+/// MuJoCo's `mjData`, opaque.
 #[repr(C)]
-struct MjData {
+pub(crate) struct MjData {
     _private: [u8; 0],
 }
 
@@ -47,6 +49,7 @@ struct ModelView {
     sensor_adr: *mut c_int,
     sensor_dim: *mut c_int,
     body_mass: *mut f64,
+    site_rgba: *mut f32,
 }
 
 #[repr(C)]
@@ -363,6 +366,11 @@ impl Physics {
     pub fn subtree_linvel(&self, body: usize) -> [f64; 3] {
         row3(self.subtree_linvel_all(), body)
     }
+    /// Site colours, RGBA (nsite x 4). A model field, visual only.
+    pub fn site_rgba_all_mut(&mut self) -> &mut [f32] {
+        // SAFETY: model array of length 4 * nsite; `&mut self` makes it exclusive.
+        unsafe { std::slice::from_raw_parts_mut(self.m.site_rgba, 4 * self.nsite()) }
+    }
     pub fn jnt_range(&self, joint: usize) -> [f64; 2] {
         let r = self.jnt_range_all();
         [r[2 * joint], r[2 * joint + 1]]
@@ -417,6 +425,14 @@ impl Physics {
     pub fn warnings(&self) -> u64 {
         // SAFETY: valid data.
         unsafe { mlrl_data_warnings(self.data.as_ptr()) as u64 }
+    }
+
+    /// The raw model and data, for the renderer's C calls (`render.rs`).
+    pub(crate) fn raw(&mut self) -> (*mut MjModel, *mut MjData) {
+        (self.model.as_ptr(), self.data.as_ptr())
+    }
+    pub(crate) fn raw_model(&self) -> *const MjModel {
+        self.model.as_ptr()
     }
 
     // ---- contacts, time ----

@@ -66,6 +66,11 @@ pub fn spin(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
     // skips `initialize_episode`) run on the same model. Nothing reads the
     // damping before the first `initialize_episode` but a forward pass at rest.
     physics.dof_damping_mut()[task.hinge_dof] = HINGE_DAMPING;
+    // It also hides the target and tip sites (alpha 0): visual only, once here.
+    for name in ["target", "tip"] {
+        let site = physics.id(Obj::Site, name)?;
+        physics.site_rgba_all_mut()[4 * site + 3] = 0.0;
+    }
     Ok((physics, Box::new(task)))
 }
 
@@ -87,7 +92,7 @@ impl Task for Spin {
     }
 
     fn initialize_episode(&mut self, p: &mut Physics, rng: &mut TaskRng) {
-        // The site_rgba alpha edits are visual only.
+        // The site_rgba alpha edits are visual only: `spin` makes them once.
         p.dof_damping_mut()[self.hinge_dof] = HINGE_DAMPING;
         // `_set_random_joint_angles`: a random collision-free state.
         for _ in 0..MAX_ATTEMPTS {
