@@ -60,6 +60,22 @@ pub struct Actor {
     unstable_episodes: u64,
 }
 
+impl ActorSpec {
+    /// Actor `index` of the run that `config` describes.
+    pub fn from_config(config: &mlrl_shared::config::Config, index: u32) -> ActorSpec {
+        ActorSpec {
+            task: config.run.task.clone(),
+            index,
+            envs: config.actors.envs_per_process,
+            steps: config.ppo.steps_per_env,
+            seed: config.run.seed,
+            policy_hidden: config.ppo.policy_hidden.clone(),
+            value_hidden: config.ppo.value_hidden.clone(),
+            activation: config.ppo.activation,
+        }
+    }
+}
+
 impl Actor {
     /// Builds the environments and resets each one.
     pub fn new(spec: ActorSpec) -> Result<Actor, EnvError> {
@@ -279,6 +295,25 @@ mod tests {
         }
         let value: Vec<f32> = (0..v).map(|_| r.gen_range(-0.3..0.3)).collect();
         actor.load_weights(7, &policy, &value).unwrap();
+    }
+
+    #[test]
+    fn the_spec_comes_from_the_run_config() {
+        let file =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/walker-walk.toml");
+        let set = [
+            "run.seed=9".to_string(),
+            "ppo.activation=\"relu\"".to_string(),
+        ];
+        let config = mlrl_shared::config::Config::load(&file, &set).unwrap();
+        let s = ActorSpec::from_config(&config, 1);
+        assert_eq!((s.task.as_str(), s.index, s.seed), ("walker-walk", 1, 9));
+        assert_eq!((s.envs, s.steps), (16, 500));
+        assert_eq!(
+            (s.policy_hidden, s.value_hidden),
+            (vec![256; 3], vec![256; 3])
+        );
+        assert_eq!(s.activation, Activation::Relu);
     }
 
     #[test]

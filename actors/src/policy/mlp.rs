@@ -4,16 +4,11 @@
 use super::kernel::{dense, packed_len, Layer};
 use rand::Rng;
 
-/// The nonlinearity between layers (none after the last).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    /// `nn.Tanh`, as a branch-free rational approximation (`kernel.rs`):
-    /// within 7 ulp, 4.4e-7, of the exact value.
-    Tanh,
-    Relu,
-    /// `nn.LeakyReLU()`'s default slope, 0.01.
-    LeakyRelu,
-}
+/// The nonlinearity between layers (none after the last): the run config's
+/// `ppo.activation`, one type for both. Here `Tanh` is `nn.Tanh` as a
+/// branch-free rational approximation (`kernel.rs`, within 7 ulp, 4.4e-7, of
+/// the exact value) and `LeakyRelu` has `nn.LeakyReLU()`'s default slope, 0.01.
+pub use mlrl_shared::config::Activation;
 
 /// A multilayer perceptron; its parameters in the module's flat layout.
 #[derive(Clone, Debug)]
