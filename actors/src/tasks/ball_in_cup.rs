@@ -6,16 +6,7 @@ use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
 use crate::mujoco::{Obj, Physics};
 use std::path::Path;
 
-const KEYS: &[ObsKey] = &[
-    ObsKey {
-        name: "position",
-        size: 4,
-    },
-    ObsKey {
-        name: "velocity",
-        size: 4,
-    },
-];
+const KEYS: &[ObsKey] = &[ObsKey::new("position", 4), ObsKey::new("velocity", 4)];
 
 const SPEC: TaskSpec = TaskSpec {
     obs_keys: KEYS,

@@ -9,16 +9,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use std::path::Path;
 
-const KEYS: &[ObsKey] = &[
-    ObsKey {
-        name: "position",
-        size: 3,
-    },
-    ObsKey {
-        name: "velocity",
-        size: 2,
-    },
-];
+const KEYS: &[ObsKey] = &[ObsKey::new("position", 3), ObsKey::new("velocity", 2)];
 
 const SPEC: TaskSpec = TaskSpec {
     obs_keys: KEYS,

@@ -9,16 +9,7 @@ use std::path::Path;
 /// Running speed above which reward is 1.
 const RUN_SPEED: f64 = 10.0;
 
-const KEYS: &[ObsKey] = &[
-    ObsKey {
-        name: "position",
-        size: 8,
-    },
-    ObsKey {
-        name: "velocity",
-        size: 9,
-    },
-];
+const KEYS: &[ObsKey] = &[ObsKey::new("position", 8), ObsKey::new("velocity", 9)];
 
 const SPEC: TaskSpec = TaskSpec {
     obs_keys: KEYS,

@@ -6,18 +6,9 @@ use crate::mujoco::{Obj, Physics};
 use std::path::Path;
 
 const KEYS: &[ObsKey] = &[
-    ObsKey {
-        name: "position",
-        size: 4,
-    },
-    ObsKey {
-        name: "velocity",
-        size: 3,
-    },
-    ObsKey {
-        name: "touch",
-        size: 2,
-    },
+    ObsKey::new("position", 4),
+    ObsKey::new("velocity", 3),
+    ObsKey::new("touch", 2),
 ];
 
 const SPEC: TaskSpec = TaskSpec {

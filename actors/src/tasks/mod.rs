@@ -35,6 +35,12 @@ pub struct ObsKey {
     pub size: usize,
 }
 
+impl ObsKey {
+    pub const fn new(name: &'static str, size: usize) -> ObsKey {
+        ObsKey { name, size }
+    }
+}
+
 /// A task's fixed facts: observation keys and dm_control's episode timing.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TaskSpec {

@@ -21,26 +21,11 @@ const WALK_SPEED: f64 = 0.5;
 const WALLS: [&str; 4] = ["wall_px", "wall_py", "wall_nx", "wall_ny"];
 
 const KEYS: &[ObsKey] = &[
-    ObsKey {
-        name: "egocentric_state",
-        size: 44,
-    },
-    ObsKey {
-        name: "torso_velocity",
-        size: 3,
-    },
-    ObsKey {
-        name: "torso_upright",
-        size: 1,
-    },
-    ObsKey {
-        name: "imu",
-        size: 6,
-    },
-    ObsKey {
-        name: "force_torque",
-        size: 24,
-    },
+    ObsKey::new("egocentric_state", 44),
+    ObsKey::new("torso_velocity", 3),
+    ObsKey::new("torso_upright", 1),
+    ObsKey::new("imu", 6),
+    ObsKey::new("force_torque", 24),
 ];
 
 const SPEC: TaskSpec = TaskSpec {

@@ -13,18 +13,9 @@ const STAND_HEIGHT: f64 = 1.2;
 const WALK_SPEED: f64 = 1.0;
 
 const KEYS: &[ObsKey] = &[
-    ObsKey {
-        name: "orientations",
-        size: 14,
-    },
-    ObsKey {
-        name: "height",
-        size: 1,
-    },
-    ObsKey {
-        name: "velocity",
-        size: 9,
-    },
+    ObsKey::new("orientations", 14),
+    ObsKey::new("height", 1),
+    ObsKey::new("velocity", 9),
 ];
 
 const SPEC: TaskSpec = TaskSpec {
