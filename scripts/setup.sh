@@ -7,11 +7,16 @@
 #
 # What it sets up:
 #   1. apt: Debian's packaged Rust crates (librust-*-dev), which .cargo/config.toml
-#      uses as the crates.io source, the C compiler for MuJoCo's shim, and EGL
-#      with Mesa's software OpenGL for headless rendering of segments.
+#      uses as the crates.io source, the C compiler for MuJoCo's shim, EGL
+#      with Mesa's software OpenGL for headless rendering of segments, SQLite
+#      (the web rater's store), ffmpeg (segment videos), rsvg-convert and a font
+#      (the report's PNG plots), SLURM with munge (the sweep's cluster executor
+#      and its one-node test cluster), Chromium (the web rater's browser test).
 #   2. .deps/venv: python venv with scripts/requirements.txt (mujoco 3.17.0,
 #      dm_control 1.0.50, torch 2.13.0, all pinned).
 #   3. .deps/mujoco/{lib,include}: links to the wheel's libmujoco.so.3.17.0 and headers.
+#   4. .deps/node: playwright-core (pinned) from npm, which drives Debian's Chromium
+#      in the browser test.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 deps="$root/.deps"
@@ -22,7 +27,10 @@ say() { printf 'setup: %s\n' "$*" >&2; }
 apt_pkgs=(gcc libc6-dev libegl1 libgl1-mesa-dri libegl-dev
   librust-anyhow-dev librust-cc-dev librust-clap-dev librust-crossbeam-channel-dev librust-indexmap-dev librust-libc-dev
   librust-rand-dev librust-rand-chacha-dev librust-rand-distr-dev librust-serde-dev librust-serde-json-dev
-  librust-toml-dev)
+  librust-toml-dev librust-rusqlite-dev librust-tiny-http-dev libsqlite3-dev
+  ffmpeg librsvg2-bin fonts-dejavu-core slurm-wlm munge chromium)
+# Node.js and npm: the machine's own if it has them, else Debian's.
+command -v npm >/dev/null || apt_pkgs+=(nodejs npm)
 missing=()
 for p in "${apt_pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
@@ -59,3 +67,12 @@ mkdir -p "$deps/mujoco/lib"
 ln -sfn "$wheel/libmujoco.so.3.17.0" "$deps/mujoco/lib/libmujoco.so.3.17.0"
 ln -sfn libmujoco.so.3.17.0 "$deps/mujoco/lib/libmujoco.so"
 ln -sfn "$wheel/include" "$deps/mujoco/include"
+
+# --- 4. playwright-core for the browser test ------------------------------------
+pw_version=1.66.0
+if [ "$(cat "$deps/node/.mlrl-playwright" 2>/dev/null)" != "$pw_version" ]; then
+  say "installing playwright-core $pw_version into .deps/node"
+  mkdir -p "$deps/node"
+  (cd "$deps/node" && npm install --no-audit --no-fund --silent "playwright-core@$pw_version" >/dev/null)
+  echo "$pw_version" > "$deps/node/.mlrl-playwright"
+fi

@@ -37,7 +37,7 @@ pub const TASKS: [&str; 6] = [
     "quadruped-walk",
 ];
 
-/// A training run. Sections: `[run]`, `[actors]`, `[ppo]`, `[eval]`; each may
+/// A training run. Sections: `[run]`, `[actors]`, `[ppo]`, `[eval]`, `[rating]`; each may
 /// be omitted, as may any field in it (the defaults are below and in
 /// `configs/base.toml`), except `run.task`, which validation requires.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -47,6 +47,7 @@ pub struct Config {
     pub actors: ActorsConfig,
     pub ppo: PpoConfig,
     pub eval: EvalConfig,
+    pub rating: RatingConfig,
 }
 
 /// `[run]`: what to train and for how long.
@@ -55,6 +56,8 @@ pub struct Config {
 pub struct RunConfig {
     /// One of [`TASKS`]. Empty by default, which validation rejects.
     pub task: String,
+    /// What learns: RbRL, RbRL-KL, PPO on the true reward, or the random baseline.
+    pub algorithm: Algorithm,
     /// The run's seed; every random draw derives from it (`seeding.rs`).
     pub seed: u64,
     /// Environment steps over all actors.
@@ -119,6 +122,153 @@ pub struct EvalConfig {
     pub deterministic: bool,
 }
 
+/// `[rating]`: segments, queries and how ratings are gathered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RatingConfig {
+    /// n: the number of rating classes, 2 to 10 (the paper: 3 to 6); class 0
+    /// is the lowest.
+    pub classes: u32,
+    /// Agent steps in one rated segment.
+    pub segment_steps: usize,
+    /// Ratings over the whole run.
+    pub budget: usize,
+    /// Segments queried in one round.
+    pub round_size: usize,
+    /// Environment steps between two rounds of queries.
+    pub round_every_steps: u64,
+    /// Environment steps of exploration before the first round.
+    pub pretrain_steps: u64,
+    /// Individual ratings asked of people for each segment (the web rater);
+    /// the learner receives one, aggregated.
+    pub ratings_per_segment: u32,
+    /// How several people's ratings of one segment become one.
+    pub aggregate: Aggregate,
+    /// The buttons' labels, lowest class first; absent: [`default_labels`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub labels: Option<Vec<String>>,
+}
+
+/// What learns in a run: `"rbrl"`, `"rbrl-kl"` (the paper's method), `"ppo"`
+/// (PPO on the true reward, the upper reference) or `"random"` (uniform random
+/// actions, the lower reference; nothing is trained).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum Algorithm {
+    #[serde(rename = "rbrl")]
+    Rbrl,
+    #[serde(rename = "rbrl-kl")]
+    RbrlKl,
+    #[serde(rename = "ppo")]
+    Ppo,
+    #[serde(rename = "random")]
+    Random,
+}
+
+impl Algorithm {
+    pub const ALL: [Algorithm; 4] = [
+        Algorithm::Rbrl,
+        Algorithm::RbrlKl,
+        Algorithm::Ppo,
+        Algorithm::Random,
+    ];
+
+    /// The name in files and on the command line: `rbrl`, `rbrl-kl`, `ppo`, `random`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Rbrl => "rbrl",
+            Algorithm::RbrlKl => "rbrl-kl",
+            Algorithm::Ppo => "ppo",
+            Algorithm::Random => "random",
+        }
+    }
+
+    /// The name as the paper prints it: `RbRL`, `RbRL-KL`, `PPO`, `Random`.
+    pub fn label(self) -> &'static str {
+        match self {
+            Algorithm::Rbrl => "RbRL",
+            Algorithm::RbrlKl => "RbRL-KL",
+            Algorithm::Ppo => "PPO",
+            Algorithm::Random => "Random",
+        }
+    }
+
+    /// Whether the run learns from ratings (and so has rating classes).
+    pub fn uses_ratings(self) -> bool {
+        matches!(self, Algorithm::Rbrl | Algorithm::RbrlKl)
+    }
+}
+
+impl std::fmt::Display for Algorithm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Algorithm {
+    type Err = String;
+
+    /// One of the four names; the error says which were expected.
+    fn from_str(s: &str) -> Result<Self, String> {
+        Algorithm::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| {
+                format!("unknown algorithm `{s}` (expected `rbrl`, `rbrl-kl`, `ppo` or `random`)")
+            })
+    }
+}
+
+/// How the ratings of one segment by several people become the one rating
+/// the learner receives: `"median"` (the lower median: for an even count,
+/// the lower of the two middle classes) or `"mean"` (the mean rounded to the
+/// nearest class, halves down).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Aggregate {
+    Median,
+    Mean,
+}
+
+/// The buttons' labels for `n` classes, lowest first: plain words a person
+/// who has never seen RL understands (n from 2 to 6), else `"1 (worst)"` …
+/// `"n (best)"`.
+pub fn default_labels(n: u32) -> Vec<String> {
+    let words: &[&str] = match n {
+        2 => &["bad", "good"],
+        3 => &["bad", "okay", "good"],
+        4 => &["very bad", "bad", "good", "very good"],
+        5 => &["very bad", "bad", "okay", "good", "very good"],
+        6 => &[
+            "terrible",
+            "very bad",
+            "bad",
+            "good",
+            "very good",
+            "excellent",
+        ],
+        _ => &[],
+    };
+    if !words.is_empty() {
+        return words.iter().map(|w| w.to_string()).collect();
+    }
+    (1..=n)
+        .map(|i| match i {
+            1 => "1 (worst)".to_string(),
+            i if i == n => format!("{i} (best)"),
+            i => i.to_string(),
+        })
+        .collect()
+}
+
+impl RatingConfig {
+    /// The configured labels, or [`default_labels`] for `classes`.
+    pub fn labels(&self) -> Vec<String> {
+        self.labels
+            .clone()
+            .unwrap_or_else(|| default_labels(self.classes))
+    }
+}
+
 /// How a value changes over training: `"linear"` (from its value to 0 at
 /// `run.total_steps`) or `"constant"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -143,9 +293,26 @@ impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
             task: String::new(),
+            algorithm: Algorithm::RbrlKl,
             seed: 0,
             total_steps: 4_000_000,
             name: None,
+        }
+    }
+}
+
+impl Default for RatingConfig {
+    fn default() -> Self {
+        RatingConfig {
+            classes: 4,
+            segment_steps: 50,
+            budget: 1000,
+            round_size: 100,
+            round_every_steps: 32_000,
+            pretrain_steps: 32_000,
+            ratings_per_segment: 1,
+            aggregate: Aggregate::Median,
+            labels: None,
         }
     }
 }
@@ -269,6 +436,8 @@ struct Layer {
     ppo: PpoConfig,
     #[serde(default)]
     eval: EvalConfig,
+    #[serde(default)]
+    rating: RatingConfig,
 }
 
 /// A file read so far while following `base`: as canonicalised (to detect

@@ -397,3 +397,51 @@ fn to_toml_string_round_trips() {
     assert_eq!(again.to_toml_string(), text);
     assert!(text.contains("activation = \"leaky_relu\""), "{text}");
 }
+
+#[test]
+fn rating_section_defaults_labels_and_errors() {
+    let c = walker();
+    assert_eq!(c.run.algorithm, Algorithm::RbrlKl);
+    assert_eq!((c.rating.classes, c.rating.segment_steps), (4, 50));
+    assert_eq!(c.rating.labels(), ["very bad", "bad", "good", "very good"]);
+    assert_eq!(default_labels(8)[0], "1 (worst)");
+    assert_eq!(default_labels(8)[7], "8 (best)");
+    for n in 2..=10 {
+        assert_eq!(default_labels(n).len(), n as usize);
+    }
+    let c = load_text(
+        "rating-ok",
+        WALKER,
+        &["run.algorithm=rbrl", "rating.classes=6"],
+    )
+    .unwrap();
+    assert_eq!((c.run.algorithm, c.rating.classes), (Algorithm::Rbrl, 6));
+    for (set, want) in [
+        (
+            "rating.classes=1",
+            "rating.classes = 1: expected an integer from 2 to 10",
+        ),
+        (
+            "rating.round_size=2000",
+            "rating.round_size = 2000: expected an integer from 1 to rating.budget = 1000",
+        ),
+        (
+            "rating.labels=[\"a\",\"b\"]",
+            "rating.labels = [\"a\", \"b\"]: expected one label per class, rating.classes = 4",
+        ),
+        (
+            "rating.labels=[\"a\",\"b\",\" \",\"d\"]",
+            "rating.labels[2] = \" \": expected a non-empty label",
+        ),
+        ("rating.segment_steps=0", "rating.segment_steps = 0"),
+        ("run.algorithm=ppo2", "run.algorithm"),
+    ] {
+        let err = load_text("rating-bad", WALKER, &[set]).unwrap_err().0;
+        assert!(err.contains(want), "--set {set}: {err}");
+    }
+    assert_eq!("rbrl-kl".parse::<Algorithm>(), Ok(Algorithm::RbrlKl));
+    assert!("RbRL"
+        .parse::<Algorithm>()
+        .unwrap_err()
+        .contains("`random`"));
+}

@@ -6,7 +6,7 @@ use crate::{input_error, InputError};
 use std::fmt::Display;
 
 pub(super) fn config(c: &Config) -> Result<(), InputError> {
-    let (run, actors, ppo, eval) = (&c.run, &c.actors, &c.ppo, &c.eval);
+    let (run, actors, ppo, eval, rating) = (&c.run, &c.actors, &c.ppo, &c.eval, &c.rating);
     let rollout = c.rollout_steps();
     let rollout_is = format!(
         "actors.processes × actors.envs_per_process × ppo.steps_per_env = {} × {} × {} = {rollout}",
@@ -90,6 +90,55 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
         "an integer ≥ 1",
     )?;
     at_least_one("eval.episodes", eval.episodes)?;
+
+    // [rating]
+    check(
+        "rating.classes",
+        rating.classes,
+        (2..=10).contains(&rating.classes),
+        "an integer from 2 to 10",
+    )?;
+    check(
+        "rating.segment_steps",
+        rating.segment_steps,
+        (1..=1000).contains(&rating.segment_steps),
+        "an integer from 1 to 1000 (a DMC episode's length)",
+    )?;
+    at_least_one("rating.budget", rating.budget)?;
+    check(
+        "rating.round_size",
+        rating.round_size,
+        rating.round_size >= 1 && rating.round_size <= rating.budget,
+        &format!("an integer from 1 to rating.budget = {}", rating.budget),
+    )?;
+    check(
+        "rating.round_every_steps",
+        rating.round_every_steps,
+        rating.round_every_steps >= 1,
+        "an integer ≥ 1",
+    )?;
+    check(
+        "rating.ratings_per_segment",
+        rating.ratings_per_segment,
+        (1..=100).contains(&rating.ratings_per_segment),
+        "an integer from 1 to 100",
+    )?;
+    if let Some(labels) = &rating.labels {
+        check(
+            "rating.labels",
+            format!("{labels:?}"),
+            labels.len() == rating.classes as usize,
+            &format!("one label per class, rating.classes = {}", rating.classes),
+        )?;
+        for (i, label) in labels.iter().enumerate() {
+            check(
+                &format!("rating.labels[{i}]"),
+                quoted(label),
+                !label.trim().is_empty() && label.chars().count() <= 40,
+                "a non-empty label of at most 40 characters",
+            )?;
+        }
+    }
     Ok(())
 }
 

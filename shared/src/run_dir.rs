@@ -1,0 +1,316 @@
+//! The run directory: what one training run leaves on disk, the contract
+//! between `mlrl train` (which writes it), `mlrl sweep` (which schedules runs
+//! and reads their status), `mlrl report` (which reads their evaluations) and
+//! the raters (which keep their database there).
+//!
+//! ```text
+//! RUN/
+//!   config.toml      the run's full config (Config::to_toml_string); the one input
+//!   status.json      {"state": "running"|"done"|"failed", ...}: replaced atomically
+//!   eval.csv         env_steps,episodes,return_mean,return_se: one row per evaluation
+//!   metrics.csv      training metrics, one row per rollout (columns vary by algorithm)
+//!   log.txt          the run's stdout and stderr when an executor started it
+//!   ratings.sqlite   the web rater's store (queries, raters, every rating)
+//!   videos/          rendered segment videos (the web rater's cache)
+//! ```
+//!
+//! The final evaluation is the last row of `eval.csv` of a run whose status is
+//! `done`. Writers replace `status.json` through a temporary file and
+//! `rename`, and append whole lines to `eval.csv`, so a reader never sees half
+//! a record; a run killed mid-way leaves `running` behind, which the sweep
+//! executor treats as unfinished.
+
+use crate::{input_error, InputError};
+use serde::{Deserialize, Serialize};
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const CONFIG: &str = "config.toml";
+pub const STATUS: &str = "status.json";
+pub const EVAL: &str = "eval.csv";
+pub const METRICS: &str = "metrics.csv";
+pub const LOG: &str = "log.txt";
+pub const RATINGS_DB: &str = "ratings.sqlite";
+pub const VIDEOS: &str = "videos";
+
+/// The header line of `eval.csv`.
+pub const EVAL_HEADER: &str = "env_steps,episodes,return_mean,return_se";
+
+/// Where a run stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum State {
+    Running,
+    Done,
+    Failed,
+}
+
+/// `status.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Status {
+    pub state: State,
+    /// Seconds since the Unix epoch when this attempt started.
+    pub started_unix: u64,
+    /// When it ended (done or failed); absent while running.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub finished_unix: Option<u64>,
+    /// Why it failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Which attempt this is (1 for the first); a restart increments it.
+    #[serde(default = "one")]
+    pub attempt: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// One row of `eval.csv`: the mean and standard error of the true return
+/// over `episodes` evaluation episodes after `env_steps` training steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalRow {
+    pub env_steps: u64,
+    pub episodes: usize,
+    pub return_mean: f64,
+    pub return_se: f64,
+}
+
+/// A run directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    pub path: PathBuf,
+}
+
+/// Seconds since the Unix epoch.
+pub fn now_unix() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+impl RunDir {
+    pub fn new(path: impl Into<PathBuf>) -> RunDir {
+        RunDir { path: path.into() }
+    }
+
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+
+    /// The status, or `None` if the run never started (no `status.json`).
+    /// A file that does not parse is an error naming it.
+    pub fn status(&self) -> Result<Option<Status>, InputError> {
+        let path = self.file(STATUS);
+        let text = match fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(input_error!("cannot read {}: {e}", path.display())),
+        };
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| input_error!("{}: {e}", path.display()))
+    }
+
+    /// Replaces `status.json` atomically (temporary file, fsync, rename).
+    pub fn write_status(&self, status: &Status) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(status).expect("a Status serialises");
+        write_atomic(&self.file(STATUS), text.as_bytes())
+    }
+
+    /// Whether the run finished: `status.json` says `done`.
+    pub fn is_done(&self) -> bool {
+        matches!(
+            self.status(),
+            Ok(Some(Status {
+                state: State::Done,
+                ..
+            }))
+        )
+    }
+
+    /// Starts `eval.csv` afresh (header only), discarding an earlier attempt's rows.
+    pub fn reset_eval(&self) -> std::io::Result<()> {
+        write_atomic(&self.file(EVAL), format!("{EVAL_HEADER}\n").as_bytes())
+    }
+
+    /// Appends one row to `eval.csv` (creating it with its header if needed)
+    /// and syncs it to disk.
+    pub fn append_eval(&self, row: &EvalRow) -> std::io::Result<()> {
+        let path = self.file(EVAL);
+        if !path.exists() {
+            self.reset_eval()?;
+        }
+        let mut f = fs::OpenOptions::new().append(true).open(&path)?;
+        // `{:?}` prints the shortest text that reads back to the same f64.
+        writeln!(
+            f,
+            "{},{},{:?},{:?}",
+            row.env_steps, row.episodes, row.return_mean, row.return_se
+        )?;
+        f.sync_data()
+    }
+
+    /// Every row of `eval.csv` (empty if the file does not exist yet). A row
+    /// that does not parse is an error naming the file and line.
+    pub fn eval_rows(&self) -> Result<Vec<EvalRow>, InputError> {
+        let path = self.file(EVAL);
+        let text = match fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(input_error!("cannot read {}: {e}", path.display())),
+        };
+        parse_eval(&text, &path)
+    }
+}
+
+/// Parses the text of an `eval.csv`; `path` names it in errors.
+pub fn parse_eval(text: &str, path: &Path) -> Result<Vec<EvalRow>, InputError> {
+    let mut lines = text.lines().enumerate();
+    match lines.next() {
+        Some((_, header)) if header.trim() == EVAL_HEADER => {}
+        Some((_, header)) => {
+            return Err(input_error!(
+                "{}: line 1 is {header:?}: expected the header {EVAL_HEADER:?}",
+                path.display()
+            ))
+        }
+        None => return Ok(Vec::new()),
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let bad = |what: &str| {
+            input_error!(
+                "{}: line {} ({line:?}): {what}; expected {EVAL_HEADER}",
+                path.display(),
+                i + 1
+            )
+        };
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != 4 {
+            return Err(bad(&format!("{} fields", fields.len())));
+        }
+        let env_steps = fields[0]
+            .parse()
+            .map_err(|_| bad("env_steps is not an integer"))?;
+        let episodes = fields[1]
+            .parse()
+            .map_err(|_| bad("episodes is not an integer"))?;
+        let return_mean: f64 = fields[2]
+            .parse()
+            .map_err(|_| bad("return_mean is not a number"))?;
+        let return_se: f64 = fields[3]
+            .parse()
+            .map_err(|_| bad("return_se is not a number"))?;
+        if !return_mean.is_finite() || !(return_se.is_finite() && return_se >= 0.0) {
+            return Err(bad(
+                "return_mean must be finite and return_se finite and ≥ 0",
+            ));
+        }
+        rows.push(EvalRow {
+            env_steps,
+            episodes,
+            return_mean,
+            return_se,
+        });
+    }
+    Ok(rows)
+}
+
+/// Writes `bytes` to `path` so that readers see the old or the new content,
+/// never a mix: a temporary file beside it, fsync, rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    fs::rename(&tmp, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> RunDir {
+        let d = std::env::temp_dir().join(format!("mlrl-rundir-{}-{name}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        fs::create_dir_all(&d).unwrap();
+        RunDir::new(d)
+    }
+
+    #[test]
+    fn status_round_trips_and_absent_is_none() {
+        let run = dir("status");
+        assert_eq!(run.status().unwrap(), None);
+        assert!(!run.is_done());
+        let s = Status {
+            state: State::Done,
+            started_unix: 5,
+            finished_unix: Some(9),
+            error: None,
+            attempt: 2,
+        };
+        run.write_status(&s).unwrap();
+        assert_eq!(run.status().unwrap(), Some(s));
+        assert!(run.is_done());
+        fs::write(run.file(STATUS), "{\"state\": \"sleeping\"}").unwrap();
+        let err = run.status().unwrap_err().0;
+        assert!(
+            err.contains("status.json") && err.contains("sleeping"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn eval_rows_append_and_read_back_exactly() {
+        let run = dir("eval");
+        assert!(run.eval_rows().unwrap().is_empty());
+        let rows = [
+            EvalRow {
+                env_steps: 0,
+                episodes: 10,
+                return_mean: 0.1 + 0.2,
+                return_se: 1e-300,
+            },
+            EvalRow {
+                env_steps: 100_000,
+                episodes: 10,
+                return_mean: 812.5,
+                return_se: 3.25,
+            },
+        ];
+        for r in &rows {
+            run.append_eval(r).unwrap();
+        }
+        assert_eq!(run.eval_rows().unwrap(), rows);
+        run.reset_eval().unwrap();
+        assert!(run.eval_rows().unwrap().is_empty());
+    }
+
+    #[test]
+    fn bad_eval_files_name_file_and_line() {
+        let p = Path::new("x/eval.csv");
+        let err = parse_eval("steps,ret\n", p).unwrap_err().0;
+        assert!(
+            err.contains("x/eval.csv") && err.contains("line 1"),
+            "{err}"
+        );
+        let text = format!("{EVAL_HEADER}\n0,10,1.5,0.1\n10,ten,1.5,0.1\n");
+        let err = parse_eval(&text, p).unwrap_err().0;
+        assert!(err.contains("line 3") && err.contains("episodes"), "{err}");
+        let text = format!("{EVAL_HEADER}\n0,10,NaN,0.1\n");
+        assert!(parse_eval(&text, p).unwrap_err().0.contains("finite"));
+    }
+}
