@@ -5,6 +5,7 @@
 pub mod config;
 pub mod run_dir;
 pub mod seeding;
+pub mod segments_file;
 pub mod trace;
 pub mod wire;
 

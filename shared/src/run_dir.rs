@@ -84,6 +84,36 @@ pub struct RunDir {
     pub path: PathBuf,
 }
 
+/// A sweep's `manifest.json` (in the sweep directory): every planned run, so
+/// that executors know what to run and reports know what is missing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// The sweep's name.
+    pub sweep: String,
+    /// The sweep file it was expanded from, as given.
+    pub source: String,
+    pub runs: Vec<ManifestRun>,
+}
+
+/// One planned run of a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ManifestRun {
+    /// Position in the expansion, 0-based (the SLURM array index).
+    pub index: usize,
+    /// The run's name, stable for the same sweep file: also its directory's name.
+    pub name: String,
+    /// The run directory, relative to the sweep directory (`runs/<name>`).
+    pub dir: String,
+    /// The axis values of this point, key (`run.task`, `rating.classes`, ...)
+    /// to value as TOML text.
+    pub point: Vec<(String, String)>,
+}
+
+/// The manifest's file name in a sweep directory.
+pub const MANIFEST: &str = "manifest.json";
+
 /// Seconds since the Unix epoch.
 pub fn now_unix() -> u64 {
     std::time::SystemTime::now()
