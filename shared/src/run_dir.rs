@@ -238,7 +238,7 @@ pub fn parse_eval(text: &str, path: &Path) -> Result<Vec<EvalRow>, InputError> {
         let return_se: f64 = fields[3]
             .parse()
             .map_err(|_| bad("return_se is not a number"))?;
-        if !return_mean.is_finite() || !(return_se.is_finite() && return_se >= 0.0) {
+        if !(return_mean.is_finite() && return_se.is_finite() && return_se >= 0.0) {
             return Err(bad(
                 "return_mean must be finite and return_se finite and ≥ 0",
             ));
