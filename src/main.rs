@@ -34,6 +34,8 @@ enum Command {
     Rollout(commands::rollout::Args),
     /// List the tasks with their observation keys and action dimensions.
     Tasks,
+    /// Train one run into its run directory (config.toml, status.json, eval.csv).
+    Train(commands::train::Args),
 }
 
 fn main() -> ExitCode {
@@ -43,6 +45,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => commands::replay::run(args),
         Command::Rollout(args) => commands::rollout::run(args),
         Command::Tasks => commands::tasks(),
+        Command::Train(args) => commands::train::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

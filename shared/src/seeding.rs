@@ -15,6 +15,10 @@ pub enum Purpose {
     Actions(u32),
     /// The noise draws of the simulated rater with this id (`mlrl-raters`).
     Rater(u32),
+    /// Initial states of the evaluation episodes of evaluation environment i.
+    EvalInit(u32),
+    /// Action draws of evaluation environment i (a stochastic or random policy).
+    EvalActions(u32),
 }
 
 impl Purpose {
@@ -23,6 +27,8 @@ impl Purpose {
             Purpose::EnvInit(i) => (1 << 32) | i as u64,
             Purpose::Actions(i) => (2 << 32) | i as u64,
             Purpose::Rater(i) => (3 << 32) | i as u64,
+            Purpose::EvalInit(i) => (4 << 32) | i as u64,
+            Purpose::EvalActions(i) => (5 << 32) | i as u64,
         }
     }
 }
@@ -59,5 +65,7 @@ mod tests {
         assert_eq!(Purpose::EnvInit(5).stream(), (1 << 32) | 5);
         assert_eq!(Purpose::Actions(5).stream(), (2 << 32) | 5);
         assert_eq!(Purpose::Rater(5).stream(), (3 << 32) | 5);
+        assert_eq!(Purpose::EvalInit(5).stream(), (4 << 32) | 5);
+        assert_eq!(Purpose::EvalActions(5).stream(), (5 << 32) | 5);
     }
 }

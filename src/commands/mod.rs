@@ -3,6 +3,7 @@
 pub mod config;
 pub mod replay;
 pub mod rollout;
+pub mod train;
 
 use mlrl_actors::{Env, EnvError, TASK_NAMES};
 use mlrl_shared::{input_error, InputError};

@@ -1,0 +1,234 @@
+//! `mlrl train`: one training run into its run directory
+//! (`mlrl_shared::run_dir` has the layout).
+//!
+//! ```text
+//! mlrl train --config configs/cartpole-balance.toml [--set K=V ...] [--runs runs]
+//! mlrl train --run-dir runs/cartpole-balance-seed0      # the run's own config.toml
+//! ```
+//!
+//! With `--config`, the resolved config is written to `RUNS/<run.name>/config.toml`
+//! (or `--run-dir`); a directory that already holds a different config is
+//! refused, so two runs never share one. With `--run-dir` alone, the config is
+//! the directory's `config.toml` (how `mlrl sweep` starts its runs). A run
+//! whose status is `done` is not run again (`--force` reruns it). Each attempt
+//! marks the status `running`, starts `eval.csv` afresh and ends `done` or
+//! `failed`; a run killed mid-way stays `running` and reruns from the start
+//! (checkpoints are a later issue).
+//!
+//! What runs depends on `run.algorithm`:
+//! - `random`: the lower reference. Nothing is trained: at every evaluation
+//!   point (env steps 0, `eval.every_steps`, ... up to `run.total_steps`) it
+//!   runs `eval.episodes` episodes with actions uniform in the task's bounds.
+//!   Real physics and rewards; the steps between evaluation points are not
+//!   simulated, since nothing would learn from them.
+//! - `rbrl`, `rbrl-kl`, `ppo`: the learner (PPO in tch with iceoryx2 actors,
+//!   the reward model, the KL push-away). Not built on this machine: tch and
+//!   iceoryx2 cannot be had here (issues 3 to 5 are blocked), so the run fails
+//!   with that message and status `failed`.
+
+use super::make_env;
+use anyhow::Context;
+use mlrl_shared::config::{Algorithm, Config};
+use mlrl_shared::run_dir::{self, now_unix, EvalRow, RunDir, State, Status};
+use mlrl_shared::seeding::{rng, Purpose};
+use mlrl_shared::{input_error, InputError};
+use rand::Rng;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The run's config file (with its `base` files); writes the run directory.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config value, e.g. `--set run.seed=3` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
+    set: Vec<String>,
+    /// Where run directories go with --config: RUNS/<run.name>.
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+    /// The run directory: with --config, instead of RUNS/<run.name>; alone,
+    /// the run whose config.toml to train.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Run again even if the status says done.
+    #[arg(long)]
+    force: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (run, config) = prepare(&args)?;
+    if run.is_done() && !args.force {
+        println!(
+            "{}: already done (status.json); --force trains it again",
+            run.path.display()
+        );
+        return Ok(());
+    }
+    let attempt = match run.status()? {
+        Some(s) => s.attempt + 1,
+        None => 1,
+    };
+    let mut status = Status {
+        state: State::Running,
+        started_unix: now_unix(),
+        finished_unix: None,
+        error: None,
+        attempt,
+    };
+    run.write_status(&status)
+        .with_context(|| format!("writing {}", run.file(run_dir::STATUS).display()))?;
+    run.reset_eval()
+        .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
+    eprintln!(
+        "mlrl train: {} ({} on {}, seed {}, attempt {attempt}) in {}",
+        config.run.name.as_deref().unwrap_or(""),
+        config.run.algorithm,
+        config.run.task,
+        config.run.seed,
+        run.path.display()
+    );
+    let result = train(&run, &config);
+    status.finished_unix = Some(now_unix());
+    match &result {
+        Ok(()) => status.state = State::Done,
+        Err(e) => {
+            status.state = State::Failed;
+            status.error = Some(format!("{e:#}"));
+        }
+    }
+    run.write_status(&status)
+        .with_context(|| format!("writing {}", run.file(run_dir::STATUS).display()))?;
+    result
+}
+
+/// The run directory and its config, written or read as the flags say.
+fn prepare(args: &Args) -> anyhow::Result<(RunDir, Config)> {
+    let Some(config_path) = &args.config else {
+        let Some(dir) = &args.run_dir else {
+            return Err(input_error!("give --config FILE or --run-dir DIR").into());
+        };
+        let run = RunDir::new(dir);
+        let config = Config::load(run.file(run_dir::CONFIG), &[])?;
+        return Ok((run, config));
+    };
+    let config = Config::load(config_path, &args.set)?;
+    let name = config.run.name.clone().expect("load fills in run.name");
+    let run = RunDir::new(
+        args.run_dir
+            .clone()
+            .unwrap_or_else(|| args.runs.join(&name)),
+    );
+    std::fs::create_dir_all(&run.path)
+        .with_context(|| format!("creating {}", run.path.display()))?;
+    let text = config.to_toml_string();
+    let existing = run.file(run_dir::CONFIG);
+    match std::fs::read_to_string(&existing) {
+        Ok(old) if old == text => {}
+        Ok(_) => {
+            return Err(InputError(format!(
+                "{} holds a different run's config: expected the same config as {} with the \
+                 --set overrides (pick another run.name or --run-dir, or remove that directory)",
+                existing.display(),
+                config_path.display()
+            ))
+            .into())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            run_dir::write_atomic(&existing, text.as_bytes())
+                .with_context(|| format!("writing {}", existing.display()))?;
+        }
+        Err(e) => return Err(e).with_context(|| format!("reading {}", existing.display())),
+    }
+    Ok((run, config))
+}
+
+fn train(run: &RunDir, config: &Config) -> anyhow::Result<()> {
+    match config.run.algorithm {
+        Algorithm::Random => random_baseline(run, config),
+        other => anyhow::bail!(
+            "run.algorithm = \"{other}\" needs the learner (PPO in tch, actors over iceoryx2), \
+             which is not built: tch and iceoryx2 cannot be had on this machine (issues 3-5); \
+             only \"random\" runs here"
+        ),
+    }
+}
+
+/// The evaluation points: 0, every, 2·every, ... and `total` itself.
+pub fn eval_points(total: u64, every: u64) -> Vec<u64> {
+    let mut points: Vec<u64> = (0..=total / every).map(|k| k * every).collect();
+    if points.last() != Some(&total) {
+        points.push(total);
+    }
+    points
+}
+
+/// `run.algorithm = "random"`: evaluations of uniform random actions.
+fn random_baseline(run: &RunDir, config: &Config) -> anyhow::Result<()> {
+    let mut env = make_env(&config.run.task)?;
+    let seed = config.run.seed;
+    let mut init_rng = rng(seed, Purpose::EvalInit(0));
+    let mut action_rng = rng(seed, Purpose::EvalActions(0));
+    let (low, high) = env.action_bounds();
+    let (low, high) = (low.to_vec(), high.to_vec());
+    let mut obs = vec![0.0; env.obs_dim()];
+    let mut action = vec![0.0; env.action_dim()];
+    for env_steps in eval_points(config.run.total_steps, config.eval.every_steps) {
+        let mut returns = Vec::with_capacity(config.eval.episodes);
+        for _ in 0..config.eval.episodes {
+            env.reset(&mut init_rng, &mut obs);
+            let mut ret = 0.0;
+            loop {
+                for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(&high)) {
+                    *a = lo + (hi - lo) * action_rng.gen::<f64>();
+                }
+                let step = env.step(&action, &mut obs);
+                ret += step.reward;
+                if step.last {
+                    break;
+                }
+            }
+            returns.push(ret);
+        }
+        let (mean, se) = mean_se(&returns);
+        run.append_eval(&EvalRow {
+            env_steps,
+            episodes: returns.len(),
+            return_mean: mean,
+            return_se: se,
+        })
+        .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
+        eprintln!("mlrl train: {env_steps} steps: return {mean:.2} ± {se:.2}");
+    }
+    Ok(())
+}
+
+/// Mean and standard error (sample SD / √n; 0 for one value).
+fn mean_se(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evaluation_points_include_zero_and_the_end() {
+        assert_eq!(eval_points(300, 100), [0, 100, 200, 300]);
+        assert_eq!(eval_points(250, 100), [0, 100, 200, 250]);
+        assert_eq!(eval_points(50, 100), [0, 50]);
+    }
+
+    #[test]
+    fn mean_and_standard_error() {
+        let (m, se) = mean_se(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((se - (5.0f64 / 3.0 / 4.0).sqrt()).abs() < 1e-15);
+        assert_eq!(mean_se(&[7.0]), (7.0, 0.0));
+    }
+}
