@@ -11,6 +11,7 @@
 pub mod actor;
 pub mod mujoco;
 pub mod policy;
+pub mod record;
 pub mod render;
 pub mod rewards;
 pub mod tasks;

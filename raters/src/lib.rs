@@ -44,6 +44,7 @@
 pub mod bins;
 pub mod config;
 pub mod noise;
+pub mod video;
 mod rater;
 
 pub use config::{Calibration, RaterConfig};

@@ -1,0 +1,230 @@
+//! Segment videos for people to watch: each segment's physics states rendered
+//! with MuJoCo's offscreen renderer (`mlrl_actors::render`, EGL, headless) and
+//! encoded by `ffmpeg` as a looping-friendly WebM (VP9), once per segment.
+//!
+//! [`VideoCache`] owns one render thread (an EGL context belongs to the thread
+//! that made it, and a renderer per task model is kept there). Segments are
+//! rendered in the order they were requested; a finished video is
+//! `DIR/<id>.webm`, written to a temporary name and renamed, so a file with
+//! the final name is always complete — which also makes the cache survive a
+//! restart of the rater process. A failure is kept in memory (and written to
+//! `DIR/<id>.error`) so a broken segment is not retried forever.
+//!
+//! The video plays in real time: one frame per agent step at `1 / control
+//! timestep` frames per second (cartpole-balance 100, walker-walk 40), so a
+//! 50-step segment lasts 0.5 to 2.5 s; the page slows it down on request.
+//!
+//! Cost here (2-core VM, llvmpipe, 320×240): rendering 22-50 ms a frame
+//! (`mlrl-bench --bin render`), encoding well under that; see the test
+//! `raters/tests/video.rs` and `mlrl-bench --bin render` for measured figures.
+
+use mlrl_actors::render::{default_camera, Renderer, HEIGHT, WIDTH};
+use mlrl_actors::Env;
+use mlrl_shared::segments_file::{valid_id, SegmentRecord};
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+
+/// Where a segment's video stands.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum VideoStatus {
+    /// Never requested (and not on disk).
+    Missing,
+    /// Waiting for or in the render thread.
+    Queued,
+    /// `DIR/<id>.webm` is complete.
+    Ready,
+    /// Rendering or encoding failed; the message says why.
+    Failed(String),
+}
+
+/// Renders and encodes segment videos in a background thread; see the module docs.
+pub struct VideoCache {
+    dir: PathBuf,
+    jobs: Mutex<mpsc::Sender<SegmentRecord>>,
+    status: Arc<Mutex<HashMap<String, VideoStatus>>>,
+}
+
+impl VideoCache {
+    /// A cache in `dir` (created if needed) with its render thread.
+    pub fn new(dir: &Path) -> std::io::Result<VideoCache> {
+        std::fs::create_dir_all(dir)?;
+        let (tx, rx) = mpsc::channel::<SegmentRecord>();
+        let status = Arc::new(Mutex::new(HashMap::new()));
+        let (thread_dir, thread_status) = (dir.to_path_buf(), Arc::clone(&status));
+        std::thread::Builder::new()
+            .name("mlrl-video".into())
+            .spawn(move || render_thread(&thread_dir, rx, &thread_status))?;
+        Ok(VideoCache {
+            dir: dir.to_path_buf(),
+            jobs: Mutex::new(tx),
+            status,
+        })
+    }
+
+    /// The path a segment's finished video has.
+    pub fn path(&self, id: &str) -> PathBuf {
+        self.dir.join(format!("{id}.webm"))
+    }
+
+    /// Queues `seg` for rendering unless its video is ready, queued or failed.
+    pub fn request(&self, seg: &SegmentRecord) {
+        if !matches!(self.status(&seg.id), VideoStatus::Missing) {
+            return;
+        }
+        self.status
+            .lock()
+            .expect("video status lock")
+            .insert(seg.id.clone(), VideoStatus::Queued);
+        // The thread only ends if this cache is dropped, so the send succeeds.
+        let _ = self.jobs.lock().expect("video jobs lock").send(seg.clone());
+    }
+
+    /// The finished video's path, if it is ready.
+    pub fn path_if_ready(&self, id: &str) -> Option<PathBuf> {
+        matches!(self.status(id), VideoStatus::Ready).then(|| self.path(id))
+    }
+
+    pub fn status(&self, id: &str) -> VideoStatus {
+        if !valid_id(id) {
+            return VideoStatus::Missing;
+        }
+        if let Some(s) = self.status.lock().expect("video status lock").get(id) {
+            return s.clone();
+        }
+        if self.path(id).is_file() {
+            return VideoStatus::Ready;
+        }
+        match std::fs::read_to_string(self.dir.join(format!("{id}.error"))) {
+            Ok(e) => VideoStatus::Failed(e),
+            Err(_) => VideoStatus::Missing,
+        }
+    }
+}
+
+/// The render thread: one (env, renderer) per task, reused across segments.
+fn render_thread(
+    dir: &Path,
+    jobs: mpsc::Receiver<SegmentRecord>,
+    status: &Mutex<HashMap<String, VideoStatus>>,
+) {
+    let mut renderers: HashMap<String, (Env, Renderer)> = HashMap::new();
+    for seg in jobs {
+        let result = render_and_encode(&seg, dir, &mut renderers);
+        let state = match result {
+            Ok(()) => VideoStatus::Ready,
+            Err(e) => {
+                let _ = std::fs::write(dir.join(format!("{}.error", seg.id)), &e);
+                eprintln!("mlrl-rater: video of segment {}: {e}", seg.id);
+                VideoStatus::Failed(e)
+            }
+        };
+        status
+            .lock()
+            .expect("video status lock")
+            .insert(seg.id.clone(), state);
+    }
+}
+
+fn render_and_encode(
+    seg: &SegmentRecord,
+    dir: &Path,
+    renderers: &mut HashMap<String, (Env, Renderer)>,
+) -> Result<(), String> {
+    seg.validate()?;
+    if !renderers.contains_key(&seg.task) {
+        let env = Env::new(&seg.task).map_err(|e| e.to_string())?;
+        let renderer = Renderer::new(env.physics(), WIDTH, HEIGHT)?;
+        renderers.insert(seg.task.clone(), (env, renderer));
+    }
+    let (env, renderer) = renderers.get_mut(&seg.task).expect("inserted above");
+    let frames = render_frames_with(env, renderer, seg)?;
+    let fps = 1.0 / (env.n_sub_steps() as f64 * env.physics().timestep());
+    encode_webm(
+        &frames,
+        WIDTH,
+        HEIGHT,
+        fps,
+        &dir.join(format!("{}.webm", seg.id)),
+    )
+}
+
+/// The frames of a segment (RGB, `WIDTH`×`HEIGHT`, one per step), with a
+/// fresh renderer: for tests and one-off use; [`VideoCache`] keeps its renderers.
+pub fn render_frames(seg: &SegmentRecord) -> Result<Vec<Vec<u8>>, String> {
+    seg.validate()?;
+    let mut env = Env::new(&seg.task).map_err(|e| e.to_string())?;
+    let mut renderer = Renderer::new(env.physics(), WIDTH, HEIGHT)?;
+    render_frames_with(&mut env, &mut renderer, seg)
+}
+
+fn render_frames_with(
+    env: &mut Env,
+    renderer: &mut Renderer,
+    seg: &SegmentRecord,
+) -> Result<Vec<Vec<u8>>, String> {
+    let size = env.physics().state_size();
+    if seg.state_size != size {
+        return Err(format!(
+            "state_size = {}: expected {size} for {}",
+            seg.state_size, seg.task
+        ));
+    }
+    renderer.render_states(env, &seg.states, default_camera(&seg.task))
+}
+
+/// Encodes RGB frames as VP9 WebM at `fps` with `ffmpeg` (which must be on
+/// PATH: scripts/setup.sh installs it), via a temporary file renamed to `out`.
+pub fn encode_webm(
+    frames: &[Vec<u8>],
+    width: usize,
+    height: usize,
+    fps: f64,
+    out: &Path,
+) -> Result<(), String> {
+    let tmp = out.with_extension("webm.part");
+    let mut child = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        .args(["-f", "rawvideo", "-pix_fmt", "rgb24"])
+        .args(["-s", &format!("{width}x{height}"), "-r", &format!("{fps}")])
+        .args(["-i", "-", "-an"])
+        .args(["-c:v", "libvpx-vp9", "-b:v", "0", "-crf", "33"])
+        .args(["-deadline", "realtime", "-cpu-used", "8", "-row-mt", "1"])
+        .args(["-pix_fmt", "yuv420p", "-f", "webm"])
+        .arg(&tmp)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start ffmpeg (run scripts/setup.sh to install it): {e}"))?;
+    {
+        let mut stdin = child.stdin.take().expect("piped stdin");
+        for frame in frames {
+            if frame.len() != width * height * 3 {
+                return Err(format!(
+                    "a frame of {} bytes is not {width}x{height} RGB",
+                    frame.len()
+                ));
+            }
+            if let Err(e) = stdin.write_all(frame) {
+                let _ = child.kill();
+                return Err(format!("writing frames to ffmpeg: {e}"));
+            }
+        }
+    }
+    let output = child
+        .wait_with_output()
+        .map_err(|e| format!("waiting for ffmpeg: {e}"))?;
+    if !output.status.success() {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(format!(
+            "ffmpeg failed ({}): {}",
+            output.status,
+            String::from_utf8_lossy(&output.stderr).trim()
+        ));
+    }
+    std::fs::rename(&tmp, out).map_err(|e| format!("renaming {}: {e}", tmp.display()))
+}
