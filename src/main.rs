@@ -34,6 +34,14 @@ enum Command {
     Rollout(commands::rollout::Args),
     /// List the tasks with their observation keys and action dimensions.
     Tasks,
+    /// A rater that attaches to a run: `mlrl rater web --run-dir DIR` or
+    /// `--segments FILE` serves the rating page (the `mlrl-rater` binary).
+    Rater(commands::rater::Args),
+    /// The ratings a web rater stored: `mlrl ratings export DIR --format csv|jsonl`.
+    Ratings(commands::rater::Args),
+    /// Segments files: `mlrl segments record --task T --count N --out FILE`.
+    #[command(subcommand)]
+    Segments(commands::segments::Command),
     /// Train one run into its run directory (config.toml, status.json, eval.csv).
     Train(commands::train::Args),
 }
@@ -46,6 +54,9 @@ fn main() -> ExitCode {
         Command::Rollout(args) => commands::rollout::run(args),
         Command::Tasks => commands::tasks(),
         Command::Train(args) => commands::train::run(args),
+        Command::Rater(args) => commands::rater::exec(&[], args),
+        Command::Ratings(args) => commands::rater::exec(&[], args),
+        Command::Segments(command) => commands::segments::run(command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

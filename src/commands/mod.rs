@@ -2,7 +2,9 @@
 
 pub mod config;
 pub mod replay;
+pub mod rater;
 pub mod rollout;
+pub mod segments;
 pub mod train;
 
 use mlrl_actors::{Env, EnvError, TASK_NAMES};
