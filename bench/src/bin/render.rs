@@ -9,7 +9,10 @@
 //! - `first ms`: its first frame (Mesa compiles its shaders here);
 //! - `ms/frame`, `s/segment`: rendering the 50 states of the segment with
 //!   `Renderer::render_states` (restore each state, render, copy), the median
-//!   of R passes.
+//!   of R passes;
+//! - `encode s`: encoding those 50 frames as the web rater's VP9 WebM with
+//!   ffmpeg (`mlrl_raters::video::encode_webm`), the median of R passes;
+//!   render + encode is what a rater waits for a segment the first time.
 //!
 //! `--png DIR` also writes the middle frame of each segment through every
 //! camera of the model, DIR/{task}-cam{c}.png, to look at. Prints a table,
@@ -18,6 +21,7 @@
 use mlrl_actors::render::{default_camera, write_png, Renderer, HEIGHT, WIDTH};
 use mlrl_actors::{Env, TASK_NAMES};
 use mlrl_bench::{arg, median, num_arg, random_actions};
+use mlrl_raters::video::encode_webm;
 use mlrl_shared::seeding::{rng, Purpose};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -33,9 +37,11 @@ fn main() {
     let mut figures = serde_json::Map::new();
     let mut info = String::new();
     println!(
-        "{:<18} {:>6} {:>8} {:>9} {:>9} {:>10}",
-        "task", "camera", "new ms", "first ms", "ms/frame", "s/segment"
+        "{:<18} {:>6} {:>8} {:>9} {:>9} {:>10} {:>9}",
+        "task", "camera", "new ms", "first ms", "ms/frame", "s/segment", "encode s"
     );
+    let video_dir = std::env::temp_dir().join(format!("mlrl-bench-render-{}", std::process::id()));
+    std::fs::create_dir_all(&video_dir).expect("a temporary folder");
     for task in TASK_NAMES {
         let mut env = Env::new(task).expect("task builds");
         let states = segment_states(&mut env);
@@ -65,8 +71,28 @@ fn main() {
                 .collect(),
         );
         let frame_ms = segment_s / SEGMENT as f64 * 1e3;
+        let frames = renderer
+            .render_states(&mut env, &states, camera)
+            .expect("render");
+        let fps = 1.0 / (env.n_sub_steps() as f64 * env.physics().timestep());
+        let encode_s = median(
+            (0..repeats)
+                .map(|_| {
+                    let start = Instant::now();
+                    encode_webm(
+                        &frames,
+                        WIDTH,
+                        HEIGHT,
+                        fps,
+                        &video_dir.join(format!("{task}.webm")),
+                    )
+                    .expect("ffmpeg encodes the frames");
+                    start.elapsed().as_secs_f64()
+                })
+                .collect(),
+        );
         println!(
-            "{task:<18} {camera:>6} {new_ms:>8.0} {first_ms:>9.0} {frame_ms:>9.1} {segment_s:>10.2}"
+            "{task:<18} {camera:>6} {new_ms:>8.0} {first_ms:>9.0} {frame_ms:>9.1} {segment_s:>10.2} {encode_s:>9.2}"
         );
         figures.insert(
             task.to_string(),
@@ -76,12 +102,14 @@ fn main() {
                 "first_frame_ms": first_ms.round(),
                 "ms_per_frame": (frame_ms * 10.0).round() / 10.0,
                 "s_per_segment": (segment_s * 1000.0).round() / 1000.0,
+                "encode_s": (encode_s * 1000.0).round() / 1000.0,
             }),
         );
         if let Some(dir) = &png_dir {
             write_cameras(&mut renderer, &mut env, &states, dir);
         }
     }
+    let _ = std::fs::remove_dir_all(&video_dir);
     println!("renderer: {info}");
     let summary = serde_json::json!({
         "bench": "render",
