@@ -4,8 +4,8 @@
 //! value and what was expected), 1 for anything else.
 
 mod commands;
-#[allow(dead_code)] // used by `mlrl report` (issue 6)
 mod report;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 use mlrl_shared::InputError;
@@ -44,6 +44,12 @@ enum Command {
     Segments(commands::segments::Command),
     /// Train one run into its run directory (config.toml, status.json, eval.csv).
     Train(commands::train::Args),
+    /// The paper's Tables 2 and 3 and Figure 2 from a sweep's or folder's runs,
+    /// beside the paper's numbers, into DIR/report (Markdown, CSV, LaTeX, SVG, PNG).
+    Report(commands::report::Args),
+    /// Expand a sweep file into its runs and run the unfinished ones, here or as a
+    /// SLURM job array; `mlrl sweep status DIR` says where they stand.
+    Sweep(commands::sweep::Args),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +63,8 @@ fn main() -> ExitCode {
         Command::Rater(args) => commands::rater::exec(&[], args),
         Command::Ratings(args) => commands::rater::exec(&[], args),
         Command::Segments(command) => commands::segments::run(command),
+        Command::Report(args) => commands::report::run(args),
+        Command::Sweep(args) => commands::sweep::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -41,10 +41,15 @@
 //! reward model, and the RbRL fact that quadruped needed hand-set thresholds
 //! (give a `range`, or use calibration).
 
+pub mod aggregate;
+pub mod alpha;
 pub mod bins;
 pub mod config;
+pub mod export;
 pub mod noise;
+pub mod store;
 pub mod video;
+pub mod web;
 mod rater;
 
 pub use config::{Calibration, RaterConfig};

@@ -114,6 +114,34 @@ pub struct ManifestRun {
 /// The manifest's file name in a sweep directory.
 pub const MANIFEST: &str = "manifest.json";
 
+impl Manifest {
+    /// Reads `SWEEP_DIR/manifest.json`; a missing or malformed file is an
+    /// error naming it.
+    pub fn read(sweep_dir: &Path) -> Result<Manifest, InputError> {
+        let path = sweep_dir.join(MANIFEST);
+        let text = fs::read_to_string(&path).map_err(|e| {
+            input_error!(
+                "cannot read {}: {e} (is it a sweep directory?)",
+                path.display()
+            )
+        })?;
+        serde_json::from_str(&text).map_err(|e| input_error!("{}: {e}", path.display()))
+    }
+
+    /// Replaces `SWEEP_DIR/manifest.json` atomically.
+    pub fn write(&self, sweep_dir: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).expect("a Manifest serialises");
+        write_atomic(&sweep_dir.join(MANIFEST), format!("{text}\n").as_bytes())
+    }
+}
+
+impl ManifestRun {
+    /// This run's directory in the sweep directory `sweep_dir`.
+    pub fn run_dir(&self, sweep_dir: &Path) -> RunDir {
+        RunDir::new(sweep_dir.join(&self.dir))
+    }
+}
+
 /// Seconds since the Unix epoch.
 pub fn now_unix() -> u64 {
     std::time::SystemTime::now()

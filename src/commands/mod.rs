@@ -3,8 +3,10 @@
 pub mod config;
 pub mod replay;
 pub mod rater;
+pub mod report;
 pub mod rollout;
 pub mod segments;
+pub mod sweep;
 pub mod train;
 
 use mlrl_actors::{Env, EnvError, TASK_NAMES};

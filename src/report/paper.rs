@@ -8,13 +8,14 @@
 //!
 //! The file is CSV with `#` comment lines and the header
 //! `task,algorithm,n,mean,se,improvement_pct,note`. Tasks are our names
-//! (`mlrl_shared::config::TASKS`), algorithms `rbrl` | `rbrl-kl`; an empty
+//! (`mlrl_shared::config::TASKS`), algorithms `rbrl` | `rbrl-kl` (the
+//! baselines `ppo` and `random` are not in the paper's tables); an empty
 //! `mean` and `se` is an unknown cell and needs a note; `improvement_pct`
 //! (Table 3) belongs on `rbrl-kl` rows only. The note is the last field and
 //! may hold commas. Errors name `file:line`, the field and what was expected.
 
 use super::stats::Summary;
-use super::Algorithm;
+use super::{Algorithm, PAPER_ALGORITHMS};
 use mlrl_shared::config::TASKS;
 use mlrl_shared::{input_error, InputError};
 use std::path::Path;
@@ -133,6 +134,7 @@ impl PaperTable {
         Ok(PaperTable { cells })
     }
 
+    #[cfg_attr(not(test), allow(dead_code))] // the tests use it; kept as API
     pub fn cells(&self) -> &[PaperCell] {
         &self.cells
     }
@@ -195,7 +197,18 @@ fn parse_row(f: &[&str], at: &dyn Fn(&str, String) -> InputError) -> Result<Pape
             ),
         ));
     }
-    let algorithm: Algorithm = f[1].parse().map_err(|e| at("algorithm", e))?;
+    let algorithm = match PAPER_ALGORITHMS.into_iter().find(|a| a.name() == f[1]) {
+        Some(a) => a,
+        None => {
+            return Err(at(
+                "algorithm",
+                format!(
+                    "`{}` is not in the paper's tables (expected `rbrl` or `rbrl-kl`)",
+                    f[1]
+                ),
+            ))
+        }
+    };
     let n: u32 = match f[2].parse() {
         Ok(n) if n >= 2 => n,
         _ => {
@@ -271,7 +284,7 @@ mod tests {
         assert_eq!(paper.cells().len(), 6 * 2 * 4);
         let mut unknown = Vec::new();
         for task in TASKS {
-            for a in Algorithm::ALL {
+            for a in PAPER_ALGORITHMS {
                 for n in 3..=6 {
                     let c = paper
                         .cell(task, a, n)
@@ -384,8 +397,11 @@ mod tests {
             "t.csv:3: field `task`: unknown task `walker` (expected one of cartpole-balance, \
              ball_in_cup-catch, finger-spin, cheetah-run, walker-walk, quadruped-walk)"
         );
-        assert!(err("walker-walk,ppo,3,1,1,,\n")
-            .starts_with("t.csv:3: field `algorithm`: unknown algorithm `ppo`"));
+        assert_eq!(
+            err("walker-walk,ppo,3,1,1,,\n"),
+            "t.csv:3: field `algorithm`: `ppo` is not in the paper's tables \
+             (expected `rbrl` or `rbrl-kl`)"
+        );
         assert!(err("walker-walk,rbrl,1,1,1,,\n").starts_with("t.csv:3: field `n`: `1` is not"));
         assert!(err("walker-walk,rbrl,3,abc,1,,\n")
             .starts_with("t.csv:3: field `mean`: `abc` is not a finite number"));

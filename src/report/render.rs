@@ -1,13 +1,15 @@
-//! [`Tables`] as text: Markdown (one document with Table 2, Table 3 and the
-//! missing runs), CSV (one file per table, full precision) and LaTeX
-//! (booktabs tables and a list of missing runs).
+//! [`Tables`] as text: Markdown (Table 2, Table 3 and the cells short of
+//! seeds, each apart; [`super::document`] puts them together), CSV (one file per table, full precision)
+//! and LaTeX (booktabs tables and a list of the cells short of seeds, apart or
+//! together).
 //!
 //! For: layout only; every number comes from [`super::tables`].
 //! Not for: computing anything.
 //!
 //! Markdown and LaTeX print returns and percentages to 0.01 (as the paper),
 //! signed differences with a sign, p-values to 0.001 (`<0.001` below), and a
-//! missing value as "—" (LaTeX `---`). CSV leaves a missing value empty, so
+//! missing value or a baseline's n as "—" (LaTeX `---`). CSV leaves a missing
+//! value empty, so
 //! that every field is a number or nothing; it prints numbers in Rust's
 //! shortest round-trip form, except p-values: seven significant digits in
 //! exponent form (`5.653840e-2`), which tiny ones need.
@@ -41,13 +43,26 @@ fn mean_se(s: Option<super::stats::Summary>, pm: &str) -> Option<String> {
 }
 
 fn missing_line(m: &MissingRun) -> String {
-    format!("{} {} n={}: {}", m.task, m.algorithm.label(), m.n, m.reason)
+    match m.n {
+        Some(n) => format!("{} {} n={n}: {}", m.task, m.algorithm.label(), m.reason),
+        None => format!("{} {}: {}", m.task, m.algorithm.label(), m.reason),
+    }
 }
 
-/// The Markdown report: `## Table 2`, `## Table 3`, `## Missing runs`.
-pub fn markdown(t: &Tables) -> String {
-    let cell = |x: Option<String>| x.unwrap_or_else(|| DASH.into());
-    let esc = |s: &str| s.replace('|', "\\|");
+fn n_text(n: Option<u32>, none: &str) -> String {
+    n.map_or_else(|| none.to_string(), |n| n.to_string())
+}
+
+fn cell(x: Option<String>) -> String {
+    x.unwrap_or_else(|| DASH.into())
+}
+
+pub(super) fn esc(s: &str) -> String {
+    s.replace('|', "\\|")
+}
+
+/// `## Table 2` with its note.
+pub fn markdown_table2(t: &Tables) -> String {
     let mut out = String::new();
     out += "## Table 2: final return, mean ± SE over seeds\n\n";
     out += "| task | algorithm | n | seeds | ours | paper | Δ | Δ/SE |\n";
@@ -58,7 +73,7 @@ pub fn markdown(t: &Tables) -> String {
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
             esc(&r.task),
             r.algorithm.label(),
-            r.n,
+            n_text(r.n, DASH),
             r.seeds,
             cell(mean_se(r.ours, " ± ")),
             cell(mean_se(r.paper, " ± ")),
@@ -66,7 +81,16 @@ pub fn markdown(t: &Tables) -> String {
             cell(signed(r.z())),
         );
     }
-    out += "\nΔ: ours − paper; Δ/SE: Δ over √(SE_ours² + SE_paper²). The paper's numbers are over 10 seeds.\n\n";
+    out += "\nΔ: ours − paper; Δ/SE: Δ over √(SE_ours² + SE_paper²). The paper's numbers are over 10 seeds.\n";
+    if t.table2.iter().any(|r| r.n.is_none()) {
+        out += "PPO and Random are baselines: no rating classes (n —), no paper number.\n";
+    }
+    out
+}
+
+/// `## Table 3` with its note.
+pub fn markdown_table3(t: &Tables) -> String {
+    let mut out = String::new();
     out += "## Table 3: improvement of RbRL-KL over RbRL (%)\n\n";
     out += "| task | n | ours (%) | Welch p | paper (%) | Δ (pp) | paper's Welch p |\n";
     out += "|---|---:|---:|---:|---:|---:|---:|\n";
@@ -85,8 +109,13 @@ pub fn markdown(t: &Tables) -> String {
     }
     out += "\nImprovement: 100 (mean RbRL-KL − mean RbRL) / mean RbRL. Welch p: two-sided, \
             RbRL-KL against RbRL. Paper: Table 3 as printed; its p from Table 2's mean ± SE \
-            with 10 seeds per cell.\n\n";
-    out += "## Missing runs\n\n";
+            with 10 seeds per cell.\n";
+    out
+}
+
+/// The cells short of seeds as a Markdown list (no heading).
+pub fn markdown_short_cells(t: &Tables) -> String {
+    let mut out = String::new();
     if t.missing.is_empty() {
         let _ = writeln!(out, "None: every cell has {} seeds.", t.expected_seeds);
     } else {
@@ -103,7 +132,7 @@ pub fn markdown(t: &Tables) -> String {
 }
 
 /// One CSV field, quoted (RFC 4180) if it holds a comma, quote or newline.
-fn csv_field(s: &str) -> String {
+pub(super) fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
@@ -128,7 +157,7 @@ pub fn table2_csv(t: &Tables) -> String {
             "{},{},{},{},{},{},{},{},{},{}",
             csv_field(&r.task),
             r.algorithm.name(),
-            r.n,
+            n_text(r.n, ""),
             r.seeds,
             num(r.ours.map(|s| s.mean)),
             num(r.ours.map(|s| s.se)),
@@ -165,7 +194,7 @@ pub fn table3_csv(t: &Tables) -> String {
     out
 }
 
-/// The missing runs as CSV.
+/// The cells short of seeds as CSV (n empty for a baseline).
 pub fn missing_csv(t: &Tables) -> String {
     let mut out = String::from("task,algorithm,n,seeds,reason\n");
     for m in &t.missing {
@@ -174,7 +203,7 @@ pub fn missing_csv(t: &Tables) -> String {
             "{},{},{},{},{}",
             csv_field(&m.task),
             m.algorithm.name(),
-            m.n,
+            n_text(m.n, ""),
             m.seeds,
             csv_field(&m.reason)
         );
@@ -200,10 +229,23 @@ pub fn latex_escape(s: &str) -> String {
     out
 }
 
-/// Table 2 and Table 3 as booktabs `table` environments, then the missing runs.
+fn math(x: Option<String>) -> String {
+    x.map_or_else(|| "---".into(), |x| format!("${x}$"))
+}
+
+/// Table 2 and Table 3 as booktabs `table` environments, then the cells
+/// short of seeds under `\paragraph{Missing runs}`.
 pub fn latex(t: &Tables) -> String {
-    let math = |x: Option<String>| x.map_or_else(|| "---".into(), |x| format!("${x}$"));
-    let p = |x: Option<f64>| math(p_value(x));
+    let mut out = latex_table2(t);
+    out += "\n";
+    out += &latex_table3(t);
+    out += "\n";
+    out += &latex_short_cells(t);
+    out
+}
+
+/// Table 2 as a booktabs `table` environment.
+pub fn latex_table2(t: &Tables) -> String {
     let mut out = String::new();
     out += "\\begin{table}[ht]\n\\centering\n";
     out += "\\caption{Final return, mean $\\pm$ SE over seeds, beside the paper's Table~2 (10 seeds); \
@@ -220,7 +262,7 @@ pub fn latex(t: &Tables) -> String {
             "{} & {} & {} & {} & {} & {} & {} & {} \\\\",
             latex_escape(&r.task),
             r.algorithm.label(),
-            r.n,
+            n_text(r.n, "---"),
             r.seeds,
             math(mean_se(r.ours, " \\pm ")),
             math(mean_se(r.paper, " \\pm ")),
@@ -228,7 +270,14 @@ pub fn latex(t: &Tables) -> String {
             math(signed(r.z())),
         );
     }
-    out += "\\bottomrule\n\\end{tabular}\n\\end{table}\n\n";
+    out += "\\bottomrule\n\\end{tabular}\n\\end{table}\n";
+    out
+}
+
+/// Table 3 as a booktabs `table` environment.
+pub fn latex_table3(t: &Tables) -> String {
+    let p = |x: Option<f64>| math(p_value(x));
+    let mut out = String::new();
     out += "\\begin{table}[ht]\n\\centering\n";
     out +=
         "\\caption{Improvement of RbRL-KL over RbRL (\\%) with Welch's two-sided $p$, beside the \
@@ -248,7 +297,13 @@ pub fn latex(t: &Tables) -> String {
             p(r.paper_welch.map(|w| w.p)),
         );
     }
-    out += "\\bottomrule\n\\end{tabular}\n\\end{table}\n\n\\paragraph{Missing runs}\n";
+    out += "\\bottomrule\n\\end{tabular}\n\\end{table}\n";
+    out
+}
+
+/// The cells short of seeds under `\paragraph{Missing runs}`.
+pub fn latex_short_cells(t: &Tables) -> String {
+    let mut out = String::from("\\paragraph{Missing runs}\n");
     if t.missing.is_empty() {
         let _ = writeln!(out, "None: every cell has {} seeds.", t.expected_seeds);
     } else {

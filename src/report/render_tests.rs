@@ -9,15 +9,26 @@
 use super::*;
 use crate::report::paper::PaperTable;
 use crate::report::tables::{build, Cell, Grid};
-use crate::report::Algorithm::{self, Rbrl, RbrlKl};
+use crate::report::Algorithm::{self, Ppo, Rbrl, RbrlKl};
 
 fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f64]) -> Cell {
     Cell {
         task: task.into(),
         algorithm,
-        n,
+        n: Some(n),
         final_returns: final_returns.to_vec(),
     }
+}
+
+/// The three Markdown parts as `report.md` once was: Table 2, Table 3, the
+/// cells short of seeds under `## Missing runs`.
+fn markdown(t: &Tables) -> String {
+    let mut out = markdown_table2(t);
+    out += "\n";
+    out += &markdown_table3(t);
+    out += "\n## Missing runs\n\n";
+    out += &markdown_short_cells(t);
+    out
 }
 
 fn synthetic() -> Tables {
@@ -207,4 +218,29 @@ fn escaping() {
         signed(Some(-0.001)) == Some("+0.00".into())
             && signed(Some(-0.006)) == Some("-0.01".into())
     );
+}
+
+#[test]
+fn baselines_show_without_n() {
+    let cells = [
+        cell("walker-walk", Rbrl, 3, &[1.0, 3.0]),
+        Cell {
+            n: None,
+            ..cell("walker-walk", Ppo, 0, &[900.0, 902.0])
+        },
+    ];
+    let t = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 3).unwrap();
+    let md = markdown_table2(&t);
+    assert!(
+        md.contains("| walker-walk | PPO | — | 2 | 901.00 ± 1.00 | — | — | — |\n"),
+        "{md}"
+    );
+    assert!(
+        md.ends_with("PPO and Random are baselines: no rating classes (n —), no paper number.\n")
+    );
+    assert!(table2_csv(&t).ends_with("\nwalker-walk,ppo,,2,901,1,,,,\n"));
+    assert!(latex_table2(&t)
+        .contains("walker-walk & PPO & --- & 2 & $901.00 \\pm 1.00$ & --- & --- & --- \\\\\n"));
+    assert!(missing_csv(&t).contains("\nwalker-walk,ppo,,2,2 of 3 seeds\n"));
+    assert!(markdown_short_cells(&t).contains("- walker-walk PPO: 2 of 3 seeds\n"));
 }

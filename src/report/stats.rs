@@ -102,6 +102,7 @@ pub fn welch(a: &Summary, b: &Summary) -> Option<Welch> {
 
 /// Welch's test on two samples; `None` if either has fewer than two values
 /// (see [`welch`] for zero variances).
+#[cfg_attr(not(test), allow(dead_code))] // the tests use it; kept as API
 pub fn welch_samples(a: &[f64], b: &[f64]) -> Option<Welch> {
     welch(&Summary::of(a)?, &Summary::of(b)?)
 }
@@ -123,6 +124,7 @@ pub fn t_two_sided_p(t: f64, df: f64) -> Option<f64> {
 }
 
 /// Student's t CDF `P(T ≤ t)`; `None` as for [`t_two_sided_p`].
+#[cfg_attr(not(test), allow(dead_code))] // the tests use it; kept as API
 pub fn t_cdf(t: f64, df: f64) -> Option<f64> {
     let tail = t_two_sided_p(t, df)? / 2.0;
     Some(if t > 0.0 { 1.0 - tail } else { tail })
@@ -260,6 +262,28 @@ mod tests {
         // Swapping the groups flips t only.
         let r = welch_samples(&b, &a).unwrap();
         assert_eq!((r.t, r.df, r.p), (-w.t, w.df, w.p));
+    }
+
+    #[test]
+    fn welch_small_example_in_closed_form() {
+        // The example of tests/report.rs: RbRL 100, 200, 300 and RbRL-KL 300,
+        // 400, 500. Each: mean ± 100/√3 (s² = 10⁴), so se² = 10⁴/3 for both,
+        // t = 200 / √(2·10⁴/3) = √6, and df = (2v)² / (2v²/2) = 4 exactly.
+        // Student's t with 4 df has F(t) = 1/2 + (3/8) u (1 − t²/(12 (1 + t²/4)))
+        // with u = t / √(1 + t²/4): at t² = 6, u = √6/√2.5, the bracket is 0.8,
+        // so p = 2 (1 − F) = 1 − 0.6 √2.4. scipy.stats.ttest_ind(kl, rbrl,
+        // equal_var=False): statistic 2.449489742783178, df 4.0, pvalue
+        // 0.07048399691021992.
+        let (rbrl, kl) = ([100.0, 200.0, 300.0], [300.0, 400.0, 500.0]);
+        let s = Summary::of(&rbrl).unwrap();
+        close(s.mean, 200.0, 1e-12);
+        close(s.se, 100.0 / 3f64.sqrt(), 1e-12);
+        close(s.se, 57.735_026_918_962_58, 1e-10);
+        let w = welch_samples(&kl, &rbrl).unwrap();
+        close(w.t, 6f64.sqrt(), 1e-14);
+        close(w.df, 4.0, 1e-12);
+        close(w.p, 1.0 - 0.6 * 2.4f64.sqrt(), 1e-12);
+        close(w.p, 0.07048399691021992, 1e-12);
     }
 
     #[test]

@@ -6,15 +6,18 @@
 //! paper's) and the list of missing runs. Pure; [`super::render`] formats.
 //! Not for: reading run directories (the command gathers cells), or layout.
 //!
-//! The grid of rows is a [`Grid`] (tasks × n, both algorithms); every grid
-//! cell gets a row. A cell with fewer than two finite returns has no mean ±
-//! SE and shows as missing; it and any cell with fewer seeds than expected
-//! are listed in [`Tables::missing`], never an error. Non-finite returns are
-//! dropped and counted there. Two cells with the same key are an error.
+//! The grid of rows is a [`Grid`] (tasks × n, both of the paper's
+//! algorithms); every grid cell gets a row. Baselines (PPO, random) have no
+//! n: a task gets one row per baseline that has a cell, after its RbRL and
+//! RbRL-KL rows, with no paper number. A cell with fewer than two finite
+//! returns has no mean ± SE and shows as missing; it and any cell with fewer
+//! seeds than expected are listed in [`Tables::missing`], never an error.
+//! Non-finite returns are dropped and counted there. Two cells with the same
+//! key, or an n on the wrong kind of algorithm, are an error.
 
 use super::paper::PaperTable;
 use super::stats::{welch, Summary, Welch};
-use super::Algorithm;
+use super::{Algorithm, BASELINES, PAPER_ALGORITHMS};
 use mlrl_shared::config::TASKS;
 use mlrl_shared::{input_error, InputError};
 
@@ -23,13 +26,13 @@ use mlrl_shared::{input_error, InputError};
 pub struct Cell {
     pub task: String,
     pub algorithm: Algorithm,
-    /// Number of rating classes.
-    pub n: u32,
+    /// Number of rating classes; `None` for a baseline, which has none.
+    pub n: Option<u32>,
     /// One final return per seed, in any order.
     pub final_returns: Vec<f64>,
 }
 
-/// Which rows the tables have: every task × n, for both algorithms.
+/// Which rows the tables have: every task × n, for both of the paper's algorithms.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Grid {
     pub tasks: Vec<String>,
@@ -38,6 +41,7 @@ pub struct Grid {
 
 impl Grid {
     /// The paper's: the six tasks in its order (which is `TASKS`'), n = 3..6.
+    #[cfg_attr(not(test), allow(dead_code))] // the tests use it; kept as API
     pub fn paper() -> Grid {
         Grid {
             tasks: TASKS.iter().map(|t| t.to_string()).collect(),
@@ -65,7 +69,7 @@ impl Grid {
         tasks.sort_by(|a, b| (rank(a), a).cmp(&(rank(b), b)));
         tasks.dedup();
         let mut ns: Vec<u32> = self.ns.clone();
-        ns.extend(cells.iter().map(|c| c.n));
+        ns.extend(cells.iter().filter_map(|c| c.n));
         ns.sort_unstable();
         ns.dedup();
         Grid { tasks, ns }
@@ -77,7 +81,8 @@ impl Grid {
 pub struct Table2Row {
     pub task: String,
     pub algorithm: Algorithm,
-    pub n: u32,
+    /// `None` for a baseline.
+    pub n: Option<u32>,
     /// Finite final returns (seeds) we have.
     pub seeds: usize,
     /// Ours; `None` below two seeds.
@@ -129,7 +134,8 @@ impl Table3Row {
 pub struct MissingRun {
     pub task: String,
     pub algorithm: Algorithm,
-    pub n: u32,
+    /// `None` for a baseline.
+    pub n: Option<u32>,
     /// Finite final returns we have.
     pub seeds: usize,
     /// Why it is listed, e.g. `absent`, `1 of 10 seeds (at least 2 needed)`,
@@ -138,7 +144,7 @@ pub struct MissingRun {
 }
 
 /// Everything `mlrl report` shows, rows in grid order (task, then algorithm
-/// for Table 2, then n).
+/// for Table 2, then n; baselines after the paper's two).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tables {
     /// The seeds each cell should have (the paper's 10, usually).
@@ -150,7 +156,8 @@ pub struct Tables {
 
 /// Builds the tables for `grid ∪ cells` ([`Grid::union`]) from `cells`, with
 /// `paper` beside them. Error only for two cells with the same task,
-/// algorithm and n.
+/// algorithm and n, and for a cell of RbRL or RbRL-KL without an n or of a
+/// baseline with one.
 pub fn build(
     cells: &[Cell],
     grid: &Grid,
@@ -158,20 +165,36 @@ pub fn build(
     expected_seeds: usize,
 ) -> Result<Tables, InputError> {
     for (i, c) in cells.iter().enumerate() {
+        let n = match c.n {
+            Some(n) => format!(" n={n}"),
+            None => String::new(),
+        };
+        if c.n.is_some() != c.algorithm.uses_ratings() {
+            let why = if c.algorithm.uses_ratings() {
+                "learns from ratings and needs a number of classes"
+            } else {
+                "is a baseline without rating classes"
+            };
+            return Err(input_error!(
+                "result set for {} {}{n}: {} {why}",
+                c.task,
+                c.algorithm,
+                c.algorithm.label()
+            ));
+        }
         if cells[..i]
             .iter()
             .any(|d| d.task == c.task && d.algorithm == c.algorithm && d.n == c.n)
         {
             return Err(input_error!(
-                "two result sets for {} {} n={}: one per task, algorithm and n expected",
+                "two result sets for {} {}{n}: one per task, algorithm and n expected",
                 c.task,
                 c.algorithm,
-                c.n
             ));
         }
     }
     let grid = grid.union(cells);
-    let find = |task: &str, a: Algorithm, n: u32| {
+    let find = |task: &str, a: Algorithm, n: Option<u32>| {
         cells
             .iter()
             .find(|c| c.task == task && c.algorithm == a && c.n == n)
@@ -183,34 +206,39 @@ pub fn build(
         missing: Vec::new(),
     };
     for task in &grid.tasks {
-        for a in Algorithm::ALL {
-            for &n in &grid.ns {
-                let (seeds, ours, reason) = summarise(find(task, a, n), expected_seeds);
-                if let Some(reason) = reason {
-                    tables.missing.push(MissingRun {
-                        task: task.clone(),
-                        algorithm: a,
-                        n,
-                        seeds,
-                        reason,
-                    });
-                }
-                tables.table2.push(Table2Row {
+        let paper_rows = PAPER_ALGORITHMS
+            .into_iter()
+            .flat_map(|a| grid.ns.iter().map(move |&n| (a, Some(n))));
+        let baseline_rows = BASELINES
+            .into_iter()
+            .filter(|&b| find(task, b, None).is_some())
+            .map(|b| (b, None));
+        for (a, n) in paper_rows.chain(baseline_rows) {
+            let (seeds, ours, reason) = summarise(find(task, a, n), expected_seeds);
+            if let Some(reason) = reason {
+                tables.missing.push(MissingRun {
                     task: task.clone(),
                     algorithm: a,
                     n,
                     seeds,
-                    ours,
-                    paper: paper.result(task, a, n),
+                    reason,
                 });
             }
+            tables.table2.push(Table2Row {
+                task: task.clone(),
+                algorithm: a,
+                n,
+                seeds,
+                ours,
+                paper: n.and_then(|n| paper.result(task, a, n)),
+            });
         }
         for &n in &grid.ns {
             let ours_of = |a: Algorithm| {
                 tables
                     .table2
                     .iter()
-                    .find(|r| &r.task == task && r.algorithm == a && r.n == n)
+                    .find(|r| &r.task == task && r.algorithm == a && r.n == Some(n))
                     .and_then(|r| r.ours)
             };
             let (rb, kl) = (ours_of(Algorithm::Rbrl), ours_of(Algorithm::RbrlKl));
@@ -278,7 +306,7 @@ mod tests {
         Cell {
             task: task.into(),
             algorithm,
-            n,
+            n: Some(n),
             final_returns: final_returns.to_vec(),
         }
     }
@@ -313,8 +341,10 @@ mod tests {
             cell("walker-walk", RbrlKl, 4, &[700.0]),
         ];
         let t = build(&cells, &Grid::of(&cells), &paper, 3).unwrap();
-        let keys: Vec<(Algorithm, u32)> = t.table2.iter().map(|r| (r.algorithm, r.n)).collect();
-        assert_eq!(keys, [(Rbrl, 3), (Rbrl, 4), (RbrlKl, 3), (RbrlKl, 4)]);
+        let keys: Vec<(Algorithm, Option<u32>)> =
+            t.table2.iter().map(|r| (r.algorithm, r.n)).collect();
+        let keys_want = [(Rbrl, 3), (Rbrl, 4), (RbrlKl, 3), (RbrlKl, 4)].map(|(a, n)| (a, Some(n)));
+        assert_eq!(keys, keys_want);
         let r = &t.table2[0];
         assert_eq!((r.seeds, r.ours.unwrap().mean), (3, 400.0));
         assert!((r.ours.unwrap().se - 10.0 / 3f64.sqrt()).abs() < 1e-12);
@@ -326,7 +356,7 @@ mod tests {
         let names: Vec<(Algorithm, u32, &str)> = t
             .missing
             .iter()
-            .map(|m| (m.algorithm, m.n, m.reason.as_str()))
+            .map(|m| (m.algorithm, m.n.unwrap(), m.reason.as_str()))
             .collect();
         assert_eq!(
             names,
@@ -375,5 +405,73 @@ mod tests {
             e.0,
             "two result sets for walker-walk rbrl n=3: one per task, algorithm and n expected"
         );
+    }
+
+    #[test]
+    fn baselines_get_one_row_per_task_without_paper_numbers() {
+        use Algorithm::{Ppo, Random};
+        let baseline = |a, xs: &[f64]| Cell {
+            n: None,
+            ..cell("walker-walk", a, 0, xs)
+        };
+        let cells = [
+            baseline(Random, &[40.0, 44.0]),
+            cell("walker-walk", Rbrl, 3, &[390.0, 400.0, 410.0]),
+            baseline(Ppo, &[900.0]),
+        ];
+        let t = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 2).unwrap();
+        let keys: Vec<(Algorithm, Option<u32>)> =
+            t.table2.iter().map(|r| (r.algorithm, r.n)).collect();
+        assert_eq!(
+            keys,
+            [
+                (Rbrl, Some(3)),
+                (RbrlKl, Some(3)),
+                (Ppo, None),
+                (Random, None)
+            ]
+        );
+        let random = &t.table2[3];
+        assert_eq!((random.seeds, random.paper), (2, None));
+        assert_eq!(random.ours.unwrap().mean, 42.0);
+        assert_eq!(random.diff(), None);
+        let missing: Vec<(Algorithm, Option<u32>, &str)> = t
+            .missing
+            .iter()
+            .map(|m| (m.algorithm, m.n, m.reason.as_str()))
+            .collect();
+        assert_eq!(
+            missing,
+            [
+                (RbrlKl, Some(3), "absent"),
+                (Ppo, None, "1 of 2 seeds (at least 2 needed)")
+            ]
+        );
+        assert_eq!(t.table3.len(), 1, "Table 3 compares the paper's two only");
+        // An n on a baseline, or none on RbRL, is a caller's mistake.
+        let e = build(
+            &[cell("walker-walk", Ppo, 3, &[1.0])],
+            &Grid::paper(),
+            &PaperTable::bundled(),
+            2,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.0,
+            "result set for walker-walk ppo n=3: PPO is a baseline without rating classes"
+        );
+        let e = build(
+            &[Cell {
+                n: None,
+                ..cell("walker-walk", RbrlKl, 0, &[1.0])
+            }],
+            &Grid::paper(),
+            &PaperTable::bundled(),
+            2,
+        )
+        .unwrap_err();
+        assert!(e
+            .0
+            .ends_with("RbRL-KL learns from ratings and needs a number of classes"));
     }
 }

@@ -1,0 +1,619 @@
+//! The durable rating store: segments waiting for people's ratings, the
+//! people (raters), their ratings and skips, and the aggregated ratings on
+//! their way to the learner. One SQLite file in WAL mode
+//! (`synchronous=FULL`, so a committed rating survives a power cut;
+//! `foreign_keys=ON`), with a schema version and migrations
+//! (`store/schema.rs`). Every statement binds its parameters; no SQL is
+//! built from input.
+//!
+//! Not here: HTTP (`crate::web` calls this), videos, choosing which segments
+//! to query (the learner does that).
+//!
+//! # Flow
+//!
+//! The learner's segments arrive by [`Store::add_segment`], each asking for
+//! `wanted` ratings. A person signs in by name ([`Store::sign_in`]) and gets
+//! a token; [`Store::next_for`] gives them the oldest segment that still needs
+//! ratings and that they have neither rated nor skipped. [`Store::rate`]
+//! checks and stores a rating, and the rating that brings a segment to
+//! `wanted` also aggregates it ([`crate::aggregate::aggregate`]) — in the same
+//! transaction, so a segment is aggregated exactly once, from exactly `wanted`
+//! ratings. A segment that is fully rated takes no more ratings.
+//!
+//! # Exactly-once delivery to the learner
+//!
+//! Each aggregate gets the next `seq` (1, 2, …; SQLite `AUTOINCREMENT`, never
+//! reused). The store remembers `acked_seq`, the highest seq the learner
+//! confirmed. The protocol is at-least-once transport plus an idempotent
+//! consumer:
+//!
+//! 1. The web layer sends [`Store::undelivered`] (every aggregate with
+//!    seq > acked_seq, ascending) — again after any restart of either side,
+//!    or whenever asked, until acked.
+//! 2. The learner applies them in seq order, **dropping any seq ≤ its own
+//!    last applied seq**, and persists that seq in its checkpoint atomically
+//!    with what it applied ([`Delivery`] does the bookkeeping).
+//! 3. It then acks its last applied seq ([`Store::ack`]; monotone, never
+//!    moves back, never beyond the last aggregate).
+//!
+//! A crash of the learner after applying but before acking makes the store
+//! resend; the learner's own seq drops the repeats. A crash before its
+//! checkpoint makes it re-apply from the older checkpoint, and the resend
+//! (nothing above acked_seq was lost) fills it in. A restart of the store
+//! loses nothing committed. So each aggregate is applied exactly once.
+//!
+//! # Threads and processes
+//!
+//! [`Store`] holds one connection behind a mutex and is `Send + Sync`: share
+//! it between the web server's threads in an `Arc`. Several processes (or
+//! several `Store::open` of the same file) also work: WAL lets readers run
+//! beside the one writer, writes take the lock up front (`BEGIN IMMEDIATE`),
+//! and a busy database is waited on for up to [`BUSY_TIMEOUT`].
+//!
+//! # Tokens
+//!
+//! A sign-in returns a fresh token, 32 bytes from the operating system's
+//! generator in hex; the store keeps only its SHA-256 ([`sha256`]), so a copy
+//! of the database signs no one in. A token that random needs no key or salt.
+//! Signing in again under the same name is the same rater with a new token,
+//! and the old token stops working: names are identities, not secrets (this
+//! is a rating page for invited people, not an account system).
+
+mod delivery;
+mod schema;
+pub mod sha256;
+mod summary;
+
+pub use delivery::Delivery;
+
+use crate::aggregate::aggregate;
+use mlrl_shared::config::Aggregate;
+use rand::RngCore;
+use rusqlite::{params, Connection, OptionalExtension, TransactionBehavior};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// How long a statement waits for another connection's write lock.
+pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+/// Longest rater name, in characters (after trimming).
+pub const MAX_NAME_CHARS: usize = 40;
+/// Longest segment id and task name, in characters.
+pub const MAX_ID_CHARS: usize = 200;
+/// Most ratings one segment may ask for.
+pub const MAX_WANTED: u32 = 1000;
+/// Most classes a segment may have.
+pub const MAX_CLASSES: u32 = 1000;
+
+/// A segment as raters see it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SegmentMeta {
+    pub id: String,
+    pub task: String,
+    pub steps: usize,
+    pub n_classes: u32,
+}
+
+/// A person who rates.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Rater {
+    pub id: i64,
+    pub name: String,
+}
+
+/// One segment's aggregated rating, the learner's unit of delivery.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Aggregated {
+    /// Delivery order: 1, 2, …, never reused.
+    pub seq: u64,
+    pub segment_id: String,
+    pub class: u32,
+    /// How many individual ratings it aggregates.
+    pub n_ratings: u32,
+}
+
+/// One individual rating, for export.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RatingRow {
+    pub segment_id: String,
+    pub task: String,
+    pub rater: String,
+    pub class: u32,
+    pub created_unix: u64,
+}
+
+/// What the store holds, for a status page.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Counts {
+    pub segments: usize,
+    /// Segments not yet fully rated (not aggregated).
+    pub waiting: usize,
+    pub ratings: usize,
+    pub raters: usize,
+    pub aggregated: usize,
+    /// Aggregates the learner acked.
+    pub delivered: usize,
+}
+
+/// Why a store call failed: bad input (unknown segment or rater, class out
+/// of range, duplicate rating, a bad name; the web layer answers 4xx) or the
+/// database itself (5xx).
+#[derive(Debug)]
+pub enum StoreError {
+    Invalid(String),
+    Db(rusqlite::Error),
+}
+
+impl fmt::Display for StoreError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            StoreError::Invalid(msg) => f.write_str(msg),
+            StoreError::Db(e) => write!(f, "rating database: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for StoreError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            StoreError::Invalid(_) => None,
+            StoreError::Db(e) => Some(e),
+        }
+    }
+}
+
+impl From<rusqlite::Error> for StoreError {
+    fn from(e: rusqlite::Error) -> StoreError {
+        StoreError::Db(e)
+    }
+}
+
+fn invalid<T>(msg: String) -> Result<T, StoreError> {
+    Err(StoreError::Invalid(msg))
+}
+
+/// The rating store; see the module doc.
+pub struct Store {
+    conn: Mutex<Connection>,
+    how: Aggregate,
+    path: PathBuf,
+    clock: Box<dyn Fn() -> u64 + Send + Sync>,
+}
+
+impl fmt::Debug for Store {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Store")
+            .field("path", &self.path)
+            .field("how", &self.how)
+            .finish()
+    }
+}
+
+/// The conditions under which a segment is open to `?1` (a rater id):
+/// still short of its ratings, not aggregated, not rated or skipped by them.
+const OPEN_TO_RATER: &str = "
+    s.done = 0
+    AND (SELECT COUNT(*) FROM ratings r WHERE r.segment_id = s.id) < s.wanted
+    AND NOT EXISTS (SELECT 1 FROM ratings r WHERE r.segment_id = s.id AND r.rater_id = ?1)
+    AND NOT EXISTS (SELECT 1 FROM skips k WHERE k.segment_id = s.id AND k.rater_id = ?1)";
+
+impl Store {
+    /// Opens the store at `path`, creating it or migrating it to this
+    /// program's schema; `how` aggregates the segments completed from now on.
+    pub fn open(path: &Path, how: Aggregate) -> Result<Store, StoreError> {
+        let mut conn = Connection::open(path)?;
+        conn.busy_timeout(BUSY_TIMEOUT)?;
+        let mode: String = conn.query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return invalid(format!(
+                "{}: SQLite would not use WAL journaling (journal_mode is {mode})",
+                path.display()
+            ));
+        }
+        conn.execute_batch("PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;")?;
+        schema::migrate(&mut conn)?;
+        Ok(Store {
+            conn: Mutex::new(conn),
+            how,
+            path: path.to_path_buf(),
+            clock: Box::new(now_unix),
+        })
+    }
+
+    /// The same store with `clock` (unix seconds) in place of the system
+    /// clock for the times it records (tests).
+    pub fn with_clock(mut self, clock: impl Fn() -> u64 + Send + Sync + 'static) -> Store {
+        self.clock = Box::new(clock);
+        self
+    }
+
+    /// The file this store is in.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// How completed segments are aggregated.
+    pub fn how(&self) -> Aggregate {
+        self.how
+    }
+
+    fn conn(&self) -> MutexGuard<'_, Connection> {
+        // A panic while holding the lock dropped its transaction, which rolls
+        // back: the connection is fine to use again.
+        self.conn.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    fn now(&self) -> i64 {
+        to_i64((self.clock)())
+    }
+
+    /// Adds a segment that asks for `wanted` ratings, after those already
+    /// waiting. Idempotent: false if a segment with this id exists with the
+    /// same task, steps, classes and `wanted`; an error if it differs.
+    pub fn add_segment(&self, seg: &SegmentMeta, wanted: u32) -> Result<bool, StoreError> {
+        check_text("segment id", &seg.id, MAX_ID_CHARS)?;
+        check_text("task", &seg.task, MAX_ID_CHARS)?;
+        if seg.steps == 0 || i64::try_from(seg.steps).is_err() {
+            return invalid(format!(
+                "segment {:?}: steps must be positive, got {}",
+                seg.id, seg.steps
+            ));
+        }
+        if !(2..=MAX_CLASSES).contains(&seg.n_classes) {
+            return invalid(format!(
+                "segment {:?}: n_classes must be 2 to {MAX_CLASSES}, got {}",
+                seg.id, seg.n_classes
+            ));
+        }
+        if !(1..=MAX_WANTED).contains(&wanted) {
+            return invalid(format!(
+                "segment {:?}: ratings wanted must be 1 to {MAX_WANTED}, got {wanted}",
+                seg.id
+            ));
+        }
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let existing = tx
+            .query_row(
+                "SELECT task, steps, n_classes, wanted FROM segments WHERE id = ?1",
+                [&seg.id],
+                |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, i64>(1)?,
+                        r.get::<_, u32>(2)?,
+                        r.get::<_, u32>(3)?,
+                    ))
+                },
+            )
+            .optional()?;
+        if let Some((task, steps, n_classes, old_wanted)) = existing {
+            let same = task == seg.task
+                && steps == seg.steps as i64
+                && n_classes == seg.n_classes
+                && old_wanted == wanted;
+            if same {
+                return Ok(false);
+            }
+            return invalid(format!(
+                "segment {:?} already exists with task {task:?}, {steps} steps, {n_classes} classes, \
+                 {old_wanted} ratings wanted; not with task {:?}, {} steps, {} classes, {wanted} wanted",
+                seg.id, seg.task, seg.steps, seg.n_classes
+            ));
+        }
+        tx.execute(
+            "INSERT INTO segments (id, seq, task, steps, n_classes, wanted, created_unix)
+             SELECT ?1, COALESCE(MAX(seq), 0) + 1, ?2, ?3, ?4, ?5, ?6 FROM segments",
+            params![
+                seg.id,
+                seg.task,
+                seg.steps as i64,
+                seg.n_classes,
+                wanted,
+                self.now()
+            ],
+        )?;
+        tx.commit()?;
+        Ok(true)
+    }
+
+    /// The segment with this id, if any.
+    pub fn segment(&self, id: &str) -> Result<Option<SegmentMeta>, StoreError> {
+        let conn = self.conn();
+        let seg = conn
+            .query_row(
+                "SELECT id, task, steps, n_classes FROM segments WHERE id = ?1",
+                [id],
+                segment_meta,
+            )
+            .optional()?;
+        Ok(seg)
+    }
+
+    /// Signs in the person called `name` (trimmed; 1 to [`MAX_NAME_CHARS`]
+    /// characters, no control characters): the rater of that name, created
+    /// if new, and a fresh token that replaces their previous one.
+    pub fn sign_in(&self, name: &str) -> Result<(Rater, String), StoreError> {
+        let name = name.trim();
+        let chars = name.chars().count();
+        if chars == 0 || chars > MAX_NAME_CHARS {
+            return invalid(format!(
+                "a name must be 1 to {MAX_NAME_CHARS} characters, got {chars}"
+            ));
+        }
+        if name.chars().any(char::is_control) {
+            return invalid(
+                "a name must not contain control characters (tabs, newlines, …)".into(),
+            );
+        }
+        let token = new_token();
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+        tx.execute(
+            "INSERT INTO raters (name, token_hash, created_unix) VALUES (?1, ?2, ?3)
+             ON CONFLICT (name) DO UPDATE SET token_hash = excluded.token_hash",
+            params![name, token_hash(&token), self.now()],
+        )?;
+        let id: i64 = tx.query_row("SELECT id FROM raters WHERE name = ?1", [name], |r| {
+            r.get(0)
+        })?;
+        tx.commit()?;
+        Ok((
+            Rater {
+                id,
+                name: name.to_string(),
+            },
+            token,
+        ))
+    }
+
+    /// The rater whose current token this is; `None` for an unknown, replaced
+    /// or malformed token.
+    pub fn rater_by_token(&self, token: &str) -> Result<Option<Rater>, StoreError> {
+        if token.len() != 64
+            || !token
+                .bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+        {
+            return Ok(None);
+        }
+        let conn = self.conn();
+        let rater = conn
+            .query_row(
+                "SELECT id, name FROM raters WHERE token_hash = ?1",
+                [token_hash(token)],
+                |r| {
+                    Ok(Rater {
+                        id: r.get(0)?,
+                        name: r.get(1)?,
+                    })
+                },
+            )
+            .optional()?;
+        Ok(rater)
+    }
+
+    /// The oldest segment that still needs ratings and that `rater` has
+    /// neither rated nor skipped.
+    pub fn next_for(&self, rater: i64) -> Result<Option<SegmentMeta>, StoreError> {
+        let conn = self.conn();
+        rater_name(&conn, rater)?;
+        let sql = format!(
+            "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
+             ORDER BY s.seq LIMIT 1"
+        );
+        Ok(conn.query_row(&sql, [rater], segment_meta).optional()?)
+    }
+
+    /// How many segments [`next_for`](Self::next_for) could still give
+    /// `rater` (if no one else rated them first).
+    pub fn waiting_for(&self, rater: i64) -> Result<usize, StoreError> {
+        let conn = self.conn();
+        rater_name(&conn, rater)?;
+        let sql = format!("SELECT COUNT(*) FROM segments s WHERE {OPEN_TO_RATER}");
+        let n: i64 = conn.query_row(&sql, [rater], |r| r.get(0))?;
+        Ok(n as usize)
+    }
+
+    /// Stores `rater`'s rating `class` of `segment_id`, in one transaction:
+    /// checks it (known rater and segment, class below the segment's
+    /// n_classes, not rated by this rater yet, segment not yet fully rated),
+    /// inserts it, and if it is the segment's `wanted`-th rating aggregates
+    /// the segment. Returns the aggregate if this rating completed it.
+    pub fn rate(
+        &self,
+        rater: i64,
+        segment_id: &str,
+        class: u32,
+    ) -> Result<Option<Aggregated>, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let name = rater_name(&tx, rater)?;
+        let (n_classes, wanted) = segment_shape(&tx, segment_id)?;
+        if class >= n_classes {
+            return invalid(format!(
+                "class {class} is out of range for segment {segment_id:?}: its classes are 0 to {}",
+                n_classes - 1
+            ));
+        }
+        let rated: bool = tx.query_row(
+            "SELECT EXISTS (SELECT 1 FROM ratings WHERE segment_id = ?1 AND rater_id = ?2)",
+            params![segment_id, rater],
+            |r| r.get(0),
+        )?;
+        if rated {
+            return invalid(format!("{name:?} has already rated segment {segment_id:?}"));
+        }
+        let done: bool = tx.query_row(
+            "SELECT done FROM segments WHERE id = ?1",
+            [segment_id],
+            |r| r.get(0),
+        )?;
+        if done {
+            return invalid(format!(
+                "segment {segment_id:?} already has the {wanted} ratings it asked for"
+            ));
+        }
+        let now = self.now();
+        tx.execute(
+            "INSERT INTO ratings (segment_id, rater_id, class, created_unix) VALUES (?1, ?2, ?3, ?4)",
+            params![segment_id, rater, class, now],
+        )?;
+        let classes: Vec<u32> = tx
+            .prepare("SELECT class FROM ratings WHERE segment_id = ?1 ORDER BY id")?
+            .query_map([segment_id], |r| r.get(0))?
+            .collect::<Result<_, _>>()?;
+        let mut completed = None;
+        if classes.len() >= wanted as usize {
+            let class = aggregate(&classes, self.how).expect("at least one rating");
+            let n_ratings = classes.len() as u32;
+            tx.execute(
+                "INSERT INTO aggregated (segment_id, class, n_ratings, created_unix) VALUES (?1, ?2, ?3, ?4)",
+                params![segment_id, class, n_ratings, now],
+            )?;
+            let seq = tx.last_insert_rowid() as u64;
+            tx.execute("UPDATE segments SET done = 1 WHERE id = ?1", [segment_id])?;
+            completed = Some(Aggregated {
+                seq,
+                segment_id: segment_id.to_string(),
+                class,
+                n_ratings,
+            });
+        }
+        tx.commit()?;
+        Ok(completed)
+    }
+
+    /// The class `rater` gave `segment_id`, if they rated it (to tell a
+    /// retried rating from a different second one).
+    pub fn rating_of(&self, rater: i64, segment_id: &str) -> Result<Option<u32>, StoreError> {
+        let conn = self.conn();
+        let class = conn
+            .query_row(
+                "SELECT class FROM ratings WHERE rater_id = ?1 AND segment_id = ?2",
+                params![rater, segment_id],
+                |r| r.get(0),
+            )
+            .optional()?;
+        Ok(class)
+    }
+
+    /// `rater` passes on `segment_id`: [`next_for`](Self::next_for) will not
+    /// give it to them again (they may still rate it). Idempotent.
+    pub fn skip(&self, rater: i64, segment_id: &str) -> Result<(), StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+        rater_name(&tx, rater)?;
+        segment_shape(&tx, segment_id)?;
+        tx.execute(
+            "INSERT OR IGNORE INTO skips (segment_id, rater_id, created_unix) VALUES (?1, ?2, ?3)",
+            params![segment_id, rater, self.now()],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+}
+
+fn segment_meta(r: &rusqlite::Row<'_>) -> rusqlite::Result<SegmentMeta> {
+    Ok(SegmentMeta {
+        id: r.get(0)?,
+        task: r.get(1)?,
+        steps: r.get::<_, i64>(2)? as usize,
+        n_classes: r.get(3)?,
+    })
+}
+
+/// The name of rater `id`; `Invalid` if there is none.
+fn rater_name(conn: &Connection, id: i64) -> Result<String, StoreError> {
+    match conn
+        .query_row("SELECT name FROM raters WHERE id = ?1", [id], |r| r.get(0))
+        .optional()?
+    {
+        Some(name) => Ok(name),
+        None => invalid(format!("unknown rater {id}")),
+    }
+}
+
+/// `(n_classes, wanted)` of the segment; `Invalid` if there is none.
+fn segment_shape(conn: &Connection, id: &str) -> Result<(u32, u32), StoreError> {
+    let shape = conn
+        .query_row(
+            "SELECT n_classes, wanted FROM segments WHERE id = ?1",
+            [id],
+            |r| Ok((r.get(0)?, r.get(1)?)),
+        )
+        .optional()?;
+    match shape {
+        Some(shape) => Ok(shape),
+        None => invalid(format!("unknown segment {id:?}")),
+    }
+}
+
+/// `what` must be 1 to `max` characters with no control characters.
+fn check_text(what: &str, value: &str, max: usize) -> Result<(), StoreError> {
+    let chars = value.chars().count();
+    if chars == 0 || chars > max {
+        return invalid(format!("{what} must be 1 to {max} characters, got {chars}"));
+    }
+    if value.chars().any(char::is_control) {
+        return invalid(format!("{what} {value:?} contains control characters"));
+    }
+    Ok(())
+}
+
+/// A new sign-in token: 32 bytes from the operating system, in hex.
+fn new_token() -> String {
+    let mut bytes = [0u8; 32];
+    rand::rngs::OsRng.fill_bytes(&mut bytes);
+    sha256::hex(&bytes)
+}
+
+/// What the store keeps of a token.
+fn token_hash(token: &str) -> String {
+    sha256::hex(&sha256::sha256(token.as_bytes()))
+}
+
+fn now_unix() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// SQLite integers are i64; values above saturate (no seq or time gets there).
+fn to_i64(v: u64) -> i64 {
+    i64::try_from(v).unwrap_or(i64::MAX)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn store_is_send_and_sync() {
+        fn assert_send_sync<T: Send + Sync>() {}
+        assert_send_sync::<Store>();
+    }
+
+    #[test]
+    fn tokens_are_fresh_hex_and_hashed() {
+        let (a, b) = (new_token(), new_token());
+        assert_eq!(a.len(), 64);
+        assert!(a
+            .bytes()
+            .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+        assert_ne!(a, b);
+        assert_ne!(token_hash(&a), a);
+        assert_eq!(token_hash(&a), token_hash(&a));
+    }
+
+    #[test]
+    fn text_checks() {
+        assert!(check_text("task", "walker-walk", 10 + 1).is_ok());
+        assert!(check_text("task", "", 10).is_err());
+        assert!(check_text("task", "a\nb", 10).is_err());
+        assert!(check_text("task", "ééééé", 5).is_ok());
+        assert!(check_text("task", "ééééé", 4).is_err());
+    }
+}

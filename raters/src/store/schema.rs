@@ -1,0 +1,87 @@
+//! The store's schema and its migrations. `schema_version` holds one row,
+//! the version the file is at; [`migrate`] applies the missing steps of
+//! [`MIGRATIONS`] in one transaction, so a file is always at some version
+//! exactly. A new version appends a step; a step never changes once released.
+
+use super::StoreError;
+use rusqlite::{Connection, TransactionBehavior};
+
+/// Step i brings a file from version i to version i + 1.
+const MIGRATIONS: &[&str] = &[
+    // Version 1.
+    "
+    CREATE TABLE segments (
+        id           TEXT PRIMARY KEY NOT NULL,
+        seq          INTEGER NOT NULL UNIQUE,      -- FIFO order of arrival
+        task         TEXT NOT NULL,
+        steps        INTEGER NOT NULL CHECK (steps > 0),
+        n_classes    INTEGER NOT NULL CHECK (n_classes >= 2),
+        wanted       INTEGER NOT NULL CHECK (wanted >= 1),
+        created_unix INTEGER NOT NULL,
+        done         INTEGER NOT NULL DEFAULT 0 CHECK (done IN (0, 1))  -- aggregated
+    );
+    -- next_for scans the open segments only, oldest first.
+    CREATE INDEX segments_open ON segments(seq) WHERE done = 0;
+    CREATE TABLE raters (
+        id           INTEGER PRIMARY KEY,
+        name         TEXT NOT NULL UNIQUE,
+        token_hash   TEXT NOT NULL UNIQUE,         -- hex SHA-256 of the token
+        created_unix INTEGER NOT NULL
+    );
+    CREATE TABLE ratings (
+        id           INTEGER PRIMARY KEY,
+        segment_id   TEXT NOT NULL REFERENCES segments(id),
+        rater_id     INTEGER NOT NULL REFERENCES raters(id),
+        class        INTEGER NOT NULL CHECK (class >= 0),
+        created_unix INTEGER NOT NULL,
+        UNIQUE (segment_id, rater_id)
+    );
+    CREATE INDEX ratings_by_rater ON ratings(rater_id);
+    CREATE TABLE skips (
+        segment_id   TEXT NOT NULL REFERENCES segments(id),
+        rater_id     INTEGER NOT NULL REFERENCES raters(id),
+        created_unix INTEGER NOT NULL,
+        UNIQUE (segment_id, rater_id)
+    );
+    CREATE TABLE aggregated (
+        seq          INTEGER PRIMARY KEY AUTOINCREMENT,  -- never reused
+        segment_id   TEXT NOT NULL UNIQUE REFERENCES segments(id),
+        class        INTEGER NOT NULL,
+        n_ratings    INTEGER NOT NULL,
+        created_unix INTEGER NOT NULL
+    );
+    CREATE TABLE delivery (
+        id        INTEGER PRIMARY KEY CHECK (id = 1),
+        acked_seq INTEGER NOT NULL
+    );
+    INSERT INTO delivery (id, acked_seq) VALUES (1, 0);
+    ",
+];
+
+/// The version this program writes.
+pub const VERSION: i64 = MIGRATIONS.len() as i64;
+
+/// Brings the file to [`VERSION`]; fails on a file from a newer program.
+pub fn migrate(conn: &mut Connection) -> Result<(), StoreError> {
+    let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+    tx.execute_batch("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);")?;
+    let current: Option<i64> =
+        tx.query_row("SELECT MAX(version) FROM schema_version", [], |r| r.get(0))?;
+    let current = current.unwrap_or(0);
+    if current > VERSION {
+        return Err(StoreError::Invalid(format!(
+            "the rating database is at schema version {current}, newer than this program's \
+             {VERSION}: use a newer mlrl"
+        )));
+    }
+    for step in &MIGRATIONS[current as usize..] {
+        tx.execute_batch(step)?;
+    }
+    tx.execute("DELETE FROM schema_version", [])?;
+    tx.execute(
+        "INSERT INTO schema_version (version) VALUES (?1)",
+        [VERSION],
+    )?;
+    tx.commit()?;
+    Ok(())
+}

@@ -1,0 +1,302 @@
+//! The web rater: a page where people rate segments, served by
+//! `mlrl-rater web`.
+//!
+//! A person signs in with their name, watches the segment as a looping video
+//! (rendered once per segment by [`crate::video::VideoCache`]) and presses one
+//! of n buttons (keys 1..n), or skips it. A rating is held on the page for
+//! a few seconds so it can be undone, then sent; a page that cannot reach
+//! the server keeps it and retries, so restarting the web process loses
+//! nothing. Each segment asks for `ratings_per_segment` ratings; the store
+//! ([`crate::store`]) aggregates them into the one the learner receives and
+//! keeps everything in SQLite (WAL).
+//!
+//! Parts: [`http`] (requests, replies, parsers), [`access`] (host, origin,
+//! cookie, CSRF and invite checks), [`routes`] (the handlers), [`app`] (the
+//! shared state), [`source`] (where segments come from and where aggregates
+//! go: the ends a live training will plug into), [`stats`] (the progress page
+//! and `rater_metrics.csv`), [`tasks`] (what "good" means for each task).
+//!
+//! Two ways to start it:
+//!
+//! - `--segments FILE`: segments saved earlier (a segments file). The store,
+//!   the video cache and the metrics live in a state directory, by default
+//!   `FILE.rater/`.
+//! - `--run-dir RUN`: the run's `config.toml` sets the classes, labels,
+//!   ratings per segment and aggregation; the store is `RUN/ratings.sqlite`,
+//!   videos `RUN/videos/`, and segments come from `RUN/segments.jsonl`,
+//!   followed as it grows. **Not yet:** a live training does not write that
+//!   file, and the aggregates reach no learner — the learner/rater transport
+//!   (iceoryx2) cannot be built here yet; it will be another
+//!   [`source::QuerySource`] and [`source::RatingSink`].
+
+pub mod access;
+pub mod app;
+pub mod http;
+pub mod routes;
+pub mod source;
+pub mod stats;
+pub mod tasks;
+
+use crate::store::Store;
+use crate::video::VideoCache;
+use app::{App, Settings};
+use mlrl_shared::config::{default_labels, Aggregate, Config};
+use mlrl_shared::run_dir::{CONFIG, RATINGS_DB, VIDEOS};
+use mlrl_shared::{input_error, InputError};
+use source::{NoLearner, SegmentsFile};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// The segments file a run directory's rater reads (and a live training
+/// will write, once the transport exists).
+pub const RUN_SEGMENTS: &str = "segments.jsonl";
+
+/// How ratings are gathered.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rating {
+    pub classes: u32,
+    pub labels: Vec<String>,
+    pub ratings_per_segment: u32,
+    pub aggregate: Aggregate,
+}
+
+impl Rating {
+    /// Checks the values; errors name the flag.
+    pub fn new(
+        classes: u32,
+        labels: Option<Vec<String>>,
+        ratings_per_segment: u32,
+        aggregate: Aggregate,
+    ) -> Result<Rating, InputError> {
+        if !(2..=10).contains(&classes) {
+            return Err(input_error!("--classes {classes}: expected an integer from 2 to 10"));
+        }
+        if !(1..=100).contains(&ratings_per_segment) {
+            return Err(input_error!(
+                "--ratings-per-segment {ratings_per_segment}: expected an integer from 1 to 100"
+            ));
+        }
+        let labels = match labels {
+            None => default_labels(classes),
+            Some(l) => {
+                if l.len() != classes as usize {
+                    return Err(input_error!(
+                        "--labels has {} labels: expected one per class, {classes}",
+                        l.len()
+                    ));
+                }
+                if let Some(bad) = l.iter().find(|s| s.trim().is_empty() || s.chars().count() > 40) {
+                    return Err(input_error!(
+                        "--labels: {bad:?}: expected a non-empty label of at most 40 characters"
+                    ));
+                }
+                l.into_iter().map(|s| s.trim().to_string()).collect()
+            }
+        };
+        Ok(Rating {
+            classes,
+            labels,
+            ratings_per_segment,
+            aggregate,
+        })
+    }
+}
+
+/// What `mlrl-rater web` serves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    /// The segments file and whether to follow it as it grows.
+    pub segments: PathBuf,
+    pub follow: bool,
+    /// Holds `ratings.sqlite`, `videos/`, `rater_metrics.csv`, `rater_secret`.
+    pub state_dir: PathBuf,
+    pub rating: Rating,
+    pub bind: SocketAddr,
+    /// The sign-in code; generated when binding beyond loopback without one.
+    pub invite: Option<String>,
+    /// HTTP worker threads.
+    pub workers: usize,
+}
+
+impl Options {
+    /// `--segments FILE`: the state directory defaults to `FILE.rater/`.
+    pub fn for_segments(file: &Path, state_dir: Option<PathBuf>, rating: Rating, bind: SocketAddr) -> Options {
+        let state_dir = state_dir.unwrap_or_else(|| {
+            let mut name = file.as_os_str().to_owned();
+            name.push(".rater");
+            PathBuf::from(name)
+        });
+        Options {
+            segments: file.to_path_buf(),
+            follow: false,
+            state_dir,
+            rating,
+            bind,
+            invite: None,
+            workers: 4,
+        }
+    }
+
+    /// `--run-dir RUN`: the rating settings from `RUN/config.toml`, segments
+    /// from `RUN/segments.jsonl`.
+    pub fn for_run_dir(run: &Path, bind: SocketAddr) -> Result<Options, InputError> {
+        if !run.is_dir() {
+            return Err(input_error!("--run-dir {}: no such directory", run.display()));
+        }
+        let config = Config::load(run.join(CONFIG), &[])?;
+        let segments = run.join(RUN_SEGMENTS);
+        if !segments.is_file() {
+            return Err(input_error!(
+                "{} has no {RUN_SEGMENTS}: there is nothing to rate yet. A live training does \
+                 not feed the web rater yet (the learner-rater transport is not built); rate \
+                 saved segments with `--segments FILE`, or put them at {}",
+                run.display(),
+                segments.display()
+            ));
+        }
+        let r = &config.rating;
+        let rating = Rating::new(r.classes, Some(r.labels()), r.ratings_per_segment, r.aggregate)?;
+        Ok(Options {
+            segments,
+            follow: true,
+            state_dir: run.to_path_buf(),
+            rating,
+            bind,
+            invite: None,
+            workers: 4,
+        })
+    }
+}
+
+/// A started web rater.
+pub struct Running {
+    /// `http://ADDR/`, with the port actually bound.
+    pub url: String,
+    pub addr: SocketAddr,
+    /// The invite code sign-in needs, if any.
+    pub invite: Option<String>,
+    pub app: Arc<App>,
+    server: Arc<tiny_http::Server>,
+    workers: Vec<std::thread::JoinHandle<()>>,
+    /// Each worker's reason for stopping (`None`: unblocked).
+    stopped: std::sync::mpsc::Receiver<Option<String>>,
+}
+
+impl Running {
+    /// Serves until the process ends; an error if the server stopped (it
+    /// could no longer accept connections).
+    pub fn wait(self) -> anyhow::Result<()> {
+        let why = self.stopped.recv().ok().flatten();
+        Err(anyhow::anyhow!(
+            "the HTTP server stopped: {}",
+            why.unwrap_or_else(|| "no reason given".into())
+        ))
+    }
+
+    /// Stops accepting requests (tests).
+    pub fn stop(self) {
+        self.server.unblock();
+        for _ in &self.workers {
+            self.server.unblock();
+        }
+        for w in self.workers {
+            let _ = w.join();
+        }
+    }
+}
+
+/// Opens the store and the video cache, adds the segments, binds and serves.
+/// Input problems (the segments file, the address) are [`InputError`]s.
+pub fn start(opts: Options) -> anyhow::Result<Running> {
+    let (source, first) = SegmentsFile::open(&opts.segments, opts.follow)?;
+    std::fs::create_dir_all(&opts.state_dir).map_err(|e| {
+        input_error!("cannot make the state directory {}: {e}", opts.state_dir.display())
+    })?;
+    let store = Store::open(&opts.state_dir.join(RATINGS_DB), opts.rating.aggregate)?;
+    let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
+    let secret = access::load_or_make_secret(&opts.state_dir)?;
+    let invite = match (&opts.invite, opts.bind.ip().is_loopback()) {
+        (Some(code), _) if code.trim().is_empty() => {
+            return Err(input_error!("--invite: the code must not be empty").into())
+        }
+        (Some(code), _) => Some(code.trim().to_string()),
+        (None, true) => None,
+        (None, false) => Some(access::make_invite()),
+    };
+    let server = tiny_http::Server::http(opts.bind)
+        .map_err(|e| input_error!("cannot listen on {}: {e}", opts.bind))?;
+    let addr = server
+        .server_addr()
+        .to_ip()
+        .ok_or_else(|| anyhow::anyhow!("tiny_http bound no IP address"))?;
+    let settings = Settings {
+        classes: opts.rating.classes,
+        labels: opts.rating.labels.clone(),
+        ratings_per_segment: opts.rating.ratings_per_segment,
+        metrics_path: opts.state_dir.join(stats::RATER_METRICS),
+    };
+    let app = Arc::new(App::new(
+        store,
+        videos,
+        access::Access::new(secret, addr, invite.clone()),
+        settings,
+    ));
+    app.add_segments(first)?;
+    {
+        let app = Arc::clone(&app);
+        std::thread::Builder::new()
+            .name("mlrl-rater-pump".into())
+            .spawn(move || {
+                source::pump_forever(&app, Box::new(source), Box::new(NoLearner), Duration::from_secs(1))
+            })?;
+    }
+    let server = Arc::new(server);
+    let mut workers = Vec::new();
+    let (tx, stopped) = std::sync::mpsc::channel();
+    for i in 0..opts.workers.max(1) {
+        let (server, app, tx) = (Arc::clone(&server), Arc::clone(&app), tx.clone());
+        workers.push(
+            std::thread::Builder::new()
+                .name(format!("mlrl-rater-http-{i}"))
+                .spawn(move || {
+                    let _ = tx.send(serve(&server, &app));
+                })?,
+        );
+    }
+    Ok(Running {
+        url: format!("http://{addr}/"),
+        addr,
+        invite,
+        app,
+        server,
+        workers,
+        stopped,
+    })
+}
+
+/// One worker: answers requests until the server is unblocked (`None`) or
+/// fails (the error).
+fn serve(server: &tiny_http::Server, app: &App) -> Option<String> {
+    loop {
+        let mut req = match server.recv() {
+            Ok(r) => r,
+            Err(e) if e.to_string() == "thread unblocked" => return None,
+            Err(e) => return Some(e.to_string()),
+        };
+        let incoming = http::Incoming::from_tiny(&mut req);
+        let reply = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| routes::handle(app, &incoming)))
+            .unwrap_or_else(|_| http::ApiError::new(500, "the rater hit a bug; the error is in its log").into());
+        if reply.status >= 400 {
+            eprintln!(
+                "mlrl-rater: {} {} -> {} {}",
+                incoming.method,
+                incoming.path,
+                reply.status,
+                String::from_utf8_lossy(&reply.body).chars().take(200).collect::<String>()
+            );
+        }
+        let _ = req.respond(reply.into_tiny());
+    }
+}

@@ -1,0 +1,312 @@
+//! `mlrl report DIR [--out OUT] [--paper FILE] [--strict]`: the paper's
+//! Tables 2 and 3 and Figure 2 from a sweep's (or any folder's) runs.
+//!
+//! Reads DIR as `report::gather` says (a sweep with `manifest.json`, one run
+//! with `config.toml`, or a folder searched for runs), builds the tables
+//! beside the paper's numbers (the bundled `configs/paper/results.csv`, or
+//! `--paper`), and writes into OUT (default `DIR/report/`):
+//!
+//! ```text
+//! report.md                       everything, with links to the figures
+//! table2.csv table3.csv           full precision
+//! table2.tex table3.tex           booktabs tables
+//! tables.tex                      both, and the cells short of seeds
+//! missing.csv                     the runs not counted, with why
+//! missing_cells.csv               the cells short of seeds
+//! curves/<task>_n<k>.svg, .png    Figure 2, one per task × n with a finished run
+//! curves/<task>.svg, .png         a task with baselines only
+//! curves/overview.svg, .png       all of them in a grid (when more than one)
+//! ```
+//!
+//! `curves/` is rewritten each time. PNGs are made by `rsvg-convert`
+//! (Debian's librsvg2-bin, which scripts/setup.sh installs) at twice the
+//! SVG's size; without it the SVGs are written, a warning on stderr says
+//! why the PNGs were skipped, and the report still succeeds. A run whose
+//! files do not parse is listed as broken with the error and warned about
+//! on stderr; `--strict` makes it an input error (exit 2) instead. Prints a
+//! short summary on stdout.
+
+use crate::report::document::{self, Document, Figure};
+use crate::report::gather::{self, CellKey, Outcome};
+use crate::report::paper::{self, PaperTable};
+use crate::report::plot::{self, Line, Panel};
+use crate::report::tables::{build, Cell, Grid};
+use crate::report::{curves, render, BASELINES, PAPER_ALGORITHMS};
+use anyhow::Context;
+use mlrl_shared::input_error;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// A sweep directory (with manifest.json), a run directory (with
+    /// config.toml) or any folder of run directories.
+    dir: PathBuf,
+    /// Where to write the report [default: DIR/report].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The paper's numbers, in the format of configs/paper/results.csv
+    /// [default: the copy built in].
+    #[arg(long)]
+    paper: Option<PathBuf>,
+    /// Fail (exit 2) on a run whose files do not parse, instead of listing it
+    /// as broken among the missing runs.
+    #[arg(long)]
+    strict: bool,
+}
+
+const RSVG: &str = "rsvg-convert";
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let out = args.out.clone().unwrap_or_else(|| args.dir.join("report"));
+    let (paper, paper_source) = match &args.paper {
+        Some(p) => (PaperTable::load(p)?, p.display().to_string()),
+        None => (
+            PaperTable::bundled(),
+            format!("{} (built in)", paper::SOURCE),
+        ),
+    };
+    let gathered = gather::gather(&args.dir, &out)?;
+    for run in &gathered.runs {
+        if let Outcome::Broken { error } = &run.outcome {
+            if args.strict {
+                return Err(input_error!("{error}").into());
+            }
+            eprintln!(
+                "mlrl report: warning: listing run {} as broken: {error}",
+                run.dir
+            );
+        }
+    }
+    let cells = gathered.cells();
+    let tables = build(&cells, &Grid::of(&cells), &paper, gathered.expected_seeds())?;
+
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let write = |name: &str, text: &str| -> anyhow::Result<()> {
+        let path = out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    };
+    write("table2.csv", &render::table2_csv(&tables))?;
+    write("table3.csv", &render::table3_csv(&tables))?;
+    write("table2.tex", &render::latex_table2(&tables))?;
+    write("table3.tex", &render::latex_table3(&tables))?;
+    write("tables.tex", &render::latex(&tables))?;
+    write("missing_cells.csv", &render::missing_csv(&tables))?;
+    write(
+        "missing.csv",
+        &document::missing_runs_csv(&gathered.missing()),
+    )?;
+
+    let figures = write_figures(&out, &Grid::of(&cells), &cells, &gathered)?;
+    let doc = Document {
+        dir: &args.dir.display().to_string(),
+        gathered: &gathered,
+        tables: &tables,
+        paper: &paper,
+        paper_source: &paper_source,
+        figures: &figures.single,
+        overview: figures.overview.as_ref(),
+        png_skipped: figures.png_skipped.as_deref(),
+    };
+    write("report.md", &document::markdown(&doc))?;
+
+    let missing = gathered.missing();
+    let mut by_state: BTreeMap<&str, usize> = BTreeMap::new();
+    for run in &missing {
+        *by_state.entry(run.outcome.state()).or_default() += 1;
+    }
+    let states: Vec<String> = by_state
+        .iter()
+        .map(|(s, k)| format!("{k} {}", s.replace('_', " ")))
+        .collect();
+    let pngs = if figures.png_skipped.is_some() {
+        "SVG only"
+    } else {
+        "SVG and PNG"
+    };
+    println!("report: {}", out.join("report.md").display());
+    println!(
+        "runs: {} counted of {}, {} missing{}",
+        gathered.finished(),
+        gathered.runs.len(),
+        missing.len(),
+        if states.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", states.join(", "))
+        }
+    );
+    println!(
+        "figures: {} in {} ({pngs})",
+        figures.single.len() + usize::from(figures.overview.is_some()),
+        out.join("curves").display()
+    );
+    Ok(())
+}
+
+/// What [`write_figures`] wrote.
+struct Figures {
+    single: Vec<Figure>,
+    overview: Option<Figure>,
+    png_skipped: Option<String>,
+}
+
+/// The panels: per task, one per n at which it has RbRL or RbRL-KL runs
+/// (planned or finished), with those curves and the task's baselines'; a
+/// task with baselines only gets one panel. Laid out as the overview's rows,
+/// with a column per n of the grid (`None`: no runs there).
+fn panels(
+    grid: &Grid,
+    cells: &[Cell],
+    gathered: &gather::Gathered,
+) -> Vec<Vec<Option<(String, Panel)>>> {
+    let seeds = gathered.curves();
+    let line = |task: &str, algorithm, n| {
+        let key = CellKey {
+            task: task.to_string(),
+            algorithm,
+            n,
+        };
+        seeds.get(&key).map(|runs| Line {
+            algorithm,
+            seeds: runs.len(),
+            points: curves::mean_curve(runs),
+        })
+    };
+    let mut rows = Vec::new();
+    for task in &grid.tasks {
+        let baselines: Vec<Line> = BASELINES
+            .iter()
+            .filter_map(|&b| line(task, b, None))
+            .collect();
+        let has_n = |n: u32| cells.iter().any(|c| &c.task == task && c.n == Some(n));
+        if !grid.ns.iter().any(|&n| has_n(n)) {
+            let panel = Panel {
+                title: task.clone(),
+                lines: baselines,
+            };
+            rows.push(vec![Some((task.clone(), panel))]);
+            continue;
+        }
+        let row = grid
+            .ns
+            .iter()
+            .map(|&n| {
+                has_n(n).then(|| {
+                    let mut lines: Vec<Line> = PAPER_ALGORITHMS
+                        .iter()
+                        .filter_map(|&a| line(task, a, Some(n)))
+                        .collect();
+                    lines.extend(baselines.iter().cloned());
+                    let title = format!("{task}, n = {n}");
+                    (format!("{task}_n{n}"), Panel { title, lines })
+                })
+            })
+            .collect();
+        rows.push(row);
+    }
+    rows
+}
+
+/// Writes `curves/`: a figure for each panel with a curve, and the overview
+/// of all panels if there is more than one.
+fn write_figures(
+    out: &Path,
+    grid: &Grid,
+    cells: &[Cell],
+    gathered: &gather::Gathered,
+) -> anyhow::Result<Figures> {
+    let dir = out.join("curves");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let rows = panels(grid, cells, gathered);
+    let mut png = Png::default();
+    let mut single = Vec::new();
+    for (name, panel) in rows.iter().flatten().flatten() {
+        if !panel.lines.is_empty() {
+            single.push(png.write(&dir, name, &panel.title, &plot::figure(panel))?);
+        }
+    }
+    let count = rows.iter().flatten().flatten().count();
+    let overview = if count > 1 && !single.is_empty() {
+        let width = rows.iter().map(Vec::len).max().unwrap_or(1);
+        let grid_rows: Vec<Vec<Option<Panel>>> = rows
+            .iter()
+            .map(|r| {
+                let mut ps: Vec<Option<Panel>> = r
+                    .iter()
+                    .map(|p| p.as_ref().map(|(_, p)| p.clone()))
+                    .collect();
+                ps.resize(width, None);
+                ps
+            })
+            .collect();
+        let title = "Learning curves: mean evaluation return ± 1 SE over seeds";
+        let svg = plot::overview(title, &grid_rows);
+        Some(png.write(&dir, "overview", "all tasks and n", &svg)?)
+    } else {
+        None
+    };
+    Ok(Figures {
+        single,
+        overview,
+        png_skipped: png.skipped,
+    })
+}
+
+/// Writes SVGs and converts them, remembering whether `rsvg-convert` is missing.
+#[derive(Default)]
+struct Png {
+    /// Why PNGs are not being made; set at the first failure to start the tool.
+    skipped: Option<String>,
+}
+
+impl Png {
+    /// Writes `curves/<name>.svg` and, if it can, `curves/<name>.png`.
+    fn write(
+        &mut self,
+        dir: &Path,
+        name: &str,
+        title: &str,
+        svg: &plot::Svg,
+    ) -> anyhow::Result<Figure> {
+        let svg_path = dir.join(format!("{name}.svg"));
+        std::fs::write(&svg_path, &svg.text)
+            .with_context(|| format!("cannot write {}", svg_path.display()))?;
+        let mut figure = Figure {
+            title: title.to_string(),
+            svg: format!("curves/{name}.svg"),
+            png: None,
+        };
+        if self.skipped.is_some() {
+            return Ok(figure);
+        }
+        let png_path = dir.join(format!("{name}.png"));
+        let result = Command::new(RSVG)
+            .args(["--zoom", "2", "--output"])
+            .arg(&png_path)
+            .arg(&svg_path)
+            .output();
+        match result {
+            Ok(o) if o.status.success() => figure.png = Some(format!("curves/{name}.png")),
+            Ok(o) => eprintln!(
+                "mlrl report: warning: {RSVG} failed on {} ({}): {}; the SVG is written",
+                svg_path.display(),
+                o.status,
+                String::from_utf8_lossy(&o.stderr).trim()
+            ),
+            Err(e) => {
+                let why = format!(
+                    "{RSVG} could not be started: {e}; it is in Debian's librsvg2-bin, which \
+                     scripts/setup.sh installs"
+                );
+                eprintln!("mlrl report: warning: PNGs skipped, SVGs written: {why}");
+                self.skipped = Some(why);
+            }
+        }
+        Ok(figure)
+    }
+}

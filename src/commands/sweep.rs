@@ -1,0 +1,265 @@
+//! `mlrl sweep`: expand a sweep file into a sweep directory and run its
+//! unfinished runs, here or as a SLURM job array (`crate::sweep` has the
+//! parts).
+//!
+//! ```text
+//! mlrl sweep configs/quick/sweep.toml                 # runs/quick, local, 1 job
+//! mlrl sweep FILE --dir DIR --jobs 2                  # resume: done runs are skipped
+//! mlrl sweep FILE --executor slurm [--dry-run] [--wait]
+//! mlrl sweep FILE --status                            # check FILE against DIR, print counts
+//! mlrl sweep status DIR                               # counts of an expanded sweep
+//! ```
+//!
+//! Exit status: 0 when every run is done (slurm: when the array is submitted;
+//! with --wait, when it ended well), 1 if a run failed (they are listed),
+//! 2 for a bad sweep file or a directory expanded from a different one,
+//! 128 + the signal when stopped by SIGINT, SIGTERM or SIGHUP.
+
+use crate::sweep::local::{self, Finish};
+use crate::sweep::plan::{self, absolute, PlannedRun};
+use crate::sweep::slurm::{self, ArrayJob};
+use crate::sweep::spec::Spec;
+use crate::sweep::{some, status};
+use anyhow::Context;
+use mlrl_shared::input_error;
+use mlrl_shared::run_dir::{Manifest, MANIFEST};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct Args {
+    #[command(subcommand)]
+    action: Option<Action>,
+    /// The sweep file, e.g. configs/quick/sweep.toml (src/sweep/spec.rs has the format).
+    #[arg(required = true)]
+    file: Option<PathBuf>,
+    /// The sweep directory [default: runs/<the sweep's name>].
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// Where the runs run.
+    #[arg(long, value_enum, default_value = "local")]
+    executor: Executor,
+    /// Local executor: runs at once [default: the sweep file's [local] jobs, else 1].
+    /// Each run uses about actors.processes cores: keep jobs × actors.processes
+    /// within the machine's cores.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Expand and show what would run (local: the runs; slurm: the script, also
+    /// written to DIR/sweep.sbatch), but run or submit nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// Slurm executor: return when the array has ended (sbatch --wait).
+    #[arg(long)]
+    wait: bool,
+    /// Check the sweep file against DIR and print where its runs stand; run nothing.
+    #[arg(long)]
+    status: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Executor {
+    /// Child processes on this machine.
+    Local,
+    /// One SLURM job array (sbatch).
+    Slurm,
+}
+
+#[derive(clap::Subcommand)]
+enum Action {
+    /// Print where an expanded sweep's runs stand: done, running, failed, pending.
+    Status {
+        /// The sweep directory (holding manifest.json).
+        dir: PathBuf,
+    },
+    /// Train run INDEX of the sweep in DIR (what each SLURM array task runs).
+    #[command(hide = true)]
+    RunIndex { dir: PathBuf, index: usize },
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.action {
+        Some(Action::Status { dir }) => {
+            let manifest = Manifest::read(&dir)?;
+            print!("{}", status::report(&dir, &manifest));
+            Ok(())
+        }
+        Some(Action::RunIndex { dir, index }) => {
+            finish(slurm::run_index(&mlrl_exe()?, &dir, index)?)
+        }
+        None => launch(args),
+    }
+}
+
+/// Expands the sweep file and hands it to the executor.
+fn launch(args: Args) -> anyhow::Result<()> {
+    let file = args
+        .file
+        .clone()
+        .expect("clap requires FILE without a subcommand");
+    if args.wait && args.executor != Executor::Slurm {
+        return Err(input_error!("--wait is for --executor slurm").into());
+    }
+    if args.jobs.is_some() && args.executor != Executor::Local {
+        return Err(input_error!(
+            "--jobs is for --executor local; for slurm, [slurm] max_parallel limits the array"
+        )
+        .into());
+    }
+    if args.jobs == Some(0) {
+        return Err(input_error!("--jobs 0: expected an integer ≥ 1").into());
+    }
+    let spec = Spec::load(&file)?;
+    let runs = plan::plan(&spec)?;
+    let dir = args
+        .dir
+        .clone()
+        .unwrap_or_else(|| Path::new("runs").join(&spec.name));
+
+    if args.status {
+        plan::verify(&dir, &file, &runs)?;
+        if dir.join(MANIFEST).exists() {
+            print!("{}", status::report(&dir, &Manifest::read(&dir)?));
+        } else {
+            println!(
+                "sweep {} ({}): not expanded yet; {} runs planned",
+                spec.name,
+                dir.display(),
+                runs.len()
+            );
+        }
+        return Ok(());
+    }
+
+    // One local executor per directory: lock before touching it.
+    let _lock = match (args.executor, args.dry_run) {
+        (Executor::Local, false) => Some(local::lock(&dir)?),
+        _ => None,
+    };
+    let manifest = plan::prepare(&dir, &spec, &runs)?;
+    let states = status::survey(&dir, &manifest);
+    let todo: Vec<&PlannedRun> = runs
+        .iter()
+        .zip(&states)
+        .filter(|(_, s)| !matches!(s, status::RunState::Done(_)))
+        .map(|(r, _)| r)
+        .collect();
+    let max_processes = todo
+        .iter()
+        .map(|r| r.config.actors.processes)
+        .max()
+        .unwrap_or(1);
+
+    match args.executor {
+        Executor::Local => {
+            let jobs = args.jobs.or(spec.local.jobs).unwrap_or(1);
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if jobs * max_processes > cores {
+                eprintln!(
+                    "warning: {jobs} jobs × actors.processes {max_processes} = {} processes on {cores} cores: \
+                     the runs will slow each other down",
+                    jobs * max_processes
+                );
+            }
+            if args.dry_run {
+                for r in &todo {
+                    println!("{}\t{}", r.run.index, r.run.name);
+                }
+                eprintln!(
+                    "sweep {}: {} of {} runs to run, {jobs} at a time (dry run: nothing started)",
+                    spec.name,
+                    todo.len(),
+                    runs.len()
+                );
+                return Ok(());
+            }
+            finish(local::run(&mlrl_exe()?, &dir, &manifest, jobs)?)
+        }
+        Executor::Slurm => {
+            if todo.is_empty() {
+                eprintln!(
+                    "sweep {}: all {} runs are done; nothing to submit",
+                    spec.name,
+                    runs.len()
+                );
+                return Ok(());
+            }
+            let sweep_dir = absolute(&dir)?;
+            let exe = mlrl_exe()?;
+            let indices: Vec<usize> = todo.iter().map(|r| r.run.index).collect();
+            let job = ArrayJob {
+                settings: &spec.slurm,
+                sweep: &spec.name,
+                sweep_dir: &sweep_dir,
+                exe: &exe,
+                indices: &indices,
+                default_cpus: max_processes as u32,
+            };
+            let script = job.script();
+            let script_path = sweep_dir.join(slurm::SCRIPT);
+            std::fs::create_dir_all(sweep_dir.join(slurm::LOGS))?;
+            std::fs::write(&script_path, &script)
+                .with_context(|| format!("writing {}", script_path.display()))?;
+            if args.dry_run {
+                print!("{script}");
+                eprintln!(
+                    "sweep {}: {} of {} runs in the array; wrote {} (dry run: not submitted)",
+                    spec.name,
+                    todo.len(),
+                    runs.len(),
+                    script_path.display()
+                );
+                return Ok(());
+            }
+            if let Some(ids) = slurm::queued(&job.job_name()) {
+                if !ids.is_empty() {
+                    let ids: Vec<&str> = ids.iter().map(String::as_str).collect();
+                    anyhow::bail!(
+                        "jobs named {} are still queued or running ({}): submitting again would \
+                         train their runs twice; wait for them or scancel them first",
+                        job.job_name(),
+                        some(&ids)
+                    );
+                }
+            }
+            slurm::submit(&script_path, args.wait)?;
+            if args.wait {
+                let report = status::report(&dir, &manifest);
+                eprint!("{report}");
+                let counts = status::Counts::of(&status::survey(&dir, &manifest));
+                if counts.done < counts.total() {
+                    anyhow::bail!(
+                        "{} of {} runs are not done",
+                        counts.total() - counts.done,
+                        counts.total()
+                    );
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+/// The exit an executor's end calls for.
+fn finish(end: Finish) -> anyhow::Result<()> {
+    match end {
+        Finish::Done => Ok(()),
+        Finish::Failed(failed) => {
+            let names: Vec<&str> = failed.iter().map(|(n, _)| n.as_str()).collect();
+            anyhow::bail!(
+                "{} runs failed: {} (each run's log.txt says why; rerunning the sweep retries them)",
+                failed.len(),
+                some(&names)
+            )
+        }
+        Finish::Stopped(signal) => {
+            eprintln!("mlrl sweep: stopped; run the same command again to resume");
+            std::process::exit(128 + signal)
+        }
+    }
+}
+
+/// This binary, by absolute path: what runs each training run.
+fn mlrl_exe() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("finding the mlrl binary")?;
+    Ok(exe.canonicalize().unwrap_or(exe))
+}

@@ -1,0 +1,168 @@
+//! One run as a child process, `mlrl train --run-dir RUN`, for both
+//! executors: its output appended to `RUN/log.txt`, its own process group
+//! (so that stopping it stops what it started), and what its status says
+//! when it exits.
+//!
+//! Also the stop signals: SIGINT, SIGTERM and SIGHUP set a flag that the
+//! executors poll; they then kill their runs, whose status stays `running`,
+//! so the next invocation reruns them (from the start: checkpoints are a
+//! later issue).
+
+use mlrl_shared::run_dir::{self, now_unix, RunDir, State, Status};
+use std::fs;
+use std::io::Write;
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::time::{Duration, Instant};
+
+/// Starts `exe train --run-dir RUN`, stdout and stderr appended to
+/// `RUN/log.txt` after a line that says which attempt this is.
+pub fn start(exe: &Path, run: &RunDir, name: &str) -> anyhow::Result<Child> {
+    let log_path = run.file(run_dir::LOG);
+    let mut log = fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|e| anyhow::anyhow!("opening {}: {e}", log_path.display()))?;
+    writeln!(log, "== mlrl sweep: {name} started {}", utc(now_unix()))?;
+    let child = Command::new(exe)
+        .arg("train")
+        .arg("--run-dir")
+        .arg(&run.path)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .process_group(0)
+        .spawn()
+        .map_err(|e| anyhow::anyhow!("starting {} train: {e}", exe.display()))?;
+    Ok(child)
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    Done,
+    /// Failed, with why (status.json's error, or how the process ended).
+    Failed(String),
+}
+
+/// What a run's exit means: `done` if its status says so; otherwise failed.
+/// A run that ended without marking itself failed (a crash, a signal, exit 0
+/// without `done`) is marked failed here, keeping its start and attempt.
+pub fn settle(run: &RunDir, exit: ExitStatus) -> Outcome {
+    let status = run.status();
+    if let Ok(Some(s)) = &status {
+        match s.state {
+            State::Done => return Outcome::Done,
+            State::Failed => return Outcome::Failed(s.error.clone().unwrap_or_default()),
+            State::Running => {}
+        }
+    }
+    let why =
+        format!("mlrl train ended ({exit}) without marking the run done or failed; see log.txt");
+    let (started_unix, attempt) = match status {
+        Ok(Some(s)) => (s.started_unix, s.attempt),
+        _ => (now_unix(), 1),
+    };
+    let failed = Status {
+        state: State::Failed,
+        started_unix,
+        finished_unix: Some(now_unix()),
+        error: Some(why.clone()),
+        attempt,
+    };
+    if let Err(e) = run.write_status(&failed) {
+        return Outcome::Failed(format!("{why} (and writing status.json failed: {e})"));
+    }
+    Outcome::Failed(why)
+}
+
+/// Stops a run and everything in its process group: SIGTERM, then SIGKILL
+/// after `grace`. Its status is left as it is (`running`).
+pub fn stop(child: &mut Child, grace: Duration) {
+    let group = child.id() as libc::pid_t;
+    // SAFETY: kill(2) with a negative pid signals that process group; no memory is involved.
+    unsafe { libc::kill(-group, libc::SIGTERM) };
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // The group may outlive its leader: kill what is left either way.
+    // SAFETY: as above.
+    unsafe { libc::kill(-group, libc::SIGKILL) };
+    let _ = child.wait();
+}
+
+/// The signal that asked us to stop, 0 while none has.
+static STOP: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_stop_signal(signal: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    STOP.store(signal, Ordering::SeqCst);
+}
+
+/// From now on SIGINT, SIGTERM and SIGHUP set the flag [`stop_signal`] reads
+/// instead of ending the process.
+pub fn catch_stop_signals() {
+    let handler = on_stop_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe { libc::signal(signal, handler) };
+    }
+}
+
+/// The stop signal received, if any.
+pub fn stop_signal() -> Option<i32> {
+    match STOP.load(Ordering::SeqCst) {
+        0 => None,
+        s => Some(s),
+    }
+}
+
+/// A signal's name for messages.
+pub fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        libc::SIGINT => "SIGINT",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGHUP => "SIGHUP",
+        _ => "a signal",
+    }
+}
+
+/// `2026-12-13 19:51:22 UTC` from Unix seconds.
+pub fn utc(unix: u64) -> String {
+    let (days, secs) = ((unix / 86_400) as i64, unix % 86_400);
+    // Howard Hinnant's days-to-civil algorithm.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year}-{month:02}-{day:02} {:02}:{:02}:{:02} UTC",
+        secs / 3600,
+        secs % 3600 / 60,
+        secs % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_dates() {
+        assert_eq!(utc(0), "1970-01-01 00:00:00 UTC");
+        assert_eq!(utc(951_782_400), "2000-02-29 00:00:00 UTC");
+        assert_eq!(utc(1_797_191_482), "2026-12-13 19:51:22 UTC");
+    }
+}
