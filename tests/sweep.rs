@@ -411,7 +411,7 @@ fn sigint_stops_the_runs_and_leaves_them_running_for_the_next_time() {
     let long =
         "[axes]\n\"run.task\" = [\"walker-walk\"]\n\"run.seed\" = [0, 1]\n[local]\njobs = 2\n";
     let file = write_sweep(&scratch, "sigint", long);
-    let text = std::fs::read_to_string(&file)
+    let long_text = std::fs::read_to_string(&file)
         .unwrap()
         .replace(
             "\"run.total_steps\" = 2000",
@@ -421,7 +421,7 @@ fn sigint_stops_the_runs_and_leaves_them_running_for_the_next_time() {
             "\"eval.every_steps\" = 1000",
             "\"eval.every_steps\" = 10_000",
         );
-    std::fs::write(&file, text).unwrap();
+    std::fs::write(&file, long_text).unwrap();
     let dir = scratch.join("out");
     let child = Command::new(env!("CARGO_BIN_EXE_mlrl"))
         .args([

@@ -124,10 +124,19 @@ impl Server {
             ("Content-Type", "application/json".to_string()),
             ("Origin", format!("http://{}", self.addr)),
         ];
-        let r = request(&self.addr, "POST", "/api/signin", &h, json!({"name": name}).to_string().as_bytes());
+        let r = request(
+            &self.addr,
+            "POST",
+            "/api/signin",
+            &h,
+            json!({"name": name}).to_string().as_bytes(),
+        );
         assert_eq!(r.status, 200, "{}", r.text());
         let set = r.header("set-cookie").expect("a cookie").to_string();
-        assert!(set.contains("HttpOnly") && set.contains("SameSite=Strict"), "{set}");
+        assert!(
+            set.contains("HttpOnly") && set.contains("SameSite=Strict"),
+            "{set}"
+        );
         Session {
             cookie: set.split(';').next().unwrap().to_string(),
             csrf: r.json()["csrf"].as_str().unwrap().to_string(),
@@ -168,7 +177,10 @@ impl Resp {
         serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("{e}: {}", self.text()))
     }
     fn error(&self) -> String {
-        self.json()["error"].as_str().unwrap_or_default().to_string()
+        self.json()["error"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string()
     }
 }
 
@@ -192,10 +204,20 @@ fn request(addr: &str, method: &str, path: &str, headers: &[(&str, String)], bod
     s.write_all(body).unwrap();
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).unwrap();
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("a header end");
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("a header end");
     let head = String::from_utf8_lossy(&raw[..split]).into_owned();
     let mut lines = head.split("\r\n");
-    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let status = lines
+        .next()
+        .unwrap()
+        .split(' ')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
     let headers = lines
         .filter_map(|l| l.split_once(':'))
         .map(|(n, v)| (n.trim().to_string(), v.trim().to_string()))
@@ -212,7 +234,11 @@ fn export_csv(dir: &Path) -> String {
         .args(["export", dir.to_str().unwrap(), "--format", "csv"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -233,11 +259,18 @@ fn sign_in_rate_and_stats() {
         "awful,poor,fine,great",
     ]);
     let r = s.get("/api/session", None);
-    assert_eq!(r.json(), json!({"signed_in": false, "invite_required": false}));
+    assert_eq!(
+        r.json(),
+        json!({"signed_in": false, "invite_required": false})
+    );
     let page = s.get("/", None);
     assert_eq!(page.status, 200);
     assert!(page.text().contains("/static/app.js"));
-    assert_eq!(page.header("content-security-policy").map(|v| v.starts_with("default-src 'self'")), Some(true));
+    assert_eq!(
+        page.header("content-security-policy")
+            .map(|v| v.starts_with("default-src 'self'")),
+        Some(true)
+    );
     assert_eq!(page.header("x-content-type-options"), Some("nosniff"));
 
     let ada = s.sign_in("Ada");
@@ -249,7 +282,10 @@ fn sign_in_rate_and_stats() {
     assert_eq!(next["state"], "segment");
     assert_eq!(next["segment"], "cp-0");
     assert_eq!(next["title"], "Cart and pole");
-    assert_eq!(next["good"], "Keep the pole upright and the cart near the middle.");
+    assert_eq!(
+        next["good"],
+        "Keep the pole upright and the cart near the middle."
+    );
     assert_eq!(next["labels"], json!(["awful", "poor", "fine", "great"]));
     assert_eq!(next["classes"], 4);
     assert_eq!(next["waiting"], 3);
@@ -257,7 +293,10 @@ fn sign_in_rate_and_stats() {
     // While the page holds the rating of cp-0 (its undo window), cp-0 is not
     // offered: the page is told to send it first ("pending").
     let held = s.get("/api/next?exclude=cp-0", Some(&ada.cookie)).json();
-    assert_eq!((held["state"].as_str(), held["waiting"].as_u64()), (Some("pending"), Some(2)));
+    assert_eq!(
+        (held["state"].as_str(), held["waiting"].as_u64()),
+        (Some("pending"), Some(2))
+    );
 
     let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 2}));
     assert_eq!(r.status, 200, "{}", r.text());
@@ -269,7 +308,10 @@ fn sign_in_rate_and_stats() {
     assert_eq!(r.status, 409, "{}", r.text());
     let r = s.post("/api/skip", &ada, &json!({"segment": "cp-1"}));
     assert_eq!(r.status, 200, "{}", r.text());
-    assert_eq!(s.get("/api/next", Some(&ada.cookie)).json()["segment"], "cp-2");
+    assert_eq!(
+        s.get("/api/next", Some(&ada.cookie)).json()["segment"],
+        "cp-2"
+    );
 
     let stats = s.get("/api/stats", None).json();
     assert_eq!(stats["segments"], 3);
@@ -280,7 +322,10 @@ fn sign_in_rate_and_stats() {
     assert!(page.text().contains("Krippendorff") && page.text().contains("<td>Ada</td>"));
     let metrics = std::fs::read_to_string(state.join("rater_metrics.csv")).unwrap();
     assert!(metrics.starts_with("unix_time,segments,ratings,raters,aggregated,delivered,alpha\n"));
-    assert!(metrics.lines().nth(1).unwrap().ends_with(",3,1,1,1,0,"), "{metrics}");
+    assert!(
+        metrics.lines().nth(1).unwrap().ends_with(",3,1,1,1,0,"),
+        "{metrics}"
+    );
 
     let csv = export_csv(&state);
     let rows: Vec<&str> = csv.lines().collect();
@@ -290,26 +335,45 @@ fn sign_in_rate_and_stats() {
     // The video: 202 while it is made, then the WebM, whole or by byte range.
     let started = Instant::now();
     let whole = loop {
-        let r = s.get("/video/cp-2.webm", Some(&ada.cookie));
+        let r = s.get("/video/cp-0.webm", Some(&ada.cookie));
         if r.status == 200 {
             break r;
         }
         assert_eq!(r.status, 202, "{}", r.text());
         assert_eq!(r.json()["state"], "rendering");
-        assert!(started.elapsed() < Duration::from_secs(30), "the video takes too long");
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the video takes too long"
+        );
         std::thread::sleep(Duration::from_millis(200));
     };
     assert_eq!(whole.header("content-type"), Some("video/webm"));
-    assert_eq!(&whole.body[..4], [0x1a, 0x45, 0xdf, 0xa3], "an EBML (WebM) header");
+    assert_eq!(
+        &whole.body[..4],
+        [0x1a, 0x45, 0xdf, 0xa3],
+        "an EBML (WebM) header"
+    );
     let len = whole.body.len();
-    let h = [("Cookie", ada.cookie.clone()), ("Range", "bytes=0-99".to_string())];
-    let part = request(&s.addr, "GET", "/video/cp-2.webm", &h, b"");
+    let h = [
+        ("Cookie", ada.cookie.clone()),
+        ("Range", "bytes=0-99".to_string()),
+    ];
+    let part = request(&s.addr, "GET", "/video/cp-0.webm", &h, b"");
     assert_eq!(part.status, 206);
-    assert_eq!(part.header("content-range"), Some(format!("bytes 0-99/{len}").as_str()));
+    assert_eq!(
+        part.header("content-range"),
+        Some(format!("bytes 0-99/{len}").as_str())
+    );
     assert_eq!(part.body, whole.body[..100]);
-    let h = [("Cookie", ada.cookie.clone()), ("Range", format!("bytes={len}-"))];
-    assert_eq!(request(&s.addr, "GET", "/video/cp-2.webm", &h, b"").status, 416);
-    assert!(state.join("videos/cp-2.webm").is_file());
+    let h = [
+        ("Cookie", ada.cookie.clone()),
+        ("Range", format!("bytes={len}-")),
+    ];
+    assert_eq!(
+        request(&s.addr, "GET", "/video/cp-0.webm", &h, b"").status,
+        416
+    );
+    assert!(state.join("videos/cp-0.webm").is_file());
 }
 
 #[test]
@@ -327,7 +391,10 @@ fn a_run_directory_takes_its_settings_and_follows_its_segments() {
     let s = Server::start(&["--run-dir", run.to_str().unwrap(), "--bind", "127.0.0.1:0"]);
     let ada = s.sign_in("Ada");
     let next = s.get("/api/next", Some(&ada.cookie)).json();
-    assert_eq!((next["classes"].as_u64(), next["labels"].clone()), (Some(3), json!(["no", "meh", "yes"])));
+    assert_eq!(
+        (next["classes"].as_u64(), next["labels"].clone()),
+        (Some(3), json!(["no", "meh", "yes"]))
+    );
     let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 3}));
     assert_eq!(r.status, 400, "3 classes: {}", r.text());
     // A segment appended to RUN/segments.jsonl is picked up.
@@ -335,7 +402,10 @@ fn a_run_directory_takes_its_settings_and_follows_its_segments() {
     segments_file::write(&run.join("segments.jsonl"), &segs).unwrap();
     let started = Instant::now();
     while s.get("/api/stats", None).json()["segments"] != 2 {
-        assert!(started.elapsed() < Duration::from_secs(10), "the new segment never arrived");
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "the new segment never arrived"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     assert!(run.join("ratings.sqlite").is_file() && run.join("videos").is_dir());
@@ -344,7 +414,12 @@ fn a_run_directory_takes_its_settings_and_follows_its_segments() {
 #[test]
 fn bad_requests_get_4xx_with_a_message() {
     let (_dir, file) = scratch("bad", 2);
-    let s = Server::start(&["--segments", file.to_str().unwrap(), "--bind", "127.0.0.1:0"]);
+    let s = Server::start(&[
+        "--segments",
+        file.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ]);
     let ada = s.sign_in("Ada");
     let origin = format!("http://{}", s.addr);
     let rate = |headers: Vec<(&str, String)>, body: &str| {
@@ -367,48 +442,210 @@ fn bad_requests_get_4xx_with_a_message() {
         h.push((name, value.to_string()));
         h
     };
-    let big = format!(r#"{{"segment":"cp-0","class":1,"pad":"{}"}}"#, "x".repeat(5000));
+    let big = format!(
+        r#"{{"segment":"cp-0","class":1,"pad":"{}"}}"#,
+        "x".repeat(5000)
+    );
     let cases: Vec<(&str, Resp, u16, &str)> = vec![
-        ("class too high", rate(full(""), r#"{"segment":"cp-0","class":4}"#), 400, "class 4 is out of range: expected 0 to 3"),
-        ("class negative", rate(full(""), r#"{"segment":"cp-0","class":-1}"#), 400, "out of range"),
-        ("class a float", rate(full(""), r#"{"segment":"cp-0","class":1.5}"#), 400, "not what was expected"),
-        ("unknown segment", rate(full(""), r#"{"segment":"cp-9","class":1}"#), 400, "unknown segment \"cp-9\""),
-        ("bad segment id", rate(full(""), r#"{"segment":"../x","class":1}"#), 400, "unknown segment"),
-        ("bad JSON", rate(full(""), r#"{"segment":"#), 400, "not what was expected"),
-        ("unknown field", rate(full(""), r#"{"segment":"cp-0","class":1,"x":2}"#), 400, "unknown field"),
-        ("too big", rate(full(""), &big), 413, "larger than 4096 bytes"),
-        ("no CSRF header", rate(full("X-CSRF-Token"), ok_body), 403, "missing X-CSRF-Token"),
-        ("wrong CSRF", rate(with("X-CSRF-Token", &"0".repeat(64)), ok_body), 403, "does not match"),
-        ("wrong origin", rate(with("Origin", "http://evil.example"), ok_body), 403, "cross-site"),
-        ("no origin", rate(full("Origin"), ok_body), 403, "Origin header"),
-        ("form post", rate(with("Content-Type", "application/x-www-form-urlencoded"), ok_body), 415, "application/json"),
-        ("no cookie", rate(full("Cookie"), ok_body), 401, "not signed in"),
-        ("unknown token", rate(with("Cookie", &format!("mlrl_rater={}", "a".repeat(64))), ok_body), 401, "sign in again"),
-        ("other Host", rate(with("Host", "evil.example"), ok_body), 421, "answers to"),
-        ("GET on a POST route", s.get("/api/rate", Some(&ada.cookie)), 405, "use POST"),
+        (
+            "class too high",
+            rate(full(""), r#"{"segment":"cp-0","class":4}"#),
+            400,
+            "class 4 is out of range: expected 0 to 3",
+        ),
+        (
+            "class negative",
+            rate(full(""), r#"{"segment":"cp-0","class":-1}"#),
+            400,
+            "out of range",
+        ),
+        (
+            "class a float",
+            rate(full(""), r#"{"segment":"cp-0","class":1.5}"#),
+            400,
+            "not what was expected",
+        ),
+        (
+            "unknown segment",
+            rate(full(""), r#"{"segment":"cp-9","class":1}"#),
+            400,
+            "unknown segment \"cp-9\"",
+        ),
+        (
+            "bad segment id",
+            rate(full(""), r#"{"segment":"../x","class":1}"#),
+            400,
+            "unknown segment",
+        ),
+        (
+            "bad JSON",
+            rate(full(""), r#"{"segment":"#),
+            400,
+            "not what was expected",
+        ),
+        (
+            "unknown field",
+            rate(full(""), r#"{"segment":"cp-0","class":1,"x":2}"#),
+            400,
+            "unknown field",
+        ),
+        (
+            "too big",
+            rate(full(""), &big),
+            413,
+            "larger than 4096 bytes",
+        ),
+        (
+            "no CSRF header",
+            rate(full("X-CSRF-Token"), ok_body),
+            403,
+            "missing X-CSRF-Token",
+        ),
+        (
+            "wrong CSRF",
+            rate(with("X-CSRF-Token", &"0".repeat(64)), ok_body),
+            403,
+            "does not match",
+        ),
+        (
+            "wrong origin",
+            rate(with("Origin", "http://evil.example"), ok_body),
+            403,
+            "cross-site",
+        ),
+        (
+            "no origin",
+            rate(full("Origin"), ok_body),
+            403,
+            "Origin header",
+        ),
+        (
+            "form post",
+            rate(
+                with("Content-Type", "application/x-www-form-urlencoded"),
+                ok_body,
+            ),
+            415,
+            "application/json",
+        ),
+        (
+            "no cookie",
+            rate(full("Cookie"), ok_body),
+            401,
+            "not signed in",
+        ),
+        (
+            "unknown token",
+            rate(
+                with("Cookie", &format!("mlrl_rater={}", "a".repeat(64))),
+                ok_body,
+            ),
+            401,
+            "sign in again",
+        ),
+        (
+            "other Host",
+            rate(with("Host", "evil.example"), ok_body),
+            421,
+            "answers to",
+        ),
+        (
+            "GET on a POST route",
+            s.get("/api/rate", Some(&ada.cookie)),
+            405,
+            "use POST",
+        ),
         ("unknown route", s.get("/api/nope", None), 404, "not a page"),
-        ("static traversal", s.get("/static/../Cargo.toml", None), 404, "no such file"),
-        ("encoded traversal", s.get("/static/%2e%2e/Cargo.toml", None), 404, "no such file"),
-        ("encoded slash", s.get("/static/..%2f..%2fCargo.toml", None), 404, "no such file"),
-        ("unknown static", s.get("/static/secret.txt", None), 404, "no such file"),
-        ("video, no cookie", s.get("/video/cp-0.webm", None), 401, "not signed in"),
-        ("unknown video", s.get("/video/cp-9.webm", Some(&ada.cookie)), 404, "no such clip"),
-        ("video traversal", s.get("/video/..%2fratings.sqlite", Some(&ada.cookie)), 404, "no such clip"),
-        ("next, no cookie", s.get("/api/next", None), 401, "not signed in"),
-        ("skip unknown", s.post("/api/skip", &ada, &json!({"segment": "nope"})), 400, "unknown segment"),
-        ("empty name", request(&s.addr, "POST", "/api/signin",
-            &[("Content-Type", "application/json".into()), ("Origin", origin.clone())],
-            br#"{"name":"  "}"#), 400, "a name must be 1 to 40 characters"),
+        (
+            "static traversal",
+            s.get("/static/../Cargo.toml", None),
+            404,
+            "no such file",
+        ),
+        (
+            "encoded traversal",
+            s.get("/static/%2e%2e/Cargo.toml", None),
+            404,
+            "no such file",
+        ),
+        (
+            "encoded slash",
+            s.get("/static/..%2f..%2fCargo.toml", None),
+            404,
+            "no such file",
+        ),
+        (
+            "unknown static",
+            s.get("/static/secret.txt", None),
+            404,
+            "no such file",
+        ),
+        (
+            "video, no cookie",
+            s.get("/video/cp-0.webm", None),
+            401,
+            "not signed in",
+        ),
+        (
+            "unknown video",
+            s.get("/video/cp-9.webm", Some(&ada.cookie)),
+            404,
+            "no such clip",
+        ),
+        (
+            "video traversal",
+            s.get("/video/..%2fratings.sqlite", Some(&ada.cookie)),
+            404,
+            "no such clip",
+        ),
+        (
+            "next, no cookie",
+            s.get("/api/next", None),
+            401,
+            "not signed in",
+        ),
+        (
+            "skip unknown",
+            s.post("/api/skip", &ada, &json!({"segment": "nope"})),
+            400,
+            "unknown segment",
+        ),
+        (
+            "empty name",
+            request(
+                &s.addr,
+                "POST",
+                "/api/signin",
+                &[
+                    ("Content-Type", "application/json".into()),
+                    ("Origin", origin.clone()),
+                ],
+                br#"{"name":"  "}"#,
+            ),
+            400,
+            "a name must be 1 to 40 characters",
+        ),
     ];
     for (what, r, status, message) in cases {
         assert_eq!(r.status, status, "{what}: {}", r.text());
-        assert!(r.error().contains(message), "{what}: {:?} lacks {message:?}", r.error());
+        assert!(
+            r.error().contains(message),
+            "{what}: {:?} lacks {message:?}",
+            r.error()
+        );
         assert_eq!(r.header("content-type"), Some("application/json"), "{what}");
-        assert_eq!(r.header("x-content-type-options"), Some("nosniff"), "{what}");
+        assert_eq!(
+            r.header("x-content-type-options"),
+            Some("nosniff"),
+            "{what}"
+        );
     }
     assert_eq!(s.get("/api/rate", None).header("allow"), Some("POST"));
     let js = s.get("/static/app.js", None);
-    assert_eq!((js.status, js.header("content-type")), (200, Some("text/javascript; charset=utf-8")));
+    assert_eq!(
+        (js.status, js.header("content-type")),
+        (200, Some("text/javascript; charset=utf-8"))
+    );
     // Nothing of that was stored.
     assert_eq!(s.get("/api/stats", None).json()["ratings"], 0);
 }
@@ -416,24 +653,55 @@ fn bad_requests_get_4xx_with_a_message() {
 #[test]
 fn a_restart_loses_nothing() {
     let (dir, file) = scratch("restart", 3);
-    let args = ["--segments", file.to_str().unwrap(), "--bind", "127.0.0.1:0", "--ratings-per-segment", "2"];
+    let args = [
+        "--segments",
+        file.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+        "--ratings-per-segment",
+        "2",
+    ];
     let s = Server::start(&args);
     let ada = s.sign_in("Ada");
     let bob = s.sign_in("Bob");
-    assert_eq!(s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 3})).status, 200);
-    assert_eq!(s.post("/api/skip", &ada, &json!({"segment": "cp-1"})).status, 200);
-    assert_eq!(s.post("/api/rate", &bob, &json!({"segment": "cp-0", "class": 2})).status, 200);
+    assert_eq!(
+        s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 3}))
+            .status,
+        200
+    );
+    assert_eq!(
+        s.post("/api/skip", &ada, &json!({"segment": "cp-1"}))
+            .status,
+        200
+    );
+    assert_eq!(
+        s.post("/api/rate", &bob, &json!({"segment": "cp-0", "class": 2}))
+            .status,
+        200
+    );
     drop(s); // SIGKILL: no chance to tidy up
 
     let s = Server::start(&args);
     // The tokens, their CSRF tokens, the ratings, the skips and the queue survived.
     let r = s.get("/api/session", Some(&ada.cookie)).json();
-    assert_eq!((r["name"].as_str(), r["csrf"].as_str()), (Some("Ada"), Some(ada.csrf.as_str())));
+    assert_eq!(
+        (r["name"].as_str(), r["csrf"].as_str()),
+        (Some("Ada"), Some(ada.csrf.as_str()))
+    );
     let next = s.get("/api/next", Some(&ada.cookie)).json();
-    assert_eq!((next["segment"].as_str(), next["waiting"].as_u64()), (Some("cp-2"), Some(1)));
-    assert_eq!(s.get("/api/next", Some(&bob.cookie)).json()["segment"], "cp-1");
+    assert_eq!(
+        (next["segment"].as_str(), next["waiting"].as_u64()),
+        (Some("cp-2"), Some(1))
+    );
+    assert_eq!(
+        s.get("/api/next", Some(&bob.cookie)).json()["segment"],
+        "cp-1"
+    );
     let stats = s.get("/api/stats", None).json();
-    assert_eq!((stats["ratings"].as_u64(), stats["aggregated"].as_u64()), (Some(2), Some(1)));
+    assert_eq!(
+        (stats["ratings"].as_u64(), stats["aggregated"].as_u64()),
+        (Some(2), Some(1))
+    );
     // A rating sent after the restart with the old cookie and CSRF token is taken.
     let r = s.post("/api/rate", &ada, &json!({"segment": "cp-2", "class": 0}));
     assert_eq!(r.status, 200, "{}", r.text());
@@ -442,7 +710,11 @@ fn a_restart_loses_nothing() {
     let csv = export_csv(&dir.join("segments.jsonl.rater"));
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 3, "{csv}");
-    for want in ["cp-0,cartpole-balance,Ada,3,", "cp-0,cartpole-balance,Bob,2,", "cp-2,cartpole-balance,Ada,0,"] {
+    for want in [
+        "cp-0,cartpole-balance,Ada,3,",
+        "cp-0,cartpole-balance,Bob,2,",
+        "cp-2,cartpole-balance,Ada,0,",
+    ] {
         assert!(rows.iter().any(|r| r.starts_with(want)), "{want} in {csv}");
     }
 }
@@ -452,18 +724,51 @@ fn beyond_loopback_signing_in_needs_the_invite() {
     let (dir, file) = scratch("invite", 1);
     let state = dir.join("state");
     let s = Server::start(&[
-        "--segments", file.to_str().unwrap(), "--state-dir", state.to_str().unwrap(),
-        "--bind", "0.0.0.0:0", "--invite", "open-sesame",
+        "--segments",
+        file.to_str().unwrap(),
+        "--state-dir",
+        state.to_str().unwrap(),
+        "--bind",
+        "0.0.0.0:0",
+        "--invite",
+        "open-sesame",
     ]);
     let addr = format!("127.0.0.1:{}", s.port());
-    let h = vec![("Content-Type", "application/json".to_string()), ("Origin", format!("http://{addr}"))];
-    let sign = |body: Value| request(&addr, "POST", "/api/signin", &h, body.to_string().as_bytes());
+    let h = vec![
+        ("Content-Type", "application/json".to_string()),
+        ("Origin", format!("http://{addr}")),
+    ];
+    let sign = |body: Value| {
+        request(
+            &addr,
+            "POST",
+            "/api/signin",
+            &h,
+            body.to_string().as_bytes(),
+        )
+    };
     let r = sign(json!({"name": "Eve"}));
-    assert_eq!((r.status, r.error().contains("needs the invite code")), (403, true), "{}", r.text());
+    assert_eq!(
+        (r.status, r.error().contains("needs the invite code")),
+        (403, true),
+        "{}",
+        r.text()
+    );
     let r = sign(json!({"name": "Eve", "invite": "guess"}));
-    assert_eq!((r.status, r.error().contains("not right")), (403, true), "{}", r.text());
-    assert_eq!(sign(json!({"name": "Ada", "invite": "open-sesame"})).status, 200);
-    assert_eq!(request(&addr, "GET", "/api/session", &[], b"").json()["invite_required"], true);
+    assert_eq!(
+        (r.status, r.error().contains("not right")),
+        (403, true),
+        "{}",
+        r.text()
+    );
+    assert_eq!(
+        sign(json!({"name": "Ada", "invite": "open-sesame"})).status,
+        200
+    );
+    assert_eq!(
+        request(&addr, "GET", "/api/session", &[], b"").json()["invite_required"],
+        true
+    );
     // Progress is for people who signed in.
     assert_eq!(request(&addr, "GET", "/api/stats", &[], b"").status, 401);
 }
@@ -473,35 +778,101 @@ fn command_line_errors_exit_2_naming_the_problem() {
     let (dir, file) = scratch("cli", 1);
     let run = |args: &[&str]| {
         let out = Command::new(BIN).args(args).output().unwrap();
-        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
     };
     let f = file.to_str().unwrap();
     let empty_run = dir.join("run");
     std::fs::create_dir_all(&empty_run).unwrap();
-    std::fs::write(empty_run.join("config.toml"), "[run]\ntask = \"cartpole-balance\"\n").unwrap();
+    std::fs::write(
+        empty_run.join("config.toml"),
+        "[run]\ntask = \"cartpole-balance\"\n",
+    )
+    .unwrap();
     // A state directory whose database has these segments with 4 classes.
     let state = dir.join("state");
-    let first = Server::start(&["--segments", f, "--state-dir", state.to_str().unwrap(), "--bind", "127.0.0.1:0"]);
+    let first = Server::start(&[
+        "--segments",
+        f,
+        "--state-dir",
+        state.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ]);
     drop(first);
     let bad_file = dir.join("bad.jsonl");
     std::fs::write(&bad_file, "{\"id\": \"x\"}\n").unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["web", "--segments", "/nonexistent.jsonl"], "cannot read segments file /nonexistent.jsonl"),
-        (vec!["web", "--segments", bad_file.to_str().unwrap()], "line 1: missing field"),
-        (vec!["web", "--segments", f, "--classes", "12"], "--classes 12: expected an integer from 2 to 10"),
-        (vec!["web", "--segments", f, "--labels", "a,b"], "--labels has 2 labels: expected one per class, 4"),
-        (vec!["web", "--segments", f, "--ratings-per-segment", "0"], "--ratings-per-segment 0"),
-        (vec!["web", "--segments", f, "--aggregate", "mode"], "'mode'"),
-        (vec!["web", "--segments", f, "--bind", "nowhere"], "'nowhere'"),
-        (vec!["web", "--run-dir", empty_run.to_str().unwrap()], "has no segments.jsonl"),
-        (vec!["web", "--run-dir", "/nonexistent-run"], "no such directory"),
-        (vec!["web", "--run-dir", empty_run.to_str().unwrap(), "--classes", "3"], "cannot be used with"),
+        (
+            vec!["web", "--segments", "/nonexistent.jsonl"],
+            "cannot read segments file /nonexistent.jsonl",
+        ),
+        (
+            vec!["web", "--segments", bad_file.to_str().unwrap()],
+            "line 1: missing field",
+        ),
+        (
+            vec!["web", "--segments", f, "--classes", "12"],
+            "--classes 12: expected an integer from 2 to 10",
+        ),
+        (
+            vec!["web", "--segments", f, "--labels", "a,b"],
+            "--labels has 2 labels: expected one per class, 4",
+        ),
+        (
+            vec!["web", "--segments", f, "--ratings-per-segment", "0"],
+            "--ratings-per-segment 0",
+        ),
+        (
+            vec!["web", "--segments", f, "--aggregate", "mode"],
+            "'mode'",
+        ),
+        (
+            vec!["web", "--segments", f, "--bind", "nowhere"],
+            "'nowhere'",
+        ),
+        (
+            vec!["web", "--run-dir", empty_run.to_str().unwrap()],
+            "has no segments.jsonl",
+        ),
+        (
+            vec!["web", "--run-dir", "/nonexistent-run"],
+            "no such directory",
+        ),
+        (
+            vec![
+                "web",
+                "--run-dir",
+                empty_run.to_str().unwrap(),
+                "--classes",
+                "3",
+            ],
+            "cannot be used with",
+        ),
         (vec!["web"], "--segments <FILE>"),
-        (vec!["export", dir.to_str().unwrap(), "--format", "csv"], "no rating database at"),
-        (vec!["export", f, "--format", "csv"], "not a rating database"),
+        (
+            vec!["export", dir.to_str().unwrap(), "--format", "csv"],
+            "no rating database at",
+        ),
+        (
+            vec!["export", f, "--format", "csv"],
+            "not a rating database",
+        ),
         (vec!["export", f, "--format", "xml"], "'xml'"),
-        (vec!["web", "--segments", f, "--state-dir", state.to_str().unwrap(), "--classes", "3"],
-            "already exists with task \"cartpole-balance\", 50 steps, 4 classes"),
+        (
+            vec![
+                "web",
+                "--segments",
+                f,
+                "--state-dir",
+                state.to_str().unwrap(),
+                "--classes",
+                "3",
+            ],
+            "already exists with task \"cartpole-balance\", 50 steps, 4 classes",
+        ),
     ];
     for (args, want) in cases {
         let (code, err) = run(&args);
@@ -509,7 +880,10 @@ fn command_line_errors_exit_2_naming_the_problem() {
         assert!(err.contains(want), "{args:?}: {err:?} lacks {want:?}");
     }
     let (_, err) = run(&["web", "--run-dir", empty_run.to_str().unwrap()]);
-    assert!(err.contains("not built"), "the run-dir error says live feeding is not there yet: {err}");
+    assert!(
+        err.contains("not built"),
+        "the run-dir error says live feeding is not there yet: {err}"
+    );
 }
 
 // --- in a browser -----------------------------------------------------------
@@ -521,7 +895,10 @@ fn run_browser(url: &str, extra_env: &[(&str, &str)], mut on_line: impl FnMut(&s
     let mut cmd = Command::new("node");
     cmd.arg(&script)
         .env("MLRL_URL", url)
-        .env("PLAYWRIGHT_CORE", root.join(".deps/node/node_modules/playwright-core/index.mjs"))
+        .env(
+            "PLAYWRIGHT_CORE",
+            root.join(".deps/node/node_modules/playwright-core/index.mjs"),
+        )
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
     if let Ok(shot) = std::env::var("MLRL_WEB_SCREENSHOT") {
@@ -530,7 +907,9 @@ fn run_browser(url: &str, extra_env: &[(&str, &str)], mut on_line: impl FnMut(&s
     for (k, v) in extra_env {
         cmd.env(k, v);
     }
-    let mut child = cmd.spawn().expect("node runs (scripts/setup.sh installs it)");
+    let mut child = cmd
+        .spawn()
+        .expect("node runs (scripts/setup.sh installs it)");
     let started = Instant::now();
     for line in BufReader::new(child.stdout.take().unwrap()).lines() {
         let line = line.unwrap();
@@ -538,18 +917,34 @@ fn run_browser(url: &str, extra_env: &[(&str, &str)], mut on_line: impl FnMut(&s
         on_line(&line);
     }
     let status = child.wait().unwrap();
-    assert!(status.success(), "rate.mjs failed ({status}) after {:?}", started.elapsed());
+    assert!(
+        status.success(),
+        "rate.mjs failed ({status}) after {:?}",
+        started.elapsed()
+    );
 }
 
 #[test]
 fn in_a_browser_a_key_press_rates_the_playing_clip() {
     let (dir, file) = scratch("browser", 2);
-    let s = Server::start(&["--segments", file.to_str().unwrap(), "--bind", "127.0.0.1:0"]);
-    run_browser(&format!("http://{}/", s.addr), &[("MLRL_NAME", "Ada")], |_| {});
+    let s = Server::start(&[
+        "--segments",
+        file.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ]);
+    run_browser(
+        &format!("http://{}/", s.addr),
+        &[("MLRL_NAME", "Ada")],
+        |_| {},
+    );
     let csv = export_csv(&dir.join("segments.jsonl.rater"));
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 1, "{csv}");
-    assert!(rows[0].starts_with("cp-0,cartpole-balance,Ada,2,"), "key 3 is class 2: {csv}");
+    assert!(
+        rows[0].starts_with("cp-0,cartpole-balance,Ada,2,"),
+        "key 3 is class 2: {csv}"
+    );
 }
 
 #[test]
@@ -567,19 +962,29 @@ fn in_a_browser_a_rating_survives_a_restart_of_the_server() {
     let (url, port) = (format!("http://{}/", first.addr), first.port().to_string());
     let mut server = Some(first);
     let mut seen = Vec::new();
-    run_browser(&url, &[("MLRL_NAME", "Bea"), ("MLRL_RESTART", "1"), ("MLRL_SCREENSHOT", "")], |line| {
-        match line {
-            // The rating is held on the page: stop the server under it.
-            "PRESSED" => drop(server.take()),
-            // Its send failed and the page keeps it: start the server again.
-            "OFFLINE" => {
-                let args = args_for(&port);
-                server = Some(Server::start(&args.iter().map(String::as_str).collect::<Vec<_>>()))
+    run_browser(
+        &url,
+        &[
+            ("MLRL_NAME", "Bea"),
+            ("MLRL_RESTART", "1"),
+            ("MLRL_SCREENSHOT", ""),
+        ],
+        |line| {
+            match line {
+                // The rating is held on the page: stop the server under it.
+                "PRESSED" => drop(server.take()),
+                // Its send failed and the page keeps it: start the server again.
+                "OFFLINE" => {
+                    let args = args_for(&port);
+                    server = Some(Server::start(
+                        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+                    ))
+                }
+                _ => {}
             }
-            _ => {}
-        }
-        seen.push(line.to_string());
-    });
+            seen.push(line.to_string());
+        },
+    );
     assert_eq!(seen, ["PRESSED", "OFFLINE", "SENT"]);
     let csv = export_csv(&dir.join("segments.jsonl.rater"));
     let rows: Vec<&str> = csv.lines().skip(1).collect();

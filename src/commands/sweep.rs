@@ -143,100 +143,125 @@ fn launch(args: Args) -> anyhow::Result<()> {
         .filter(|(_, s)| !matches!(s, status::RunState::Done(_)))
         .map(|(r, _)| r)
         .collect();
-    let max_processes = todo
-        .iter()
-        .map(|r| r.config.actors.processes)
-        .max()
-        .unwrap_or(1);
-
+    let todo = Todo {
+        spec: &spec,
+        dir: &dir,
+        manifest: &manifest,
+        runs: &todo,
+    };
     match args.executor {
-        Executor::Local => {
-            let jobs = args.jobs.or(spec.local.jobs).unwrap_or(1);
-            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-            if jobs * max_processes > cores {
-                eprintln!(
-                    "warning: {jobs} jobs × actors.processes {max_processes} = {} processes on {cores} cores: \
-                     the runs will slow each other down",
-                    jobs * max_processes
-                );
-            }
-            if args.dry_run {
-                for r in &todo {
-                    println!("{}\t{}", r.run.index, r.run.name);
-                }
-                eprintln!(
-                    "sweep {}: {} of {} runs to run, {jobs} at a time (dry run: nothing started)",
-                    spec.name,
-                    todo.len(),
-                    runs.len()
-                );
-                return Ok(());
-            }
-            finish(local::run(&mlrl_exe()?, &dir, &manifest, jobs)?)
+        Executor::Local => run_local(&args, &todo),
+        Executor::Slurm => run_slurm(&args, &todo),
+    }
+}
+
+/// An expanded sweep and its runs that are not done.
+struct Todo<'a> {
+    spec: &'a Spec,
+    dir: &'a Path,
+    manifest: &'a Manifest,
+    runs: &'a [&'a PlannedRun],
+}
+
+impl Todo<'_> {
+    /// The largest `actors.processes` among the runs to run: the cores one takes.
+    fn max_processes(&self) -> usize {
+        self.runs
+            .iter()
+            .map(|r| r.config.actors.processes)
+            .max()
+            .unwrap_or(1)
+    }
+}
+
+fn run_local(args: &Args, todo: &Todo) -> anyhow::Result<()> {
+    let jobs = args.jobs.or(todo.spec.local.jobs).unwrap_or(1);
+    let processes = todo.max_processes();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if jobs * processes > cores {
+        eprintln!(
+            "warning: {jobs} jobs × actors.processes {processes} = {} processes on {cores} cores: \
+             the runs will slow each other down",
+            jobs * processes
+        );
+    }
+    if args.dry_run {
+        for r in todo.runs {
+            println!("{}\t{}", r.run.index, r.run.name);
         }
-        Executor::Slurm => {
-            if todo.is_empty() {
-                eprintln!(
-                    "sweep {}: all {} runs are done; nothing to submit",
-                    spec.name,
-                    runs.len()
-                );
-                return Ok(());
-            }
-            let sweep_dir = absolute(&dir)?;
-            let exe = mlrl_exe()?;
-            let indices: Vec<usize> = todo.iter().map(|r| r.run.index).collect();
-            let job = ArrayJob {
-                settings: &spec.slurm,
-                sweep: &spec.name,
-                sweep_dir: &sweep_dir,
-                exe: &exe,
-                indices: &indices,
-                default_cpus: max_processes as u32,
-            };
-            let script = job.script();
-            let script_path = sweep_dir.join(slurm::SCRIPT);
-            std::fs::create_dir_all(sweep_dir.join(slurm::LOGS))?;
-            std::fs::write(&script_path, &script)
-                .with_context(|| format!("writing {}", script_path.display()))?;
-            if args.dry_run {
-                print!("{script}");
-                eprintln!(
-                    "sweep {}: {} of {} runs in the array; wrote {} (dry run: not submitted)",
-                    spec.name,
-                    todo.len(),
-                    runs.len(),
-                    script_path.display()
-                );
-                return Ok(());
-            }
-            if let Some(ids) = slurm::queued(&job.job_name()) {
-                if !ids.is_empty() {
-                    let ids: Vec<&str> = ids.iter().map(String::as_str).collect();
-                    anyhow::bail!(
-                        "jobs named {} are still queued or running ({}): submitting again would \
-                         train their runs twice; wait for them or scancel them first",
-                        job.job_name(),
-                        some(&ids)
-                    );
-                }
-            }
-            slurm::submit(&script_path, args.wait)?;
-            if args.wait {
-                let report = status::report(&dir, &manifest);
-                eprint!("{report}");
-                let counts = status::Counts::of(&status::survey(&dir, &manifest));
-                if counts.done < counts.total() {
-                    anyhow::bail!(
-                        "{} of {} runs are not done",
-                        counts.total() - counts.done,
-                        counts.total()
-                    );
-                }
-            }
-            Ok(())
+        eprintln!(
+            "sweep {}: {} of {} runs to run, {jobs} at a time (dry run: nothing started)",
+            todo.spec.name,
+            todo.runs.len(),
+            todo.manifest.runs.len()
+        );
+        return Ok(());
+    }
+    finish(local::run(&mlrl_exe()?, todo.dir, todo.manifest, jobs)?)
+}
+
+fn run_slurm(args: &Args, todo: &Todo) -> anyhow::Result<()> {
+    let total = todo.manifest.runs.len();
+    if todo.runs.is_empty() {
+        eprintln!(
+            "sweep {}: all {total} runs are done; nothing to submit",
+            todo.spec.name
+        );
+        return Ok(());
+    }
+    let sweep_dir = absolute(todo.dir)?;
+    let exe = mlrl_exe()?;
+    let indices: Vec<usize> = todo.runs.iter().map(|r| r.run.index).collect();
+    let job = ArrayJob {
+        settings: &todo.spec.slurm,
+        sweep: &todo.spec.name,
+        sweep_dir: &sweep_dir,
+        exe: &exe,
+        indices: &indices,
+        default_cpus: todo.max_processes() as u32,
+    };
+    let script = job.script();
+    let script_path = sweep_dir.join(slurm::SCRIPT);
+    std::fs::create_dir_all(sweep_dir.join(slurm::LOGS))?;
+    std::fs::write(&script_path, &script)
+        .with_context(|| format!("writing {}", script_path.display()))?;
+    if args.dry_run {
+        print!("{script}");
+        eprintln!(
+            "sweep {}: {} of {total} runs in the array; wrote {} (dry run: not submitted)",
+            todo.spec.name,
+            todo.runs.len(),
+            script_path.display()
+        );
+        return Ok(());
+    }
+    if let Some(ids) = slurm::queued(&job.job_name()) {
+        if !ids.is_empty() {
+            let ids: Vec<&str> = ids.iter().map(String::as_str).collect();
+            anyhow::bail!(
+                "jobs named {} are still queued or running ({}): submitting again would train \
+                 their runs twice; wait for them or scancel them first",
+                job.job_name(),
+                some(&ids)
+            );
         }
     }
+    let ended = slurm::submit(&script_path, args.wait)?;
+    if !args.wait {
+        return Ok(());
+    }
+    eprint!("{}", status::report(todo.dir, todo.manifest));
+    let counts = status::Counts::of(&status::survey(todo.dir, todo.manifest));
+    if counts.done < counts.total() || !ended.success() {
+        anyhow::bail!(
+            "job array {}: {} of {} runs are not done (sbatch --wait: {})",
+            ended.job,
+            counts.total() - counts.done,
+            counts.total(),
+            ended.status
+        );
+    }
+    Ok(())
 }
 
 /// The exit an executor's end calls for.

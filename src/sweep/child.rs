@@ -1,7 +1,7 @@
 //! One run as a child process, `mlrl train --run-dir RUN`, for both
 //! executors: its output appended to `RUN/log.txt`, its own process group
-//! (so that stopping it stops what it started), and what its status says
-//! when it exits.
+//! (so that stopping it stops what it started), killed if the executor dies,
+//! and what its status says when it exits.
 //!
 //! Also the stop signals: SIGINT, SIGTERM and SIGHUP set a flag that the
 //! executors poll; they then kill their runs, whose status stays `running`,
@@ -27,17 +27,30 @@ pub fn start(exe: &Path, run: &RunDir, name: &str) -> anyhow::Result<Child> {
         .open(&log_path)
         .map_err(|e| anyhow::anyhow!("opening {}: {e}", log_path.display()))?;
     writeln!(log, "== mlrl sweep: {name} started {}", utc(now_unix()))?;
-    let child = Command::new(exe)
-        .arg("train")
+    let mut cmd = Command::new(exe);
+    cmd.arg("train")
         .arg("--run-dir")
         .arg(&run.path)
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
-        .process_group(0)
-        .spawn()
-        .map_err(|e| anyhow::anyhow!("starting {} train: {e}", exe.display()))?;
-    Ok(child)
+        .process_group(0);
+    // If the executor dies without stopping its runs (SIGKILL, a crash), they
+    // die too rather than train on beside the reruns of the next executor.
+    // SAFETY: the closure runs between fork and exec and calls only prctl(2)
+    // and getppid(2), which are async-signal-safe.
+    let parent = std::process::id() as libc::pid_t;
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 || libc::getppid() != parent
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn()
+        .map_err(|e| anyhow::anyhow!("starting {} train: {e}", exe.display()))
 }
 
 /// How a run ended.
@@ -79,23 +92,33 @@ pub fn settle(run: &RunDir, exit: ExitStatus) -> Outcome {
     Outcome::Failed(why)
 }
 
-/// Stops a run and everything in its process group: SIGTERM, then SIGKILL
-/// after `grace`. Its status is left as it is (`running`).
-pub fn stop(child: &mut Child, grace: Duration) {
-    let group = child.id() as libc::pid_t;
-    // SAFETY: kill(2) with a negative pid signals that process group; no memory is involved.
-    unsafe { libc::kill(-group, libc::SIGTERM) };
+/// Stops runs and everything in their process groups: SIGTERM to all, then
+/// SIGKILL to what is left after `grace`. Their status is left as it is
+/// (`running`).
+pub fn stop(children: &mut [&mut Child], grace: Duration) {
+    let signal_all = |children: &[&mut Child], signal| {
+        for child in children {
+            // SAFETY: kill(2) with a negative pid signals that process group;
+            // no memory is involved.
+            unsafe { libc::kill(-(child.id() as libc::pid_t), signal) };
+        }
+    };
+    signal_all(children, libc::SIGTERM);
     let deadline = Instant::now() + grace;
     while Instant::now() < deadline {
-        if let Ok(Some(_)) = child.try_wait() {
+        if children
+            .iter_mut()
+            .all(|c| matches!(c.try_wait(), Ok(Some(_))))
+        {
             break;
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    // The group may outlive its leader: kill what is left either way.
-    // SAFETY: as above.
-    unsafe { libc::kill(-group, libc::SIGKILL) };
-    let _ = child.wait();
+    // A group may outlive its leader: kill what is left either way.
+    signal_all(children, libc::SIGKILL);
+    for child in children.iter_mut() {
+        let _ = child.wait();
+    }
 }
 
 /// The signal that asked us to stop, 0 while none has.

@@ -141,9 +141,8 @@ pub fn run(
                 running.len(),
                 some(&names)
             ));
-            for slot in &mut running {
-                child::stop(&mut slot.child, GRACE);
-            }
+            let mut children: Vec<&mut Child> = running.iter_mut().map(|s| &mut s.child).collect();
+            child::stop(&mut children, GRACE);
             return Ok(Finish::Stopped(signal));
         }
 

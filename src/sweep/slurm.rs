@@ -141,10 +141,23 @@ pub fn queued(job_name: &str) -> Option<Vec<String>> {
     Some(text.split_whitespace().map(str::to_string).collect())
 }
 
+/// A submitted array: its id, and how sbatch ended (with `--wait`: how the
+/// array did, the highest exit status of its tasks).
+pub struct Submitted {
+    pub job: String,
+    pub status: std::process::ExitStatus,
+}
+
+impl Submitted {
+    pub fn success(&self) -> bool {
+        self.status.success()
+    }
+}
+
 /// Submits the script with `sbatch --parsable` (and `--wait`), printing the
-/// job id as soon as sbatch does. With `wait`, returns when the array has
-/// ended; sbatch's failure (for --wait: a task's) is an error.
-pub fn submit(script: &Path, wait: bool) -> anyhow::Result<String> {
+/// job id on stdout as soon as sbatch does. sbatch missing, or failing
+/// without a job id, is an error.
+pub fn submit(script: &Path, wait: bool) -> anyhow::Result<Submitted> {
     let mut cmd = Command::new("sbatch");
     cmd.arg("--parsable");
     if wait {
@@ -168,19 +181,17 @@ pub fn submit(script: &Path, wait: bool) -> anyhow::Result<String> {
     let job = first.trim().split(';').next().unwrap_or("").to_string();
     if !job.is_empty() {
         println!("{job}");
-        eprintln!("submitted job array {job} ({})", script.display());
+        let waiting = if wait { "; waiting for it to end" } else { "" };
+        eprintln!("submitted job array {job} ({}){waiting}", script.display());
     }
     let status = child.wait()?;
-    if !status.success() {
-        if job.is_empty() {
-            anyhow::bail!("sbatch {} failed ({status})", script.display());
-        }
-        anyhow::bail!("job array {job} ended with failures (sbatch --wait: {status})");
-    }
     if job.is_empty() {
-        anyhow::bail!("sbatch printed no job id");
+        anyhow::bail!("sbatch {} printed no job id ({status})", script.display());
     }
-    Ok(job)
+    if !wait && !status.success() {
+        anyhow::bail!("sbatch {} failed ({status})", script.display());
+    }
+    Ok(Submitted { job, status })
 }
 
 /// `mlrl sweep run-index DIR I`: trains the manifest's run `index` as a
@@ -210,7 +221,7 @@ pub fn run_index(exe: &Path, sweep_dir: &Path, index: usize) -> anyhow::Result<F
     );
     let exit = loop {
         if let Some(signal) = child::stop_signal() {
-            child::stop(&mut child, Duration::from_secs(5));
+            child::stop(&mut [&mut child], Duration::from_secs(5));
             println!(
                 "{} (run {index}): stopped by {}; its status stays running, so it reruns next time",
                 r.name,

@@ -25,7 +25,10 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "mlrl-rater", about = "People rate segments of a training run: the web rater and its exports.")]
+#[command(
+    name = "mlrl-rater",
+    about = "People rate segments of a training run: the web rater and its exports."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -115,7 +118,12 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
                 How::Median => Aggregate::Median,
                 How::Mean => Aggregate::Mean,
             };
-            let rating = Rating::new(args.classes, args.labels.clone(), args.ratings_per_segment, how)?;
+            let rating = Rating::new(
+                args.classes,
+                args.labels.clone(),
+                args.ratings_per_segment,
+                how,
+            )?;
             Options::for_segments(file, args.state_dir.clone(), rating, args.bind)
         }
         (None, Some(run)) => Options::for_run_dir(run, args.bind)?,
@@ -133,7 +141,7 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
     drop(out);
     let c = running.app.store().counts()?;
     eprintln!(
-        "mlrl-rater: {} clips, {} waiting for ratings; ratings are kept in {}; progress at {}stats",
+        "mlrl-rater: segments: {}, waiting for ratings: {}; ratings are kept in {}; progress at {}stats",
         c.segments,
         c.waiting,
         state_dir.join(RATINGS_DB).display(),
@@ -161,7 +169,8 @@ fn run_export(args: ExportArgs) -> anyhow::Result<()> {
         Some(path) => {
             let mut buf = Vec::new();
             let n = export(&store, format, &mut buf)?;
-            std::fs::write(path, buf).map_err(|e| input_error!("cannot write {}: {e}", path.display()))?;
+            std::fs::write(path, buf)
+                .map_err(|e| input_error!("cannot write {}: {e}", path.display()))?;
             n
         }
         None => {

@@ -73,7 +73,13 @@ impl Access {
     /// The checks of every POST: JSON content type and a same-origin `Origin`.
     pub fn check_post(&self, req: &Incoming) -> Result<(), ApiError> {
         let ct = req.header("content-type").unwrap_or("");
-        if !ct.split(';').next().unwrap_or("").trim().eq_ignore_ascii_case("application/json") {
+        if !ct
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .trim()
+            .eq_ignore_ascii_case("application/json")
+        {
             return Err(ApiError::new(
                 415,
                 format!("expected Content-Type: application/json, got {ct:?}"),
@@ -236,7 +242,10 @@ mod tests {
         let get = |host: &str| Incoming::new("GET", "/").with_header("Host", host);
         assert!(a.check_host(&get("127.0.0.1:8765")).is_ok());
         assert!(a.check_host(&get("localhost:8765")).is_ok());
-        assert_eq!(a.check_host(&get("evil.example:8765")).unwrap_err().status, 421);
+        assert_eq!(
+            a.check_host(&get("evil.example:8765")).unwrap_err().status,
+            421
+        );
         assert!(access("0.0.0.0:1", None).check_host(&get("any:1")).is_ok());
 
         let post = |ct: &str, origin: Option<&str>| {
@@ -249,11 +258,23 @@ mod tests {
             }
         };
         let ok = Some("http://127.0.0.1:8765");
-        assert!(a.check_post(&post("application/json; charset=utf-8", ok)).is_ok());
-        assert_eq!(a.check_post(&post("text/plain", ok)).unwrap_err().status, 415);
-        let e = a.check_post(&post("application/json", Some("http://evil.example"))).unwrap_err();
+        assert!(a
+            .check_post(&post("application/json; charset=utf-8", ok))
+            .is_ok());
+        assert_eq!(
+            a.check_post(&post("text/plain", ok)).unwrap_err().status,
+            415
+        );
+        let e = a
+            .check_post(&post("application/json", Some("http://evil.example")))
+            .unwrap_err();
         assert!(e.status == 403 && e.message.contains("evil.example"), "{e}");
-        assert_eq!(a.check_post(&post("application/json", None)).unwrap_err().status, 403);
+        assert_eq!(
+            a.check_post(&post("application/json", None))
+                .unwrap_err()
+                .status,
+            403
+        );
     }
 
     #[test]
@@ -268,10 +289,22 @@ mod tests {
         };
         assert!(a.check_csrf(&req(Some(&t)), "tok").is_ok());
         assert!(a.check_csrf(&req(Some(&t)), "other").is_err());
-        assert!(a.check_csrf(&req(None), "tok").unwrap_err().message.contains("missing"));
+        assert!(a
+            .check_csrf(&req(None), "tok")
+            .unwrap_err()
+            .message
+            .contains("missing"));
         assert!(a.check_invite(Some(" code ")).is_ok());
-        assert!(a.check_invite(Some("nope")).unwrap_err().message.contains("not right"));
-        assert!(a.check_invite(None).unwrap_err().message.contains("needs the invite"));
+        assert!(a
+            .check_invite(Some("nope"))
+            .unwrap_err()
+            .message
+            .contains("not right"));
+        assert!(a
+            .check_invite(None)
+            .unwrap_err()
+            .message
+            .contains("needs the invite"));
         assert!(access("127.0.0.1:1", None).check_invite(None).is_ok());
         assert_eq!(make_invite().len(), 10);
     }

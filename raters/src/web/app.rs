@@ -6,9 +6,9 @@
 use super::access::Access;
 use super::stats;
 use crate::store::{SegmentMeta, Store, StoreError};
-use mlrl_shared::InputError;
 use crate::video::VideoCache;
 use mlrl_shared::segments_file::SegmentRecord;
+use mlrl_shared::InputError;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Mutex, RwLock};
@@ -62,13 +62,16 @@ impl App {
                 steps: seg.len(),
                 n_classes: self.settings.classes,
             };
-            match self.store().add_segment(&meta, self.settings.ratings_per_segment) {
+            match self
+                .store()
+                .add_segment(&meta, self.settings.ratings_per_segment)
+            {
                 Ok(_) => {}
                 // The state directory holds this id with other settings.
                 Err(StoreError::Invalid(e)) => {
                     return Err(InputError(format!(
-                        "{e}; rate with the settings it was added with, or use another state directory"
-                    ))
+                    "{e}; rate with the settings it was added with, or use another state directory"
+                ))
                     .into())
                 }
                 Err(e) => return Err(e.into()),

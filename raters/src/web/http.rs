@@ -68,10 +68,17 @@ impl Incoming {
             Err(too_large())
         } else {
             let mut buf = Vec::new();
-            match req.as_reader().take(MAX_BODY as u64 + 1).read_to_end(&mut buf) {
+            match req
+                .as_reader()
+                .take(MAX_BODY as u64 + 1)
+                .read_to_end(&mut buf)
+            {
                 Ok(_) if buf.len() > MAX_BODY => Err(too_large()),
                 Ok(_) => Ok(buf),
-                Err(e) => Err(ApiError::new(400, format!("cannot read the request body: {e}"))),
+                Err(e) => Err(ApiError::new(
+                    400,
+                    format!("cannot read the request body: {e}"),
+                )),
             }
         };
         Incoming {
@@ -131,8 +138,12 @@ impl Incoming {
     /// The body parsed as JSON into `T`; the error says what is wrong with it.
     pub fn json<T: serde::de::DeserializeOwned>(&self) -> Result<T, ApiError> {
         let body = self.body.as_ref().map_err(Clone::clone)?;
-        serde_json::from_slice(body)
-            .map_err(|e| ApiError::new(400, format!("the request body is not what was expected: {e}")))
+        serde_json::from_slice(body).map_err(|e| {
+            ApiError::new(
+                400,
+                format!("the request body is not what was expected: {e}"),
+            )
+        })
     }
 }
 

@@ -71,7 +71,9 @@ impl Rating {
         aggregate: Aggregate,
     ) -> Result<Rating, InputError> {
         if !(2..=10).contains(&classes) {
-            return Err(input_error!("--classes {classes}: expected an integer from 2 to 10"));
+            return Err(input_error!(
+                "--classes {classes}: expected an integer from 2 to 10"
+            ));
         }
         if !(1..=100).contains(&ratings_per_segment) {
             return Err(input_error!(
@@ -87,7 +89,10 @@ impl Rating {
                         l.len()
                     ));
                 }
-                if let Some(bad) = l.iter().find(|s| s.trim().is_empty() || s.chars().count() > 40) {
+                if let Some(bad) = l
+                    .iter()
+                    .find(|s| s.trim().is_empty() || s.chars().count() > 40)
+                {
                     return Err(input_error!(
                         "--labels: {bad:?}: expected a non-empty label of at most 40 characters"
                     ));
@@ -122,7 +127,12 @@ pub struct Options {
 
 impl Options {
     /// `--segments FILE`: the state directory defaults to `FILE.rater/`.
-    pub fn for_segments(file: &Path, state_dir: Option<PathBuf>, rating: Rating, bind: SocketAddr) -> Options {
+    pub fn for_segments(
+        file: &Path,
+        state_dir: Option<PathBuf>,
+        rating: Rating,
+        bind: SocketAddr,
+    ) -> Options {
         let state_dir = state_dir.unwrap_or_else(|| {
             let mut name = file.as_os_str().to_owned();
             name.push(".rater");
@@ -143,7 +153,10 @@ impl Options {
     /// from `RUN/segments.jsonl`.
     pub fn for_run_dir(run: &Path, bind: SocketAddr) -> Result<Options, InputError> {
         if !run.is_dir() {
-            return Err(input_error!("--run-dir {}: no such directory", run.display()));
+            return Err(input_error!(
+                "--run-dir {}: no such directory",
+                run.display()
+            ));
         }
         let config = Config::load(run.join(CONFIG), &[])?;
         let segments = run.join(RUN_SEGMENTS);
@@ -157,7 +170,12 @@ impl Options {
             ));
         }
         let r = &config.rating;
-        let rating = Rating::new(r.classes, Some(r.labels()), r.ratings_per_segment, r.aggregate)?;
+        let rating = Rating::new(
+            r.classes,
+            Some(r.labels()),
+            r.ratings_per_segment,
+            r.aggregate,
+        )?;
         Ok(Options {
             segments,
             follow: true,
@@ -212,7 +230,10 @@ impl Running {
 pub fn start(opts: Options) -> anyhow::Result<Running> {
     let (source, first) = SegmentsFile::open(&opts.segments, opts.follow)?;
     std::fs::create_dir_all(&opts.state_dir).map_err(|e| {
-        input_error!("cannot make the state directory {}: {e}", opts.state_dir.display())
+        input_error!(
+            "cannot make the state directory {}: {e}",
+            opts.state_dir.display()
+        )
     })?;
     let store = Store::open(&opts.state_dir.join(RATINGS_DB), opts.rating.aggregate)?;
     let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
@@ -249,7 +270,12 @@ pub fn start(opts: Options) -> anyhow::Result<Running> {
         std::thread::Builder::new()
             .name("mlrl-rater-pump".into())
             .spawn(move || {
-                source::pump_forever(&app, Box::new(source), Box::new(NoLearner), Duration::from_secs(1))
+                source::pump_forever(
+                    &app,
+                    Box::new(source),
+                    Box::new(NoLearner),
+                    Duration::from_secs(1),
+                )
             })?;
     }
     let server = Arc::new(server);
@@ -286,15 +312,22 @@ fn serve(server: &tiny_http::Server, app: &App) -> Option<String> {
             Err(e) => return Some(e.to_string()),
         };
         let incoming = http::Incoming::from_tiny(&mut req);
-        let reply = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| routes::handle(app, &incoming)))
-            .unwrap_or_else(|_| http::ApiError::new(500, "the rater hit a bug; the error is in its log").into());
+        let reply = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            routes::handle(app, &incoming)
+        }))
+        .unwrap_or_else(|_| {
+            http::ApiError::new(500, "the rater hit a bug; the error is in its log").into()
+        });
         if reply.status >= 400 {
             eprintln!(
                 "mlrl-rater: {} {} -> {} {}",
                 incoming.method,
                 incoming.path,
                 reply.status,
-                String::from_utf8_lossy(&reply.body).chars().take(200).collect::<String>()
+                String::from_utf8_lossy(&reply.body)
+                    .chars()
+                    .take(200)
+                    .collect::<String>()
             );
         }
         let _ = req.respond(reply.into_tiny());

@@ -28,9 +28,21 @@ use serde_json::json;
 
 /// The page's files, embedded in the binary: `(name, content type, bytes)`.
 pub const STATIC_FILES: [(&str, &str, &str); 4] = [
-    ("index.html", "text/html; charset=utf-8", include_str!("static/index.html")),
-    ("app.js", "text/javascript; charset=utf-8", include_str!("static/app.js")),
-    ("style.css", "text/css; charset=utf-8", include_str!("static/style.css")),
+    (
+        "index.html",
+        "text/html; charset=utf-8",
+        include_str!("static/index.html"),
+    ),
+    (
+        "app.js",
+        "text/javascript; charset=utf-8",
+        include_str!("static/app.js"),
+    ),
+    (
+        "style.css",
+        "text/css; charset=utf-8",
+        include_str!("static/style.css"),
+    ),
     ("icon.svg", "image/svg+xml", include_str!("static/icon.svg")),
 ];
 
@@ -56,14 +68,22 @@ fn route(app: &App, req: &Incoming) -> Result<Reply, Reply> {
             method(req, "GET")?;
             stats_gate(app, req)?;
             let s = app.store();
-            let (c, p, a) = (s.counts().map_err(db)?, s.per_rater().map_err(db)?, s.alpha().map_err(db)?);
+            let (c, p, a) = (
+                s.counts().map_err(db)?,
+                s.per_rater().map_err(db)?,
+                s.alpha().map_err(db)?,
+            );
             Ok(Reply::html(stats::stats_html(&c, &p, a)))
         }
         "/api/stats" => {
             method(req, "GET")?;
             stats_gate(app, req)?;
             let s = app.store();
-            let (c, p, a) = (s.counts().map_err(db)?, s.per_rater().map_err(db)?, s.alpha().map_err(db)?);
+            let (c, p, a) = (
+                s.counts().map_err(db)?,
+                s.per_rater().map_err(db)?,
+                s.alpha().map_err(db)?,
+            );
             Ok(Reply::json(200, &stats::stats_json(&c, &p, a)))
         }
         "/api/session" => {
@@ -77,7 +97,8 @@ fn route(app: &App, req: &Incoming) -> Result<Reply, Reply> {
         "/api/signout" => {
             method(req, "POST")?;
             post_auth(app, req)?;
-            Ok(Reply::json(200, &json!({"ok": true})).with_header("Set-Cookie", cookie_header(None)))
+            Ok(Reply::json(200, &json!({"ok": true}))
+                .with_header("Set-Cookie", cookie_header(None)))
         }
         "/api/next" => {
             method(req, "GET")?;
@@ -102,7 +123,11 @@ fn route(app: &App, req: &Incoming) -> Result<Reply, Reply> {
             method(req, "GET")?;
             Ok(video(app, req, &path["/video/".len()..])?)
         }
-        _ => Err(ApiError::new(404, format!("nothing here: {path:?} is not a page of this rater")).into()),
+        _ => Err(ApiError::new(
+            404,
+            format!("nothing here: {path:?} is not a page of this rater"),
+        )
+        .into()),
     }
 }
 
@@ -112,7 +137,10 @@ fn method(req: &Incoming, allowed: &str) -> Result<(), Reply> {
     if m == allowed || (allowed == "GET" && m == "HEAD") {
         return Ok(());
     }
-    let e = ApiError::new(405, format!("{} does not take {m}: use {allowed}", req.path));
+    let e = ApiError::new(
+        405,
+        format!("{} does not take {m}: use {allowed}", req.path),
+    );
     Err(Reply::from(e).with_header("Allow", allowed))
 }
 
@@ -132,13 +160,19 @@ fn store_err(e: StoreError) -> ApiError {
 
 fn db(e: StoreError) -> ApiError {
     eprintln!("mlrl-rater: {e}");
-    ApiError::new(500, "the rating database failed; the error is in the rater's log")
+    ApiError::new(
+        500,
+        "the rating database failed; the error is in the rater's log",
+    )
 }
 
 /// The signed-in person and their token, from the cookie.
 fn signed_in(app: &App, req: &Incoming) -> Result<(Rater, String), ApiError> {
     let Some(token) = req.cookie(COOKIE).filter(|t| !t.is_empty()) else {
-        return Err(ApiError::new(401, "not signed in: sign in with your name first"));
+        return Err(ApiError::new(
+            401,
+            "not signed in: sign in with your name first",
+        ));
     };
     match app.store().rater_by_token(token).map_err(db)? {
         Some(r) => Ok((r, token.to_string())),
@@ -173,7 +207,9 @@ fn session(app: &App, req: &Incoming) -> Result<Reply, Reply> {
             &json!({"signed_in": true, "name": rater.name, "csrf": app.access.csrf_for(&token),
                     "invite_required": invite}),
         ),
-        Err(e) if e.status == 401 => Reply::json(200, &json!({"signed_in": false, "invite_required": invite})),
+        Err(e) if e.status == 401 => {
+            Reply::json(200, &json!({"signed_in": false, "invite_required": invite}))
+        }
         Err(e) => return Err(e.into()),
     })
 }
@@ -205,7 +241,10 @@ fn next(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
         .map(String::from)
         .collect();
     if exclude.len() > MAX_EXCLUDE {
-        return Err(ApiError::new(400, format!("exclude names more than {MAX_EXCLUDE} clips")));
+        return Err(ApiError::new(
+            400,
+            format!("exclude names more than {MAX_EXCLUDE} clips"),
+        ));
     }
     let store = app.store();
     let waiting = store.waiting_for(rater.id).map_err(store_err)?;
@@ -216,7 +255,10 @@ fn next(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     if exclude.contains(&seg.id) {
         // The page holds this clip's rating (the undo window): it sends it,
         // then asks again.
-        return Ok(Reply::json(200, &json!({"state": "pending", "waiting": waiting})));
+        return Ok(Reply::json(
+            200,
+            &json!({"state": "pending", "waiting": waiting}),
+        ));
     }
     // Queue its video first if this process has not (a no-op otherwise).
     app.with_segment(&seg.id, |rec| app.videos.request(rec));
@@ -257,7 +299,12 @@ struct SkipBody {
 
 /// The segment a body names, which must be in the store.
 fn known_segment(app: &App, id: &str) -> Result<SegmentMeta, ApiError> {
-    let unknown = || ApiError::new(400, format!("unknown segment {id:?}: it is not one of the clips to rate"));
+    let unknown = || {
+        ApiError::new(
+            400,
+            format!("unknown segment {id:?}: it is not one of the clips to rate"),
+        )
+    };
     if !valid_id(id) {
         return Err(unknown());
     }
@@ -272,7 +319,11 @@ fn rate(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     if !(0..n).contains(&body.class) {
         return Err(ApiError::new(
             400,
-            format!("class {} is out of range: expected 0 to {} ({n} classes)", body.class, n - 1),
+            format!(
+                "class {} is out of range: expected 0 to {} ({n} classes)",
+                body.class,
+                n - 1
+            ),
         ));
     }
     let class = body.class as u32;
@@ -286,17 +337,24 @@ fn rate(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
         Err(StoreError::Invalid(msg)) => {
             // A retry of a rating that was stored but whose answer was lost
             // (the process stopped, the network dropped) is a success.
-            let rows = store.ratings().map_err(db)?;
-            match rows.iter().find(|r| r.segment_id == seg.id && r.rater == rater.name) {
-                Some(r) if r.class == class => true,
-                Some(_) => return Err(ApiError::new(409, "you have already rated this clip differently")),
+            match store.rating_of(rater.id, &seg.id).map_err(db)? {
+                Some(c) if c == class => true,
+                Some(_) => {
+                    return Err(ApiError::new(
+                        409,
+                        "you have already rated this clip differently",
+                    ))
+                }
                 None => return Err(ApiError::new(409, msg)),
             }
         }
         Err(e) => return Err(db(e)),
     };
     let waiting = store.waiting_for(rater.id).map_err(store_err)?;
-    Ok(Reply::json(200, &json!({"ok": true, "already": already, "waiting": waiting})))
+    Ok(Reply::json(
+        200,
+        &json!({"ok": true, "already": already, "waiting": waiting}),
+    ))
 }
 
 fn skip(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
@@ -311,7 +369,10 @@ fn skip(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
 fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
     signed_in(app, req)?;
     let no_video = || ApiError::new(404, "no such clip");
-    let id = name.strip_suffix(".webm").filter(|id| valid_id(id)).ok_or_else(no_video)?;
+    let id = name
+        .strip_suffix(".webm")
+        .filter(|id| valid_id(id))
+        .ok_or_else(no_video)?;
     let status = match app.videos.status(id) {
         VideoStatus::Missing => match app.with_segment(id, |rec| app.videos.request(rec)) {
             Some(()) => app.videos.status(id),
@@ -326,7 +387,10 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
             return Ok(Reply::json(202, &body).with_header("Retry-After", "1"));
         }
         VideoStatus::Failed(e) => {
-            return Err(ApiError::new(500, format!("this clip could not be made into a video: {e}")));
+            return Err(ApiError::new(
+                500,
+                format!("this clip could not be made into a video: {e}"),
+            ));
         }
     }
     let bytes = std::fs::read(app.videos.path(id)).map_err(|e| {
@@ -341,5 +405,7 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
         ByteRange::Unsatisfiable => Reply::new(416, "video/webm", Vec::new())
             .with_header("Content-Range", format!("bytes */{len}")),
     };
-    Ok(reply.with_header("Accept-Ranges", "bytes").with_cache("private, max-age=86400"))
+    Ok(reply
+        .with_header("Accept-Ranges", "bytes")
+        .with_cache("private, max-age=86400"))
 }

@@ -51,7 +51,10 @@ pub struct SegmentsFile {
 impl SegmentsFile {
     /// Reads `path` now (an error names the file and line); with `follow`,
     /// later polls pick up segments appended to it.
-    pub fn open(path: &Path, follow: bool) -> Result<(SegmentsFile, Vec<SegmentRecord>), InputError> {
+    pub fn open(
+        path: &Path,
+        follow: bool,
+    ) -> Result<(SegmentsFile, Vec<SegmentRecord>), InputError> {
         let segments = segments_file::read(path)?;
         let read_len = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
         let seen = segments.iter().map(|s| s.id.clone()).collect();
@@ -76,7 +79,10 @@ impl QuerySource for SegmentsFile {
             return Ok(Vec::new());
         }
         let text = std::fs::read_to_string(&self.path).map_err(|e| {
-            InputError(format!("cannot read segments file {}: {e}", self.path.display()))
+            InputError(format!(
+                "cannot read segments file {}: {e}",
+                self.path.display()
+            ))
         })?;
         // A writer may be mid-line: only complete lines count.
         let complete = match text.rfind('\n') {
@@ -114,7 +120,11 @@ impl RatingSink for NoLearner {
 /// One round of moving work: new segments from `source` into the store (and
 /// their videos into the render queue), undelivered aggregates to `sink`,
 /// and the sink's ack back into the store.
-pub fn pump(app: &App, source: &mut dyn QuerySource, sink: &mut dyn RatingSink) -> anyhow::Result<()> {
+pub fn pump(
+    app: &App,
+    source: &mut dyn QuerySource,
+    sink: &mut dyn RatingSink,
+) -> anyhow::Result<()> {
     match source.poll() {
         Ok(new) => app.add_segments(new)?,
         Err(e) => eprintln!("mlrl-rater: {e} (keeping the segments read before)"),

@@ -62,7 +62,12 @@ impl MetricsRow {
         }
         line.push_str(&format!(
             "{},{},{},{},{},{},{alpha}\n",
-            self.unix_time, self.segments, self.ratings, self.raters, self.aggregated, self.delivered
+            self.unix_time,
+            self.segments,
+            self.ratings,
+            self.raters,
+            self.aggregated,
+            self.delivered
         ));
         f.write_all(line.as_bytes())?;
         f.sync_data()
@@ -208,6 +213,9 @@ mod tests {
         row.alpha = Some(0.5);
         row.append(&path).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
-        assert_eq!(text, format!("{METRICS_HEADER}\n5,3,4,2,1,0,\n5,3,4,2,1,0,0.5\n"));
+        assert_eq!(
+            text,
+            format!("{METRICS_HEADER}\n5,3,4,2,1,0,\n5,3,4,2,1,0,0.5\n")
+        );
     }
 }

@@ -18,10 +18,7 @@ pub fn describe(task: &str) -> Option<(&'static str, &'static str)> {
             "Spinning finger",
             "Flick the spinner with the finger so it keeps turning fast.",
         ),
-        "cheetah-run" => (
-            "Running cheetah",
-            "Run forward as fast as possible.",
-        ),
+        "cheetah-run" => ("Running cheetah", "Run forward as fast as possible."),
         "walker-walk" => (
             "Walking figure",
             "Stay upright, standing tall, and walk forward at a steady pace.",
