@@ -116,7 +116,10 @@ fn task_files_carry_the_prior_implementations_values() {
         (quadruped.rating.budget, quadruped.rating.round_size),
         (2000, 200)
     );
-    assert_eq!((walker.rating.budget, walker.rating.round_size), (1000, 100));
+    assert_eq!(
+        (walker.rating.budget, walker.rating.round_size),
+        (1000, 100)
+    );
     for task in [
         "cartpole-balance",
         "ball_in_cup-catch",

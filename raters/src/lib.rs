@@ -47,10 +47,10 @@ pub mod bins;
 pub mod config;
 pub mod export;
 pub mod noise;
+mod rater;
 pub mod store;
 pub mod video;
 pub mod web;
-mod rater;
 
 pub use config::{Calibration, RaterConfig};
 pub use rater::SimulatedRater;

@@ -407,6 +407,27 @@ impl Store {
         Ok(conn.query_row(&sql, [rater], segment_meta).optional()?)
     }
 
+    /// Like [`next_for`](Self::next_for), passing over the segments in
+    /// `exclude` (those whose rating the page holds in its undo window, not
+    /// sent yet). Unknown ids in `exclude` are ignored.
+    pub fn next_for_excluding(
+        &self,
+        rater: i64,
+        exclude: &[String],
+    ) -> Result<Option<SegmentMeta>, StoreError> {
+        let conn = self.conn();
+        rater_name(&conn, rater)?;
+        let sql = format!(
+            "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
+             AND s.id NOT IN (SELECT value FROM json_each(?2))
+             ORDER BY s.seq LIMIT 1"
+        );
+        let exclude = serde_json::to_string(exclude).expect("strings serialise");
+        Ok(conn
+            .query_row(&sql, rusqlite::params![rater, exclude], segment_meta)
+            .optional()?)
+    }
+
     /// How many segments [`next_for`](Self::next_for) could still give
     /// `rater` (if no one else rated them first).
     pub fn waiting_for(&self, rater: i64) -> Result<usize, StoreError> {

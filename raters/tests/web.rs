@@ -291,12 +291,19 @@ fn sign_in_rate_and_stats() {
     assert_eq!(next["waiting"], 3);
     assert_eq!(next["video"], "/video/cp-0.webm");
     // While the page holds the rating of cp-0 (its undo window), cp-0 is not
-    // offered: the page is told to send it first ("pending").
+    // offered: the next clip is; with every open clip held, "pending".
     let held = s.get("/api/next?exclude=cp-0", Some(&ada.cookie)).json();
     assert_eq!(
-        (held["state"].as_str(), held["waiting"].as_u64()),
-        (Some("pending"), Some(2))
+        (
+            held["state"].as_str(),
+            held["segment"].as_str(),
+            held["waiting"].as_u64()
+        ),
+        (Some("segment"), Some("cp-1"), Some(2))
     );
+    let all = "/api/next?exclude=cp-0,cp-1,cp-2,cp-3";
+    let held = s.get(all, Some(&ada.cookie)).json();
+    assert_eq!(held["state"], "pending", "{held}");
 
     let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 2}));
     assert_eq!(r.status, 200, "{}", r.text());

@@ -1,8 +1,8 @@
 //! One module per subcommand; each has `Args` (clap) and `run`.
 
 pub mod config;
-pub mod replay;
 pub mod rater;
+pub mod replay;
 pub mod report;
 pub mod rollout;
 pub mod segments;

@@ -249,17 +249,20 @@ fn next(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     let store = app.store();
     let waiting = store.waiting_for(rater.id).map_err(store_err)?;
     let waiting = waiting.saturating_sub(exclude.len());
-    let Some(seg) = store.next_for(rater.id).map_err(store_err)? else {
-        return Ok(Reply::json(200, &json!({"state": "empty", "waiting": 0})));
-    };
-    if exclude.contains(&seg.id) {
-        // The page holds this clip's rating (the undo window): it sends it,
-        // then asks again.
+    let Some(seg) = store
+        .next_for_excluding(rater.id, &exclude)
+        .map_err(store_err)?
+    else {
+        if exclude.is_empty() {
+            return Ok(Reply::json(200, &json!({"state": "empty", "waiting": 0})));
+        }
+        // Nothing but the clips whose ratings the page holds (the undo
+        // window): it sends them, then asks again.
         return Ok(Reply::json(
             200,
             &json!({"state": "pending", "waiting": waiting}),
         ));
-    }
+    };
     // Queue its video first if this process has not (a no-op otherwise).
     app.with_segment(&seg.id, |rec| app.videos.request(rec));
     Ok(Reply::json(200, &segment_json(app, &seg, waiting)))

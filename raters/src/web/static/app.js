@@ -94,7 +94,7 @@ function signedIn(name, csrf) {
 
 async function init() {
   saveOutbox();
-  applySpeed(Number(localStorage.getItem(SPEED_KEY)) || 1);
+  applySpeed(Number(localStorage.getItem(SPEED_KEY)) || 0.5); // half speed: a clip lasts 0.5 to 2.5 s at 1×
   try {
     const { status, data } = await api("GET", "/api/session");
     if (status !== 200) throw new Error("session " + status);
