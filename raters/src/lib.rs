@@ -1,10 +1,22 @@
 //! Raters: who puts a 50-step segment of a training run into one of n classes.
 //!
 //! Raters are separate processes that attach to a running training and answer
-//! its rating queries: a simulated one now, a web page for people later. They
-//! must never load libtorch (keep this crate's dependencies free of tch and of
-//! anything that links it). This crate holds the rating logic only, not the
-//! transport that carries queries and ratings between processes.
+//! its rating queries: the simulated rater, and the web page for people
+//! (`mlrl-rater web`, the binary in `src/bin/`). They must never load libtorch
+//! (keep this crate's dependencies free of tch and of anything that links it):
+//! they render with EGL/Mesa, which has crashed processes that also load a CUDA
+//! build of libtorch.
+//!
+//! - [`rater`]: the simulated rater (below); [`bins`], [`noise`], [`config`].
+//! - [`web`]: the page, its HTTP server and access checks; [`video`]: segment
+//!   videos rendered once and cached; [`store`]: SQLite (WAL) with every
+//!   query, rater and rating, aggregation into the one rating the learner
+//!   receives ([`aggregate`]) and its exactly-once delivery; [`alpha`]:
+//!   Krippendorff's α; [`export`]: every rating as CSV or JSON Lines.
+//!
+//! Not here yet: the transport that carries queries from a live training and
+//! ratings back (iceoryx2, which cannot be built on this project's machines);
+//! [`web::source`] has the two ends it will implement.
 //!
 //! # The simulated rater
 //!
@@ -47,7 +59,7 @@ pub mod bins;
 pub mod config;
 pub mod export;
 pub mod noise;
-mod rater;
+pub mod rater;
 pub mod store;
 pub mod video;
 pub mod web;

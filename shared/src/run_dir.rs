@@ -10,7 +10,10 @@
 //!   eval.csv         env_steps,episodes,return_mean,return_se: one row per evaluation
 //!   metrics.csv      training metrics, one row per rollout (columns vary by algorithm)
 //!   log.txt          the run's stdout and stderr when an executor started it
+//!   segments.jsonl   segments to rate (a segments file; the web rater follows it)
 //!   ratings.sqlite   the web rater's store (queries, raters, every rating)
+//!   rater_metrics.csv  the web rater's counts and inter-rater agreement over time
+//!   rater_secret     the web rater's key for CSRF tokens (mode 0600)
 //!   videos/          rendered segment videos (the web rater's cache)
 //! ```
 //!
@@ -32,6 +35,9 @@ pub const EVAL: &str = "eval.csv";
 pub const METRICS: &str = "metrics.csv";
 pub const LOG: &str = "log.txt";
 pub const RATINGS_DB: &str = "ratings.sqlite";
+pub const SEGMENTS: &str = "segments.jsonl";
+pub const RATER_METRICS: &str = "rater_metrics.csv";
+pub const RATER_SECRET: &str = "rater_secret";
 pub const VIDEOS: &str = "videos";
 
 /// The header line of `eval.csv`.

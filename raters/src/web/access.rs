@@ -27,7 +27,7 @@ use std::path::Path;
 pub const COOKIE: &str = "mlrl_rater";
 
 /// The file in the state directory that holds the CSRF secret (hex, 0600).
-pub const SECRET_FILE: &str = "rater_secret";
+pub use mlrl_shared::run_dir::RATER_SECRET as SECRET_FILE;
 
 /// The request-independent half of access control.
 pub struct Access {

@@ -51,7 +51,7 @@ use std::time::Duration;
 
 /// The segments file a run directory's rater reads (and a live training
 /// will write, once the transport exists).
-pub const RUN_SEGMENTS: &str = "segments.jsonl";
+pub use mlrl_shared::run_dir::SEGMENTS as RUN_SEGMENTS;
 
 /// How ratings are gathered.
 #[derive(Debug, Clone, PartialEq)]

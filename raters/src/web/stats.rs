@@ -18,7 +18,7 @@ use std::io::Write;
 use std::path::Path;
 
 /// The file name, beside `ratings.sqlite`.
-pub const RATER_METRICS: &str = "rater_metrics.csv";
+pub use mlrl_shared::run_dir::RATER_METRICS;
 
 pub const METRICS_HEADER: &str = "unix_time,segments,ratings,raters,aggregated,delivered,alpha";
 
