@@ -99,14 +99,7 @@ const SWEEP: &str = r#"
 name = "slurm"
 base = "CONFIGS/{run.task}.toml"
 [set]
-"run.algorithm" = "random"
-"run.total_steps" = 2000
-"eval.every_steps" = 1000
-"eval.episodes" = 1
-"actors.processes" = 1
-"actors.envs_per_process" = 1
-"ppo.steps_per_env" = 1000
-"ppo.minibatch" = 64
+TINY
 [axes]
 "run.task" = ["cartpole-balance", "finger-spin", "cheetah-run"]
 [slurm]
@@ -159,7 +152,13 @@ fn a_sweep_runs_as_a_slurm_job_array_and_resubmits_only_unfinished_runs() {
     let scratch = scratch("slurm-sweep");
     let file = scratch.join("sweep.toml");
     let configs = repo().join("configs").display().to_string();
-    std::fs::write(&file, SWEEP.replace("CONFIGS", &configs)).unwrap();
+    std::fs::write(
+        &file,
+        SWEEP
+            .replace("CONFIGS", &configs)
+            .replace("TINY\n", common::TINY_RUN.trim_start()),
+    )
+    .unwrap();
     let dir = scratch.join("out");
     let (file_s, dir_s) = (file.display().to_string(), dir.display().to_string());
     let submit = ["sweep", &file_s, "--dir", &dir_s, "--executor", "slurm"];

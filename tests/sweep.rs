@@ -11,23 +11,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// Overrides that make a random-policy run take well under a second.
-const TINY: &str = r#"
-"run.algorithm" = "random"
-"run.total_steps" = 2000
-"eval.every_steps" = 1000
-"eval.episodes" = 1
-"actors.processes" = 1
-"actors.envs_per_process" = 1
-"ppo.steps_per_env" = 1000
-"ppo.minibatch" = 64
-"#;
-
-/// Writes DIR/sweep.toml: `name`, a base of configs/<task>.toml, TINY, then `rest`.
+/// Writes DIR/sweep.toml: `name`, a base of configs/<task>.toml, common::TINY_RUN, then `rest`.
 fn write_sweep(dir: &Path, name: &str, rest: &str) -> PathBuf {
     let configs = repo().join("configs").display().to_string();
-    let text =
-        format!("name = \"{name}\"\nbase = \"{configs}/{{run.task}}.toml\"\n[set]{TINY}{rest}");
+    let text = format!(
+        "name = \"{name}\"\nbase = \"{configs}/{{run.task}}.toml\"\n[set]{tiny}{rest}",
+        tiny = common::TINY_RUN
+    );
     let path = dir.join("sweep.toml");
     std::fs::write(&path, text).unwrap();
     path

@@ -54,3 +54,15 @@ pub fn scratch(name: &str) -> PathBuf {
 pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
+
+/// Sweep-file `[set]` overrides (quoted keys, one a line) that make a random-policy run take well under a second.
+pub const TINY_RUN: &str = r#"
+"run.algorithm" = "random"
+"run.total_steps" = 2000
+"eval.every_steps" = 1000
+"eval.episodes" = 1
+"actors.processes" = 1
+"actors.envs_per_process" = 1
+"ppo.steps_per_env" = 1000
+"ppo.minibatch" = 64
+"#;

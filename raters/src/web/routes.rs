@@ -19,7 +19,7 @@ use super::access::{cookie_header, COOKIE};
 use super::app::App;
 use super::http::{byte_range, percent_decode, ApiError, ByteRange, Incoming, Reply};
 use super::{stats, tasks};
-use crate::store::{Rater, SegmentMeta, StoreError};
+use crate::store::{Counts, Rater, SegmentMeta, StoreError};
 use crate::video::VideoStatus;
 use mlrl_shared::config::default_labels;
 use mlrl_shared::segments_file::valid_id;
@@ -67,23 +67,13 @@ fn route(app: &App, req: &Incoming) -> Result<Reply, Reply> {
         "/stats" => {
             method(req, "GET")?;
             stats_gate(app, req)?;
-            let s = app.store();
-            let (c, p, a) = (
-                s.counts().map_err(db)?,
-                s.per_rater().map_err(db)?,
-                s.alpha().map_err(db)?,
-            );
+            let (c, p, a) = stats_now(app)?;
             Ok(Reply::html(stats::stats_html(&c, &p, a)))
         }
         "/api/stats" => {
             method(req, "GET")?;
             stats_gate(app, req)?;
-            let s = app.store();
-            let (c, p, a) = (
-                s.counts().map_err(db)?,
-                s.per_rater().map_err(db)?,
-                s.alpha().map_err(db)?,
-            );
+            let (c, p, a) = stats_now(app)?;
             Ok(Reply::json(200, &stats::stats_json(&c, &p, a)))
         }
         "/api/session" => {
@@ -229,6 +219,19 @@ fn sign_in(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     let (rater, token) = app.store().sign_in(&body.name).map_err(store_err)?;
     let reply = json!({"name": rater.name, "csrf": app.access.csrf_for(&token)});
     Ok(Reply::json(200, &reply).with_header("Set-Cookie", cookie_header(Some(&token))))
+}
+
+/// What the stats page and API show: counts, ratings per rater, α.
+type StatsNow = (Counts, Vec<(String, usize)>, Option<f64>);
+
+/// The store's counts, ratings per rater and α, for the stats page and API.
+fn stats_now(app: &App) -> Result<StatsNow, ApiError> {
+    let s = app.store();
+    Ok((
+        s.counts().map_err(db)?,
+        s.per_rater().map_err(db)?,
+        s.alpha().map_err(db)?,
+    ))
 }
 
 fn next(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
