@@ -7,7 +7,8 @@
 //! they render with EGL/Mesa, which has crashed processes that also load a CUDA
 //! build of libtorch.
 //!
-//! - [`rater`]: the simulated rater (below); [`bins`], [`noise`], [`config`].
+//! - [`rater`]: the simulated rater (below); [`bins`], [`noise`], [`config`];
+//!   [`simulated`]: it as a process over the same store as the web rater.
 //! - [`web`]: the page, its HTTP server and access checks; [`video`]: segment
 //!   videos rendered once and cached; [`store`]: SQLite (WAL) with every
 //!   query, rater and rating, aggregation into the one rating the learner
@@ -60,6 +61,7 @@ pub mod config;
 pub mod export;
 pub mod noise;
 pub mod rater;
+pub mod simulated;
 pub mod store;
 pub mod video;
 pub mod web;

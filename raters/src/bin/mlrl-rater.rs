@@ -6,6 +6,7 @@
 //! mlrl-rater web --segments FILE [--state-dir DIR] [--classes N] [--labels a,b,..]
 //!                [--ratings-per-segment K] [--aggregate median|mean] [--bind ADDR] [--invite CODE]
 //! mlrl-rater web --run-dir RUN [--bind ADDR] [--invite CODE]
+//! mlrl-rater simulated (--segments FILE [...] | --run-dir RUN) [--rater FILE] [--seed S] [--follow]
 //! mlrl-rater export DIR_OR_DB --format csv|jsonl [--out FILE]
 //! ```
 //!
@@ -15,19 +16,22 @@
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use mlrl_raters::export::{export, ExportFormat};
+use mlrl_raters::simulated::{self, Identity};
 use mlrl_raters::store::Store;
 use mlrl_raters::web::{self, Options, Rating};
-use mlrl_shared::config::Aggregate;
-use mlrl_shared::run_dir::RATINGS_DB;
+use mlrl_raters::RaterConfig;
+use mlrl_shared::config::{Aggregate, Config};
+use mlrl_shared::run_dir::{CONFIG, RATINGS_DB};
 use mlrl_shared::{input_error, InputError};
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
     name = "mlrl-rater",
-    about = "People rate segments of a training run: the web rater and its exports."
+    about = "Rate segments of a training run: the web rater for people, the simulated rater, exports."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -38,25 +42,23 @@ struct Cli {
 enum Command {
     /// Serve the rating page.
     Web(WebArgs),
+    /// Rate the segments with the simulated rater (binned true return), into
+    /// the same store as the web rater.
+    Simulated(SimArgs),
     /// Write every individual rating out of a rating database.
     Export(ExportArgs),
 }
 
+/// Where segments come from and how they are rated: the same for every rater.
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("input").required(true).args(["segments", "run_dir"])))]
-struct WebArgs {
+struct SourceArgs {
     /// A segments file (JSON Lines) saved from an earlier run.
     #[arg(long, value_name = "FILE")]
     segments: Option<PathBuf>,
     /// A run directory: its config.toml's [rating], ratings.sqlite, videos/, segments.jsonl.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["state_dir", "classes", "labels", "ratings_per_segment", "aggregate"])]
     run_dir: Option<PathBuf>,
-    /// Where to listen; port 0 picks a free one. Beyond loopback, signing in needs an invite code.
-    #[arg(long, default_value = "127.0.0.1:8765", value_name = "ADDR")]
-    bind: SocketAddr,
-    /// The code people type to sign in (generated and printed when binding beyond loopback).
-    #[arg(long, value_name = "CODE")]
-    invite: Option<String>,
     /// With --segments: the directory for the database, videos and metrics [default: FILE.rater].
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
@@ -72,6 +74,40 @@ struct WebArgs {
     /// With --segments: how several ratings of one segment become one.
     #[arg(long, value_enum, default_value_t = How::Median)]
     aggregate: How,
+}
+
+#[derive(Args)]
+struct WebArgs {
+    #[command(flatten)]
+    source: SourceArgs,
+    /// Where to listen; port 0 picks a free one. Beyond loopback, signing in needs an invite code.
+    #[arg(long, default_value = "127.0.0.1:8765", value_name = "ADDR")]
+    bind: SocketAddr,
+    /// The code people type to sign in (generated and printed when binding beyond loopback).
+    #[arg(long, value_name = "CODE")]
+    invite: Option<String>,
+}
+
+#[derive(Args)]
+struct SimArgs {
+    #[command(flatten)]
+    source: SourceArgs,
+    /// The simulated rater's settings (a TOML RaterConfig: classes, range,
+    /// rationality, mistake, ...) [default: RbRL's noiseless equal-width bins].
+    #[arg(long, value_name = "FILE")]
+    rater: Option<PathBuf>,
+    /// The seed of its draws [default: the run's run.seed, or 0 with --segments].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Its id among simulated raters (its own stream of draws).
+    #[arg(long, default_value_t = 0)]
+    id: u32,
+    /// Its name in the store.
+    #[arg(long, default_value = "simulated")]
+    name: String,
+    /// Keep rating segments appended to the file instead of exiting when done.
+    #[arg(long)]
+    follow: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -102,6 +138,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Web(args) => run_web(args),
+        Command::Simulated(args) => run_simulated(args),
         Command::Export(args) => run_export(args),
     };
     if let Err(e) = result {
@@ -111,8 +148,9 @@ fn main() {
     }
 }
 
-fn run_web(args: WebArgs) -> anyhow::Result<()> {
-    let mut opts = match (&args.segments, &args.run_dir) {
+/// The rater options from `--segments ...` or `--run-dir`.
+fn options(args: &SourceArgs, bind: SocketAddr) -> anyhow::Result<Options> {
+    match (&args.segments, &args.run_dir) {
         (Some(file), None) => {
             let how = match args.aggregate {
                 How::Median => Aggregate::Median,
@@ -124,11 +162,20 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
                 args.ratings_per_segment,
                 how,
             )?;
-            Options::for_segments(file, args.state_dir.clone(), rating, args.bind)
+            Ok(Options::for_segments(
+                file,
+                args.state_dir.clone(),
+                rating,
+                bind,
+            ))
         }
-        (None, Some(run)) => Options::for_run_dir(run, args.bind)?,
+        (None, Some(run)) => Ok(Options::for_run_dir(run, bind)?),
         _ => unreachable!("clap requires exactly one of --segments and --run-dir"),
-    };
+    }
+}
+
+fn run_web(args: WebArgs) -> anyhow::Result<()> {
+    let mut opts = options(&args.source, args.bind)?;
     opts.invite = args.invite;
     let state_dir = opts.state_dir.clone();
     let running = web::start(opts)?;
@@ -148,6 +195,41 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
         running.url
     );
     running.wait()
+}
+
+fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
+    let unused: SocketAddr = ([127, 0, 0, 1], 0).into();
+    let mut opts = options(&args.source, unused)?;
+    opts.follow = args.follow;
+    let config = match &args.rater {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| input_error!("cannot read {}: {e}", path.display()))?;
+            let config: RaterConfig =
+                toml::from_str(&text).map_err(|e| input_error!("{}: {e}", path.display()))?;
+            config
+        }
+        None => RaterConfig::new(opts.rating.classes),
+    };
+    let seed = match (args.seed, &args.source.run_dir) {
+        (Some(s), _) => s,
+        (None, Some(run)) => Config::load(run.join(CONFIG), &[])?.run.seed,
+        (None, None) => 0,
+    };
+    let who = Identity {
+        name: args.name,
+        seed,
+        id: args.id,
+    };
+    let tally = simulated::run(&opts, config, &who, Duration::from_secs(1))?;
+    println!(
+        "{}: rated {} segments, skipped {}; ratings in {}",
+        who.name,
+        tally.rated,
+        tally.skipped,
+        opts.state_dir.join(RATINGS_DB).display()
+    );
+    Ok(())
 }
 
 fn run_export(args: ExportArgs) -> anyhow::Result<()> {

@@ -55,27 +55,13 @@ impl App {
     /// Adds segments to the store (asking for `ratings_per_segment` ratings
     /// of each; one already there is kept as it is) and queues their videos.
     pub fn add_segments(&self, segments: Vec<SegmentRecord>) -> anyhow::Result<()> {
+        add_to_store(
+            self.store(),
+            &segments,
+            self.settings.classes,
+            self.settings.ratings_per_segment,
+        )?;
         for seg in segments {
-            let meta = SegmentMeta {
-                id: seg.id.clone(),
-                task: seg.task.clone(),
-                steps: seg.len(),
-                n_classes: self.settings.classes,
-            };
-            match self
-                .store()
-                .add_segment(&meta, self.settings.ratings_per_segment)
-            {
-                Ok(_) => {}
-                // The state directory holds this id with other settings.
-                Err(StoreError::Invalid(e)) => {
-                    return Err(InputError(format!(
-                    "{e}; rate with the settings it was added with, or use another state directory"
-                ))
-                    .into())
-                }
-                Err(e) => return Err(e.into()),
-            }
             self.videos.request(&seg);
             self.segments
                 .write()
@@ -115,4 +101,35 @@ impl App {
             );
         }
     }
+}
+
+/// Adds segments to `store` as queries of `classes` classes asking for
+/// `wanted` ratings each; a segment already there with the same settings is
+/// kept as it is, one with other settings is an input error.
+pub fn add_to_store(
+    store: &Store,
+    segments: &[SegmentRecord],
+    classes: u32,
+    wanted: u32,
+) -> anyhow::Result<()> {
+    for seg in segments {
+        let meta = SegmentMeta {
+            id: seg.id.clone(),
+            task: seg.task.clone(),
+            steps: seg.len(),
+            n_classes: classes,
+        };
+        match store.add_segment(&meta, wanted) {
+            Ok(_) => {}
+            // The state directory holds this id with other settings.
+            Err(StoreError::Invalid(e)) => {
+                return Err(InputError(format!(
+                    "{e}; rate with the settings it was added with, or use another state directory"
+                ))
+                .into())
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(())
 }
