@@ -1,0 +1,119 @@
+//! `mlrl train`: a run directory from a config; same config and seed give
+//! the same evaluations; a done run is not trained again; a directory
+//! holding another run's config is refused; the learner's algorithms fail
+//! with why and leave status `failed`.
+
+mod common;
+
+use common::{mlrl, scratch, TINY_RUN};
+use mlrl_shared::run_dir::{RunDir, State};
+
+/// `--set` arguments from the tiny-run overrides, plus `extra`.
+fn sets(extra: &[&str]) -> Vec<String> {
+    TINY_RUN
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.replace('"', "").replace(" = ", "="))
+        .chain(extra.iter().map(|s| s.to_string()))
+        .flat_map(|kv| ["--set".to_string(), kv])
+        .collect()
+}
+
+fn train(runs: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "train",
+        "--config",
+        "configs/cartpole-balance.toml",
+        "--runs",
+        runs,
+    ];
+    let sets = sets(extra);
+    args.extend(sets.iter().map(String::as_str));
+    mlrl(&args)
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn same_seed_same_evaluations_and_done_runs_stay_done() {
+    let dir = scratch("train-determinism");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    for runs in [&a, &b] {
+        let out = train(runs.to_str().unwrap(), &[]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    let rows = run_a.eval_rows().unwrap();
+    assert_eq!(
+        rows.iter().map(|r| r.env_steps).collect::<Vec<_>>(),
+        [0, 1000, 2000]
+    );
+    assert_eq!(rows, run_b.eval_rows().unwrap());
+    assert_eq!(run_a.status().unwrap().unwrap().state, State::Done);
+
+    // Another seed, other episodes.
+    let out = train(a.to_str().unwrap(), &["run.seed=1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let other = RunDir::new(a.join("cartpole-balance-seed1"))
+        .eval_rows()
+        .unwrap();
+    assert_ne!(rows, other);
+
+    // Done: not trained again (status untouched) unless --force.
+    let before = std::fs::read(run_a.file("status.json")).unwrap();
+    let out = train(a.to_str().unwrap(), &[]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("already done"));
+    assert_eq!(std::fs::read(run_a.file("status.json")).unwrap(), before);
+    let out = mlrl(&[
+        "train",
+        "--run-dir",
+        run_a.path.to_str().unwrap(),
+        "--force",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let status = run_a.status().unwrap().unwrap();
+    assert_eq!((status.state, status.attempt), (State::Done, 2));
+    assert_eq!(run_a.eval_rows().unwrap(), rows);
+}
+
+#[test]
+fn another_runs_directory_is_refused_and_nothing_changes() {
+    let dir = scratch("train-refuse");
+    let runs = dir.to_str().unwrap();
+    assert!(train(runs, &[]).status.success());
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let (config, eval) = (
+        std::fs::read(run.file("config.toml")).unwrap(),
+        std::fs::read(run.file("eval.csv")).unwrap(),
+    );
+    let out = train(runs, &["eval.episodes=2"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("holds a different run's config"),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(std::fs::read(run.file("config.toml")).unwrap(), config);
+    assert_eq!(std::fs::read(run.file("eval.csv")).unwrap(), eval);
+}
+
+#[test]
+fn the_learners_algorithms_fail_with_why() {
+    let dir = scratch("train-learner");
+    let out = train(dir.to_str().unwrap(), &["run.algorithm=rbrl-kl"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("needs the learner"),
+        "{}",
+        stderr(&out)
+    );
+    let status = RunDir::new(dir.join("cartpole-balance-seed0"))
+        .status()
+        .unwrap()
+        .unwrap();
+    assert_eq!(status.state, State::Failed);
+    assert!(status.error.unwrap().contains("tch and iceoryx2"));
+}
