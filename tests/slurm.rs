@@ -8,7 +8,7 @@
 
 mod common;
 use common::*;
-use mlrl_shared::run_dir::{Manifest, RunDir, State, Status};
+use mlrl_shared::run_dir::{Manifest, RunDir, State};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
@@ -206,13 +206,7 @@ fn a_sweep_runs_as_a_slurm_job_array_and_resubmits_only_unfinished_runs() {
 
     // Fake one run as interrupted: a resubmission with --wait runs it alone.
     let rerun = manifest.runs[1].run_dir(&dir);
-    let interrupted = Status {
-        state: State::Running,
-        started_unix: 1,
-        finished_unix: None,
-        error: None,
-        attempt: 1,
-    };
+    let interrupted = common::interrupted_status();
     rerun.write_status(&interrupted).unwrap();
     let t = Instant::now();
     let out = cluster.mlrl(&[&submit[..], &["--wait"]].concat());

@@ -90,13 +90,7 @@ fn a_local_sweep_runs_every_run_and_a_rerun_skips_done_and_reruns_the_rest() {
 
     // Fake an interrupted run and a failed one; the other two must not be touched.
     let run_of = |i: usize| manifest.runs[i].run_dir(&dir);
-    let interrupted = Status {
-        state: State::Running,
-        started_unix: 1,
-        finished_unix: None,
-        error: None,
-        attempt: 1,
-    };
+    let interrupted = common::interrupted_status();
     run_of(1).write_status(&interrupted).unwrap();
     let failed = Status {
         state: State::Failed,

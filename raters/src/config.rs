@@ -13,7 +13,7 @@
 //! min_count = 100
 //! ```
 
-use mlrl_shared::{input_error, InputError};
+use mlrl_shared::InputError;
 use serde::{Deserialize, Serialize};
 use std::fmt::Display;
 
@@ -160,13 +160,7 @@ impl RaterConfig {
 
 /// `rater.field = value: expected what` unless `ok`.
 fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Result<(), InputError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(input_error!(
-            "{SECTION}.{field} = {value}: expected {expected}"
-        ))
-    }
+    mlrl_shared::config::check(&format!("{SECTION}.{field}"), value, ok, expected)
 }
 
 #[cfg(test)]

@@ -17,10 +17,9 @@
 
 use crate::store::{Store, StoreError};
 use crate::web::app::add_to_store;
-use crate::web::source::{QuerySource, SegmentsFile};
+use crate::web::source::QuerySource;
 use crate::web::Options;
 use crate::{RaterConfig, SimulatedRater};
-use mlrl_shared::run_dir::RATINGS_DB;
 use mlrl_shared::segments_file::SegmentRecord;
 use mlrl_shared::{input_error, InputError};
 use std::collections::HashMap;
@@ -62,14 +61,7 @@ pub fn run(
         .into());
     }
     let mut rater = SimulatedRater::new(config, who.seed, who.id)?;
-    let (mut source, first) = SegmentsFile::open(&opts.segments, opts.follow)?;
-    std::fs::create_dir_all(&opts.state_dir).map_err(|e| {
-        input_error!(
-            "cannot make the state directory {}: {e}",
-            opts.state_dir.display()
-        )
-    })?;
-    let store = Store::open(&opts.state_dir.join(RATINGS_DB), opts.rating.aggregate)?;
+    let (mut source, first, store) = opts.open()?;
     let (me, _token) = store.sign_in(&who.name).map_err(invalid_as_input)?;
     let mut known: HashMap<String, SegmentRecord> = HashMap::new();
     let mut tally = Tally::default();

@@ -19,6 +19,8 @@
 
 mod validate;
 
+pub use validate::check;
+
 #[cfg(test)]
 mod tests;
 

@@ -8,17 +8,8 @@
 
 use super::*;
 use crate::report::paper::PaperTable;
-use crate::report::tables::{build, Cell, Grid};
-use crate::report::Algorithm::{self, Ppo, Rbrl, RbrlKl};
-
-fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f64]) -> Cell {
-    Cell {
-        task: task.into(),
-        algorithm,
-        n: Some(n),
-        final_returns: final_returns.to_vec(),
-    }
-}
+use crate::report::tables::{build, cell, Cell, Grid};
+use crate::report::Algorithm::{Ppo, Rbrl, RbrlKl};
 
 /// The three Markdown parts as `report.md` once was: Table 2, Table 3, the
 /// cells short of seeds under `## Missing runs`.

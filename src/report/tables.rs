@@ -297,19 +297,21 @@ fn improvement_pct(rbrl: Option<Summary>, kl: Option<Summary>) -> Option<f64> {
     (r != 0.0).then(|| 100.0 * (k - r) / r)
 }
 
+/// A rated cell (n given) of `final_returns`, for tests here and in render.
+#[cfg(test)]
+pub(crate) fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f64]) -> Cell {
+    Cell {
+        task: task.into(),
+        algorithm,
+        n: Some(n),
+        final_returns: final_returns.to_vec(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use Algorithm::{Rbrl, RbrlKl};
-
-    fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f64]) -> Cell {
-        Cell {
-            task: task.into(),
-            algorithm,
-            n: Some(n),
-            final_returns: final_returns.to_vec(),
-        }
-    }
 
     #[test]
     fn grid_orders_tasks_as_the_paper_then_by_name() {

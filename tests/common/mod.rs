@@ -66,3 +66,14 @@ pub const TINY_RUN: &str = r#"
 "ppo.steps_per_env" = 1000
 "ppo.minibatch" = 64
 "#;
+
+/// The status a run killed mid-way leaves behind: `running`, attempt 1.
+pub fn interrupted_status() -> mlrl_shared::run_dir::Status {
+    mlrl_shared::run_dir::Status {
+        state: mlrl_shared::run_dir::State::Running,
+        started_unix: 1,
+        finished_unix: None,
+        error: None,
+        attempt: 1,
+    }
+}

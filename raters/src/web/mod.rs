@@ -42,6 +42,7 @@ use crate::video::VideoCache;
 use app::{App, Settings};
 use mlrl_shared::config::{default_labels, Aggregate, Config};
 use mlrl_shared::run_dir::{CONFIG, RATINGS_DB, VIDEOS};
+use mlrl_shared::segments_file::SegmentRecord;
 use mlrl_shared::{input_error, InputError};
 use source::{NoLearner, SegmentsFile};
 use std::net::SocketAddr;
@@ -188,6 +189,24 @@ impl Options {
     }
 }
 
+impl Options {
+    /// What every rater attached to these options starts from: the segments
+    /// source with the segments already in it, and the store in the state
+    /// directory (made if needed). The web rater and the simulated rater
+    /// both start here.
+    pub fn open(&self) -> anyhow::Result<(SegmentsFile, Vec<SegmentRecord>, Store)> {
+        let (source, first) = SegmentsFile::open(&self.segments, self.follow)?;
+        std::fs::create_dir_all(&self.state_dir).map_err(|e| {
+            input_error!(
+                "cannot make the state directory {}: {e}",
+                self.state_dir.display()
+            )
+        })?;
+        let store = Store::open(&self.state_dir.join(RATINGS_DB), self.rating.aggregate)?;
+        Ok((source, first, store))
+    }
+}
+
 /// A started web rater.
 pub struct Running {
     /// `http://ADDR/`, with the port actually bound.
@@ -228,14 +247,7 @@ impl Running {
 /// Opens the store and the video cache, adds the segments, binds and serves.
 /// Input problems (the segments file, the address) are [`InputError`]s.
 pub fn start(opts: Options) -> anyhow::Result<Running> {
-    let (source, first) = SegmentsFile::open(&opts.segments, opts.follow)?;
-    std::fs::create_dir_all(&opts.state_dir).map_err(|e| {
-        input_error!(
-            "cannot make the state directory {}: {e}",
-            opts.state_dir.display()
-        )
-    })?;
-    let store = Store::open(&opts.state_dir.join(RATINGS_DB), opts.rating.aggregate)?;
+    let (source, first, store) = opts.open()?;
     let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
     let secret = access::load_or_make_secret(&opts.state_dir)?;
     let invite = match (&opts.invite, opts.bind.ip().is_loopback()) {

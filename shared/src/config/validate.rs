@@ -142,8 +142,9 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
     Ok(())
 }
 
-/// `field = value: expected what` unless `ok`.
-fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Result<(), InputError> {
+/// `field = value: expected what` unless `ok`: the one form of every
+/// validation error (the raters' config uses it too).
+pub fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Result<(), InputError> {
     if ok {
         Ok(())
     } else {
