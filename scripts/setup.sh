@@ -24,10 +24,7 @@ mkdir -p "$deps"
 say() { printf 'setup: %s\n' "$*" >&2; }
 
 # --- 1. Debian packages ---------------------------------------------------------
-apt_pkgs=(gcc libc6-dev libegl1 libgl1-mesa-dri libegl-dev
-  librust-anyhow-dev librust-cc-dev librust-clap-dev librust-crossbeam-channel-dev librust-indexmap-dev librust-libc-dev
-  librust-rand-dev librust-rand-chacha-dev librust-rand-distr-dev librust-serde-dev librust-serde-json-dev
-  librust-toml-dev librust-rusqlite-dev librust-tiny-http-dev libsqlite3-dev
+apt_pkgs=(gcc g++ libc6-dev libegl1 libgl1-mesa-dri libegl-dev libsqlite3-dev
   ffmpeg librsvg2-bin fonts-dejavu-core slurm-wlm munge chromium)
 # Node.js and npm: the machine's own if it has them, else Debian's.
 command -v npm >/dev/null || apt_pkgs+=(nodejs npm)
@@ -67,6 +64,15 @@ mkdir -p "$deps/mujoco/lib"
 ln -sfn "$wheel/libmujoco.so.3.17.0" "$deps/mujoco/lib/libmujoco.so.3.17.0"
 ln -sfn libmujoco.so.3.17.0 "$deps/mujoco/lib/libmujoco.so"
 ln -sfn "$wheel/include" "$deps/mujoco/include"
+
+# --- 3b. libtorch from the torch wheel (tch's LIBTORCH, see .cargo/config.toml) --
+torch_dir=$("$deps/venv/bin/python" - <<'PY'
+import importlib.util, os
+print(os.path.dirname(importlib.util.find_spec("torch").origin))
+PY
+)
+[ -d "$torch_dir/lib" ] || { say "no lib/ in $torch_dir"; exit 1; }
+ln -sfn "$torch_dir" "$deps/libtorch"
 
 # --- 4. playwright-core for the browser test ------------------------------------
 pw_version=1.66.0

@@ -50,6 +50,9 @@ pub struct Config {
     pub ppo: PpoConfig,
     pub eval: EvalConfig,
     pub rating: RatingConfig,
+    pub learner: LearnerConfig,
+    pub reward: RewardConfig,
+    pub kl: KlConfig,
 }
 
 /// `[run]`: what to train and for how long.
@@ -271,6 +274,130 @@ impl RatingConfig {
     }
 }
 
+/// `[learner]`: where and how the learner process computes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// `"cpu"`, `"cuda"` or `"auto"` (CUDA when present).
+    pub device: Device,
+    /// libtorch's intra-op threads on the CPU; 0 = libtorch's own choice.
+    pub threads: usize,
+}
+
+/// The learner's device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Device {
+    Cpu,
+    Cuda,
+    Auto,
+}
+
+/// `[reward]`: the reward model learned from ratings (RbRL), query selection
+/// and the unsupervised pre-training before the first query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Members of the ensemble.
+    pub ensemble: usize,
+    /// Hidden layer sizes of each member (LeakyReLU, tanh output).
+    pub hidden: Vec<usize>,
+    pub learning_rate: f64,
+    /// Segments per minibatch.
+    pub batch: usize,
+    /// Epochs per round at most.
+    pub max_epochs: usize,
+    /// Stop a round's training once the training accuracy reaches this.
+    pub stop_accuracy: f64,
+    /// The likelihood's sharpness k (RbRL: 30).
+    pub sharpness: f64,
+    /// How queries are chosen from the candidate segments.
+    pub query_selection: QuerySelection,
+    /// Disagreement and entropy selection score this many times the round's
+    /// size of candidates.
+    pub candidates_factor: usize,
+    /// PEBBLE's state-entropy reward during `rating.pretrain_steps`; off: the
+    /// (untrained) reward model's reward.
+    pub pretrain_entropy: bool,
+    /// k of the k-nearest-neighbour state entropy.
+    pub pretrain_knn: usize,
+    /// Wait for every query of a round to be rated before training on
+    /// (deterministic whatever the rater's timing); false: train on with the
+    /// current reward model while ratings trickle in.
+    pub wait_for_ratings: bool,
+}
+
+/// Query selection: `"uniform"`, `"disagreement"` (largest ensemble std of
+/// the predicted segment return) or `"entropy"` (largest entropy of the
+/// predicted rating class).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QuerySelection {
+    Uniform,
+    Disagreement,
+    Entropy,
+}
+
+/// `[kl]`: RbRL-KL's push-away from the Gaussians of the non-top rating classes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KlConfig {
+    /// ω for classes 0 .. n−2, lowest first; absent: the paper's
+    /// 1, 0.5, 0.25, 0.125, 0.06 (first n − 1, halving on beyond five).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weights: Option<Vec<f64>>,
+    /// Scale of the whole term in the policy loss.
+    pub coef: f64,
+    /// How each KL is bounded: `"hinge"`, `"clip"`, `"tanh"` or `"none"`.
+    pub bound: KlBound,
+    /// The divergence (nats) at which the bound saturates.
+    pub target: f64,
+    /// `"push"` (the paper's stated intent) or `"pull"` (its printed sign).
+    pub direction: KlDirection,
+    /// Ridge added to every covariance's diagonal (in normalised units).
+    pub ridge: f64,
+}
+
+/// The bound B(KL) of each class term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KlBound {
+    Hinge,
+    Clip,
+    Tanh,
+    None,
+}
+
+/// The sign of the KL term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KlDirection {
+    Push,
+    Pull,
+}
+
+/// The paper's ω for classes 0 .. n−2 (lowest first).
+pub fn default_kl_weights(classes: u32) -> Vec<f64> {
+    let paper = [1.0, 0.5, 0.25, 0.125, 0.06];
+    (0..classes.saturating_sub(1) as usize)
+        .map(|i| {
+            paper
+                .get(i)
+                .copied()
+                .unwrap_or(0.06 * 0.5f64.powi(i as i32 - 4))
+        })
+        .collect()
+}
+
+impl KlConfig {
+    /// The configured weights, or the paper's for `classes`.
+    pub fn weights(&self, classes: u32) -> Vec<f64> {
+        self.weights
+            .clone()
+            .unwrap_or_else(|| default_kl_weights(classes))
+    }
+}
+
 /// How a value changes over training: `"linear"` (from its value to 0 at
 /// `run.total_steps`) or `"constant"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -350,6 +477,47 @@ impl Default for PpoConfig {
             log_std_init: 0.0,
             gsde: false,
             gsde_sample_freq: 4,
+        }
+    }
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            device: Device::Cpu,
+            threads: 1,
+        }
+    }
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            ensemble: 3,
+            hidden: vec![256, 256, 256],
+            learning_rate: 3e-4,
+            batch: 128,
+            max_epochs: 100,
+            stop_accuracy: 0.97,
+            sharpness: 30.0,
+            query_selection: QuerySelection::Disagreement,
+            candidates_factor: 10,
+            pretrain_entropy: true,
+            pretrain_knn: 5,
+            wait_for_ratings: true,
+        }
+    }
+}
+
+impl Default for KlConfig {
+    fn default() -> Self {
+        KlConfig {
+            weights: None,
+            coef: 1.0,
+            bound: KlBound::Hinge,
+            target: 10.0,
+            direction: KlDirection::Push,
+            ridge: 1e-3,
         }
     }
 }
@@ -440,6 +608,12 @@ struct Layer {
     eval: EvalConfig,
     #[serde(default)]
     rating: RatingConfig,
+    #[serde(default)]
+    learner: LearnerConfig,
+    #[serde(default)]
+    reward: RewardConfig,
+    #[serde(default)]
+    kl: KlConfig,
 }
 
 /// A file read so far while following `base`: as canonicalised (to detect

@@ -19,6 +19,15 @@ pub enum Purpose {
     EvalInit(u32),
     /// Action draws of evaluation environment i (a stochastic or random policy).
     EvalActions(u32),
+    /// The learner's minibatch shuffles (PPO epochs).
+    Minibatches,
+    /// libtorch's generator in the learner (network initialisation, the
+    /// reparameterised actions of the KL term): `torch::manual_seed` of a draw.
+    Torch,
+    /// Member i of the reward-model ensemble (its minibatch shuffles).
+    RewardModel(u32),
+    /// Query selection: which candidate segments are sent for rating.
+    Queries,
 }
 
 impl Purpose {
@@ -29,6 +38,10 @@ impl Purpose {
             Purpose::Rater(i) => (3 << 32) | i as u64,
             Purpose::EvalInit(i) => (4 << 32) | i as u64,
             Purpose::EvalActions(i) => (5 << 32) | i as u64,
+            Purpose::Minibatches => 6 << 32,
+            Purpose::Torch => 7 << 32,
+            Purpose::RewardModel(i) => (8 << 32) | i as u64,
+            Purpose::Queries => 9 << 32,
         }
     }
 }

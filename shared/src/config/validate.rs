@@ -7,6 +7,7 @@ use std::fmt::Display;
 
 pub(super) fn config(c: &Config) -> Result<(), InputError> {
     let (run, actors, ppo, eval, rating) = (&c.run, &c.actors, &c.ppo, &c.eval, &c.rating);
+    let (reward, kl) = (&c.reward, &c.kl);
     let rollout = c.rollout_steps();
     let rollout_is = format!(
         "actors.processes × actors.envs_per_process × ppo.steps_per_env = {} × {} × {} = {rollout}",
@@ -139,6 +140,59 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
             )?;
         }
     }
+
+    // [learner]
+    check(
+        "learner.threads",
+        c.learner.threads,
+        c.learner.threads <= 1024,
+        "an integer from 0 (libtorch's choice) to 1024",
+    )?;
+
+    // [reward]
+    at_least_one("reward.ensemble", reward.ensemble)?;
+    hidden("reward.hidden", &reward.hidden)?;
+    positive("reward.learning_rate", reward.learning_rate)?;
+    check(
+        "reward.batch",
+        reward.batch,
+        reward.batch >= 2,
+        "an integer ≥ 2 (the likelihood's bounds need two segments)",
+    )?;
+    at_least_one("reward.max_epochs", reward.max_epochs)?;
+    unit_half_open("reward.stop_accuracy", reward.stop_accuracy)?;
+    positive("reward.sharpness", reward.sharpness)?;
+    at_least_one("reward.candidates_factor", reward.candidates_factor)?;
+    at_least_one("reward.pretrain_knn", reward.pretrain_knn)?;
+
+    // [kl]
+    if let Some(w) = &kl.weights {
+        let want = rating.classes as usize - 1;
+        check(
+            "kl.weights",
+            format!("{w:?}"),
+            w.len() == want,
+            &format!(
+                "one weight per non-top class: rating.classes − 1 = {want} numbers, lowest class first"
+            ),
+        )?;
+        for (i, &x) in w.iter().enumerate() {
+            check(
+                &format!("kl.weights[{i}]"),
+                x,
+                x.is_finite() && x >= 0.0,
+                "a finite number ≥ 0",
+            )?;
+        }
+    }
+    check(
+        "kl.coef",
+        kl.coef,
+        kl.coef.is_finite() && kl.coef >= 0.0,
+        "a finite number ≥ 0",
+    )?;
+    positive("kl.target", kl.target)?;
+    positive("kl.ridge", kl.ridge)?;
     Ok(())
 }
 

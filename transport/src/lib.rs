@@ -1,0 +1,1 @@
+//! The run's iceoryx2 services (to be written).
