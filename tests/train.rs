@@ -1,7 +1,7 @@
 //! `mlrl train`: a run directory from a config; same config and seed give
 //! the same evaluations; a done run is not trained again; a directory
-//! holding another run's config is refused; the learner's algorithms fail
-//! with why and leave status `failed`.
+//! holding another run's config is refused. (The learner's algorithms:
+//! `train_ppo.rs`.)
 
 mod common;
 
@@ -98,22 +98,4 @@ fn another_runs_directory_is_refused_and_nothing_changes() {
     );
     assert_eq!(std::fs::read(run.file("config.toml")).unwrap(), config);
     assert_eq!(std::fs::read(run.file("eval.csv")).unwrap(), eval);
-}
-
-#[test]
-fn the_learners_algorithms_fail_with_why() {
-    let dir = scratch("train-learner");
-    let out = train(dir.to_str().unwrap(), &["run.algorithm=rbrl-kl"]);
-    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    assert!(
-        stderr(&out).contains("needs the learner"),
-        "{}",
-        stderr(&out)
-    );
-    let status = RunDir::new(dir.join("cartpole-balance-seed0"))
-        .status()
-        .unwrap()
-        .unwrap();
-    assert_eq!(status.state, State::Failed);
-    assert!(status.error.unwrap().contains("tch and iceoryx2"));
 }

@@ -21,6 +21,7 @@
 //! policy side (against [`stats`]' class Gaussians).
 
 pub mod batch;
+pub mod engine;
 pub mod gae;
 pub mod likelihood;
 pub mod segments;

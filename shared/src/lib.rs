@@ -3,6 +3,7 @@
 //! validation lives here.
 
 pub mod config;
+pub mod policy_file;
 pub mod run_dir;
 pub mod seeding;
 pub mod segments_file;

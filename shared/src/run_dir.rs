@@ -50,6 +50,8 @@ pub enum State {
     Running,
     Done,
     Failed,
+    /// Stopped by a signal (Ctrl-C, SIGTERM, a pre-emption): to run again.
+    Interrupted,
 }
 
 /// `status.json`.

@@ -1,49 +1,111 @@
-//! `mlrl rollout --task T --policy random --episodes N --seed S`: one JSON line
-//! per episode with its return and length.
+//! `mlrl rollout --policy random|zero|RUN_DIR [--task T] --episodes N --seed S`:
+//! one JSON line per episode with its return and length.
+//!
+//! `--policy RUN_DIR` (or a `policy.json` path) runs a trained policy as the
+//! actors run it (plain Rust, no libtorch), acting with its mean unless
+//! `--stochastic`; the task is the policy's own.
 
 use super::make_env;
+use mlrl_actors::policy::GaussianPolicy;
+use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
 use mlrl_shared::seeding::{rng, Purpose};
+use mlrl_shared::{input_error, InputError};
 use rand::Rng;
 use std::io::Write;
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum Policy {
-    /// Actions uniform in the task's action bounds.
-    Random,
-    /// All-zero actions.
-    Zero,
-}
+use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Task name (see `mlrl tasks`).
+    /// Task name (see `mlrl tasks`); a trained policy brings its own.
     #[arg(long)]
-    task: String,
-    #[arg(long, value_enum, default_value = "random")]
-    policy: Policy,
+    task: Option<String>,
+    /// `random` (uniform in the action bounds), `zero`, or a run directory
+    /// (its policy.json) / a policy.json file.
+    #[arg(long, default_value = "random")]
+    policy: String,
     #[arg(long, default_value_t = 1)]
     episodes: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Sample the trained policy's actions instead of acting with its mean.
+    #[arg(long)]
+    stochastic: bool,
+}
+
+enum Actor {
+    Random,
+    Zero,
+    Trained(Box<GaussianPolicy>),
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut env = make_env(&args.task)?;
+    let (task, trained) = match args.policy.as_str() {
+        "random" | "zero" => (
+            args.task
+                .clone()
+                .ok_or_else(|| input_error!("--task is required with --policy {}", args.policy))?,
+            None,
+        ),
+        path => {
+            let mut file = PathBuf::from(path);
+            if file.is_dir() {
+                file = file.join(POLICY_FILE);
+            }
+            let policy = PolicyFile::read(&file)?;
+            if let Some(t) = &args.task {
+                if *t != policy.task {
+                    return Err(InputError(format!(
+                        "--task {t}: the policy {} was trained on {}",
+                        file.display(),
+                        policy.task
+                    ))
+                    .into());
+                }
+            }
+            (policy.task.clone(), Some(policy))
+        }
+    };
+    let mut env = make_env(&task)?;
+    let actor = match (args.policy.as_str(), trained) {
+        ("random", _) => Actor::Random,
+        ("zero", _) => Actor::Zero,
+        (_, Some(p)) => {
+            let mut g = GaussianPolicy::for_env(&env, &p.policy_hidden, p.activation, 1);
+            g.load_flat(&p.policy)
+                .map_err(|e| input_error!("policy of {}: {e}", args.policy))?;
+            Actor::Trained(Box::new(g))
+        }
+        _ => unreachable!("a trained policy was read"),
+    };
+    let mut actor = actor;
     let mut init_rng = rng(args.seed, Purpose::EnvInit(0));
     let mut action_rng = rng(args.seed, Purpose::Actions(0));
     let (low, high) = env.action_bounds();
     let (low, high) = (low.to_vec(), high.to_vec());
     let mut obs = vec![0.0; env.obs_dim()];
     let mut action = vec![0.0; env.action_dim()];
+    let mut raw = vec![0.0f32; env.action_dim()];
+    let mut log_prob = [0.0f32];
     let stdout = std::io::stdout();
     for episode in 0..args.episodes {
         env.reset(&mut init_rng, &mut obs);
         let (mut ret, mut len) = (0.0, 0usize);
         loop {
-            if let Policy::Random = args.policy {
-                for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(&high)) {
-                    *a = lo + (hi - lo) * action_rng.gen::<f64>();
+            match &mut actor {
+                Actor::Random => {
+                    for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(&high)) {
+                        *a = lo + (hi - lo) * action_rng.gen::<f64>();
+                    }
                 }
+                Actor::Zero => {}
+                Actor::Trained(p) => p.act(
+                    &obs,
+                    &mut action_rng,
+                    !args.stochastic,
+                    &mut action,
+                    &mut raw,
+                    &mut log_prob,
+                ),
             }
             let step = env.step(&action, &mut obs);
             ret += step.reward;

@@ -21,10 +21,10 @@
 //!   runs `eval.episodes` episodes with actions uniform in the task's bounds.
 //!   Real physics and rewards; the steps between evaluation points are not
 //!   simulated, since nothing would learn from them.
-//! - `rbrl`, `rbrl-kl`, `ppo`: the learner (PPO in tch with iceoryx2 actors,
-//!   the reward model, the KL push-away). Not built on this machine: tch and
-//!   iceoryx2 cannot be had here (issues 3 to 5 are blocked), so the run fails
-//!   with that message and status `failed`.
+//! - `rbrl`, `rbrl-kl`, `ppo`: the `mlrl-learner` process trains the run
+//!   (PPO in tch, actor processes over iceoryx2; the reward model and the KL
+//!   push-away for the rating algorithms) and ends its status: `done`,
+//!   `interrupted` (SIGINT/SIGTERM; exit status 3) or `failed`.
 
 use super::make_env;
 use anyhow::Context;
@@ -87,7 +87,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config.run.seed,
         run.path.display()
     );
-    let result = train(&run, &config);
+    if config.run.algorithm != Algorithm::Random {
+        return learner(&run);
+    }
+    let result = random_baseline(&run, &config);
     status.finished_unix = Some(now_unix());
     match &result {
         Ok(()) => status.state = State::Done,
@@ -99,6 +102,74 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     run.write_status(&status)
         .with_context(|| format!("writing {}", run.file(run_dir::STATUS).display()))?;
     result
+}
+
+/// Exit status of `mlrl-learner` (and so of `mlrl train`) for an interrupted run.
+const EXIT_INTERRUPTED: i32 = 3;
+
+/// `rbrl`, `rbrl-kl`, `ppo`: the `mlrl-learner` binary beside this one trains
+/// the run (it links libtorch, which this binary does not) and ends its
+/// status. SIGINT and SIGTERM reach it (a terminal's Ctrl-C reaches the whole
+/// process group; a SIGTERM to this process is passed on), and it stops its
+/// actors and marks the run interrupted. If it dies without ending the status
+/// (SIGKILL, a crash), the run is marked failed here.
+fn learner(run: &RunDir) -> anyhow::Result<()> {
+    let exe = std::env::current_exe()?.with_file_name("mlrl-learner");
+    if !exe.is_file() {
+        anyhow::bail!(
+            "{} is missing: build it with `cargo build --release -p mlrl-learner` (./dev run does)",
+            exe.display()
+        );
+    }
+    let mut child = std::process::Command::new(&exe)
+        .arg("--run-dir")
+        .arg(&run.path)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    let pid = child.id() as libc::pid_t;
+    let mut signals = signal_hook::iterator::Signals::new([
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+    ])?;
+    let handle = signals.handle();
+    let forward = std::thread::spawn(move || {
+        for signal in signals.forever() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(pid, if signal == signal_hook::consts::SIGINT { libc::SIGINT } else { libc::SIGTERM });
+            }
+        }
+    });
+    let exit = child.wait()?;
+    handle.close();
+    let _ = forward.join();
+    match exit.code() {
+        Some(0) => Ok(()),
+        Some(2) => Err(InputError(format!(
+            "{}: the learner refused the run's config (see its message above)",
+            run.path.display()
+        ))
+        .into()),
+        Some(EXIT_INTERRUPTED) => {
+            eprintln!("mlrl train: {} interrupted; train it again to rerun it", run.path.display());
+            std::process::exit(EXIT_INTERRUPTED);
+        }
+        _ => {
+            if let Ok(Some(s)) = run.status() {
+                if s.state == State::Running {
+                    let failed = Status {
+                        state: State::Failed,
+                        finished_unix: Some(now_unix()),
+                        error: Some(format!("mlrl-learner ended ({exit}) without ending the run")),
+                        ..s
+                    };
+                    run.write_status(&failed)?;
+                }
+            }
+            anyhow::bail!("mlrl-learner ended ({exit}); see its messages above")
+        }
+    }
 }
 
 /// The run directory and its config, written or read as the flags say.
@@ -140,17 +211,6 @@ fn prepare(args: &Args) -> anyhow::Result<(RunDir, Config)> {
         Err(e) => return Err(e).with_context(|| format!("reading {}", existing.display())),
     }
     Ok((run, config))
-}
-
-fn train(run: &RunDir, config: &Config) -> anyhow::Result<()> {
-    match config.run.algorithm {
-        Algorithm::Random => random_baseline(run, config),
-        other => anyhow::bail!(
-            "run.algorithm = \"{other}\" needs the learner (PPO in tch, actors over iceoryx2), \
-             which is not built: tch and iceoryx2 cannot be had on this machine (issues 3-5); \
-             only \"random\" runs here"
-        ),
-    }
 }
 
 /// The evaluation points: 0, every, 2·every, ... and `total` itself.

@@ -279,7 +279,7 @@ fn outcome_of(run: &RunDir) -> Outcome {
         Err(e) => return broken(e),
     };
     match status.state {
-        State::Running => Outcome::Running {
+        State::Running | State::Interrupted => Outcome::Running {
             evals: run.eval_rows().unwrap_or_default(),
         },
         State::Failed => Outcome::Failed {

@@ -70,6 +70,10 @@ pub fn settle(run: &RunDir, exit: ExitStatus) -> Outcome {
         match s.state {
             State::Done => return Outcome::Done,
             State::Failed => return Outcome::Failed(s.error.clone().unwrap_or_default()),
+            // Stopped by a signal (the learner marks it): rerun next time.
+            State::Interrupted => {
+                return Outcome::Failed("interrupted by a signal; it reruns next time".into())
+            }
             State::Running => {}
         }
     }

@@ -27,7 +27,7 @@ pub fn survey(sweep_dir: &Path, manifest: &Manifest) -> Vec<RunState> {
         .map(|r| match r.run_dir(sweep_dir).status() {
             Ok(None) => RunState::Pending,
             Ok(Some(s)) => match s.state {
-                State::Running => RunState::Running,
+                State::Running | State::Interrupted => RunState::Running,
                 State::Done => {
                     RunState::Done(s.finished_unix.map(|f| f.saturating_sub(s.started_unix)))
                 }

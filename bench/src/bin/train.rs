@@ -1,0 +1,174 @@
+//! End to end: `mlrl train` (learner + actor processes over iceoryx2, PPO in
+//! tch) against the SB3 peer (`bench/peer/`) at the prior's walker settings —
+//! 32 environments, 500 steps per environment, minibatch 64, 10 epochs,
+//! GAE λ 0.92, 3×256 networks — on the same machine in the same run; and the
+//! peak resident memory of the whole training (every process of it, summed).
+//!
+//!     cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins
+//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --peer-threads 1,2 --no-peer]
+//!
+//! Our figure: steps per second over the iterations after the first (the
+//! warm-up), from metrics.csv's wall clock, evaluation time excluded. The
+//! peer's: its own `steps_per_s` (timed after its warm-up iteration), at the
+//! faster of the given torch thread counts. Memory: the sum of VmRSS over
+//! `mlrl train` and all its descendants, sampled every 20 ms, peak.
+//! Prints a table, then one JSON line with the figures.
+
+use mlrl_bench::arg;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn main() {
+    let tasks: Vec<String> = arg("--tasks")
+        .unwrap_or_else(|| "walker-walk,cheetah-run".into())
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let iterations: u64 = arg("--iterations").map_or(3, |s| s.parse().expect("--iterations N"));
+    let peer_threads: Vec<u32> = arg("--peer-threads")
+        .unwrap_or_else(|| "1,2".into())
+        .split(',')
+        .map(|s| s.parse().expect("--peer-threads 1,2"))
+        .collect();
+    let threads: String = arg("--threads").unwrap_or_else(|| "1".into());
+    let no_peer = std::env::args().any(|a| a == "--no-peer");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mlrl = root.join("target/release/mlrl");
+    assert!(
+        mlrl.is_file(),
+        "build first: cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins"
+    );
+    println!(
+        "{:<14} {:>10} {:>10} {:>8} {:>10} {:>12}",
+        "task", "mlrl sps", "peer sps", "ratio", "peak MB", "update s/it"
+    );
+    let mut figures = serde_json::Map::new();
+    for task in &tasks {
+        let runs = root.join("target/bench-train");
+        let _ = std::fs::remove_dir_all(&runs);
+        let rollout = 32 * 500;
+        let total = (iterations + 1) * rollout;
+        let sets = [
+            "run.algorithm=ppo".to_string(),
+            format!("run.total_steps={total}"),
+            "actors.processes=2".into(),
+            "actors.envs_per_process=16".into(),
+            "ppo.steps_per_env=500".into(),
+            "ppo.minibatch=64".into(),
+            "ppo.epochs=10".into(),
+            "ppo.gae_lambda=0.92".into(),
+            format!("learner.threads={threads}"),
+            format!("eval.every_steps={}", total * 10),
+            "eval.episodes=1".into(),
+            format!("run.name=bench-{task}"),
+        ];
+        let mut cmd = Command::new(&mlrl);
+        cmd.arg("train")
+            .arg("--config")
+            .arg(root.join(format!("configs/{task}.toml")))
+            .arg("--runs")
+            .arg(&runs)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        for s in &sets {
+            cmd.arg("--set").arg(s);
+        }
+        let mut child = cmd.spawn().expect("start mlrl train");
+        let mut peak_kb = 0u64;
+        while child.try_wait().unwrap().is_none() {
+            peak_kb = peak_kb.max(tree_rss_kb(child.id()));
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let run = runs.join(format!("bench-{task}"));
+        let (sps, update_s) = steady_sps(&run.join("metrics.csv"));
+        let peer = if no_peer {
+            None
+        } else {
+            peer_threads
+                .iter()
+                .filter_map(|&t| peer_sps(&root, task, iterations, t))
+                .max_by(|a, b| a.0.total_cmp(&b.0))
+        };
+        let ratio = peer.map(|(p, _)| sps / p);
+        println!(
+            "{:<14} {:>10.0} {:>10} {:>8} {:>10.0} {:>12.2}",
+            task,
+            sps,
+            peer.map_or("-".into(), |(p, t)| format!("{p:.0} ({t}t)")),
+            ratio.map_or("-".into(), |r| format!("{r:.2}×")),
+            peak_kb as f64 / 1024.0,
+            update_s
+        );
+        figures.insert(
+            task.clone(),
+            serde_json::json!({
+                "mlrl_steps_per_s": sps,
+                "peer_steps_per_s": peer.map(|p| p.0),
+                "peer_threads": peer.map(|p| p.1),
+                "ratio": ratio,
+                "peak_rss_mb": peak_kb as f64 / 1024.0,
+                "update_s_per_iteration": update_s,
+                "iterations": iterations,
+            }),
+        );
+    }
+    println!("{}", serde_json::json!({"bench": "train", "figures": figures}));
+}
+
+/// Steps/s over the rows after the first, evaluation time excluded, and the
+/// mean update time per iteration.
+fn steady_sps(metrics: &Path) -> (f64, f64) {
+    let text = std::fs::read_to_string(metrics).expect("metrics.csv of the bench run");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|c| *c == n).unwrap();
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|c| c.parse().unwrap_or(0.0)).collect())
+        .collect();
+    assert!(rows.len() >= 2, "need two iterations or more: {}", metrics.display());
+    let (first, last) = (&rows[0], &rows[rows.len() - 1]);
+    let eval: f64 = rows[1..].iter().map(|r| r[col("eval_s")]).sum();
+    let steps = last[col("env_steps")] - first[col("env_steps")];
+    let secs = last[col("wall_s")] - first[col("wall_s")] - eval;
+    let update = rows[1..].iter().map(|r| r[col("update_s")]).sum::<f64>() / (rows.len() - 1) as f64;
+    (steps / secs, update)
+}
+
+/// The peer's steps/s with `threads` torch threads.
+fn peer_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> Option<(f64, u32)> {
+    let started = Instant::now();
+    let out = Command::new(root.join("bench/peer/run.sh"))
+        .args(["--task", task, "--envs", "32", "--epochs", "10"])
+        .args(["--iterations", &iterations.to_string(), "--threads", &threads.to_string()])
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        eprintln!("peer failed: {}", String::from_utf8_lossy(&out.stderr));
+        return None;
+    }
+    let last = String::from_utf8_lossy(&out.stdout).lines().last()?.to_string();
+    let v: serde_json::Value = serde_json::from_str(&last).ok()?;
+    eprintln!("peer {task} {threads}t: {:.0} s", started.elapsed().as_secs_f64());
+    Some((v["steps_per_s"].as_f64()?, threads))
+}
+
+/// The summed VmRSS (kB) of `pid` and all its descendants.
+fn tree_rss_kb(pid: u32) -> u64 {
+    let mut total = 0;
+    let mut stack = vec![pid];
+    while let Some(p) = stack.pop() {
+        if let Ok(status) = std::fs::read_to_string(format!("/proc/{p}/status")) {
+            total += status
+                .lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.split_whitespace().next())
+                .and_then(|v| v.parse::<u64>().ok())
+                .unwrap_or(0);
+        }
+        if let Ok(children) = std::fs::read_to_string(format!("/proc/{p}/task/{p}/children")) {
+            stack.extend(children.split_whitespace().filter_map(|c| c.parse::<u32>().ok()));
+        }
+    }
+    total
+}

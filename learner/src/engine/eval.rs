@@ -1,0 +1,82 @@
+//! Evaluation episodes with the true reward: the current policy (as the
+//! actors run it, in plain Rust) on fresh episodes of the task, acting with
+//! its mean when `eval.deterministic`. Initial states come from
+//! `Purpose::EvalInit(0)` and action noise from `Purpose::EvalActions(0)`, one
+//! stream each over the whole run, as the random baseline's.
+
+use mlrl_actors::policy::GaussianPolicy;
+use mlrl_actors::Env;
+use mlrl_shared::config::Config;
+use mlrl_shared::seeding::{rng, Purpose, Rng};
+
+/// Runs the evaluation episodes of a run.
+pub struct Evaluator {
+    env: Env,
+    policy: GaussianPolicy,
+    init_rng: Rng,
+    action_rng: Rng,
+    episodes: usize,
+    deterministic: bool,
+}
+
+impl Evaluator {
+    pub fn new(config: &Config) -> anyhow::Result<Evaluator> {
+        let env = Env::new(&config.run.task)?;
+        let policy = GaussianPolicy::for_env(&env, &config.ppo.policy_hidden, config.ppo.activation, 1);
+        Ok(Evaluator {
+            env,
+            policy,
+            init_rng: rng(config.run.seed, Purpose::EvalInit(0)),
+            action_rng: rng(config.run.seed, Purpose::EvalActions(0)),
+            episodes: config.eval.episodes,
+            deterministic: config.eval.deterministic,
+        })
+    }
+
+    /// The returns of `eval.episodes` episodes of the policy `flat`
+    /// (`GaussianPolicy::load_flat`'s layout).
+    pub fn run(&mut self, flat: &[f32]) -> anyhow::Result<Vec<f64>> {
+        self.policy.load_flat(flat).map_err(anyhow::Error::msg)?;
+        let (o, a) = (self.env.obs_dim(), self.env.action_dim());
+        let mut obs = vec![0.0; o];
+        let mut action = vec![0.0; a];
+        let mut raw = vec![0.0f32; a];
+        let mut log_prob = [0.0f32];
+        let mut returns = Vec::with_capacity(self.episodes);
+        for _ in 0..self.episodes {
+            self.env.reset(&mut self.init_rng, &mut obs);
+            let mut ret = 0.0;
+            loop {
+                self.policy.act(
+                    &obs,
+                    &mut self.action_rng,
+                    self.deterministic,
+                    &mut action,
+                    &mut raw,
+                    &mut log_prob,
+                );
+                let step = self.env.step(&action, &mut obs);
+                ret += step.reward;
+                if step.last || step.unstable {
+                    break;
+                }
+            }
+            returns.push(ret);
+        }
+        Ok(returns)
+    }
+}
+
+/// Mean and standard error (sample SD / √n; 0 for one value).
+pub fn mean_se(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}

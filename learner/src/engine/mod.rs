@@ -1,0 +1,339 @@
+//! The learner's loop: one run from its config to `policy.json`.
+//!
+//! Each iteration reads like the paper's Algorithm 1 (the rating steps join
+//! it for RbRL and RbRL-KL):
+//!
+//! ```text
+//! publish the policy (weights + observation normaliser, version v)
+//! receive the K actors' chunks of version v      (iceoryx2, read in place)
+//! assemble the batch, normalise its observations (the stats the actors used)
+//! PPO update                                     (tch)
+//! evaluate, log a row of metrics.csv
+//! ```
+//!
+//! Synchronous: every update uses only chunks of the current policy version,
+//! so a run is deterministic for its config and seed (with one libtorch thread
+//! on the CPU). The observation normaliser follows SB3's `VecNormalize` except
+//! that its statistics are updated once per rollout, after it, rather than per
+//! step: the actors and the update see the same fixed statistics.
+
+pub mod episodes;
+pub mod eval;
+pub mod metrics;
+pub mod pool;
+
+use crate::batch::{assemble, Batch};
+use crate::gae::Discount;
+use crate::ppo::{Ppo, PpoStats};
+use crate::stats::running::RunningMeanVar;
+use anyhow::Context;
+use episodes::EpisodeReturns;
+use eval::{mean_se, Evaluator};
+use metrics::MetricsWriter;
+use mlrl_actors::policy::{OBS_CLIP, OBS_EPS};
+use mlrl_shared::config::{Config, Device};
+use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
+use mlrl_shared::run_dir::{self, EvalRow, RunDir};
+use mlrl_shared::seeding::{rng, Purpose};
+use mlrl_shared::wire::{ChunkHeader, ChunkLayout, WeightsHeader};
+use mlrl_transport::{ChunkSource, LearnerEnd, ServiceNames, TransportError, WeightsSink};
+use pool::ActorPool;
+use rand::Rng as _;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// How a training ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Done,
+    /// A stop was requested (SIGINT, SIGTERM) before the end.
+    Interrupted,
+}
+
+/// The libtorch device for `[learner] device`.
+pub fn device(choice: Device) -> anyhow::Result<tch::Device> {
+    match choice {
+        Device::Cpu => Ok(tch::Device::Cpu),
+        Device::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
+        Device::Cuda => anyhow::bail!("learner.device = \"cuda\" but libtorch finds no CUDA device"),
+        Device::Auto => Ok(tch::Device::cuda_if_available()),
+    }
+}
+
+/// Trains the run in `run` until `run.total_steps` or until `stop` is set.
+pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result<Outcome> {
+    let started = Instant::now();
+    let seed = config.run.seed;
+    let dev = device(config.learner.device)?;
+    if config.learner.threads > 0 {
+        tch::set_num_threads(config.learner.threads as i32);
+    }
+    tch::manual_seed(rng(seed, Purpose::Torch).gen::<i64>());
+    let mut minibatch_rng = rng(seed, Purpose::Minibatches);
+
+    let probe = mlrl_actors::Env::new(&config.run.task)?;
+    let (obs_dim, action_dim) = (probe.obs_dim(), probe.action_dim());
+    let layout = ChunkLayout {
+        envs: config.actors.envs_per_process,
+        steps: config.ppo.steps_per_env,
+        obs_dim,
+        action_dim,
+        state_dim: probe.physics().state_size(),
+    };
+    drop(probe);
+    let k = config.actors.processes;
+    let mut ppo = Ppo::new(obs_dim, action_dim, &config.ppo, dev);
+    let mut normaliser = RunningMeanVar::new(obs_dim);
+    let mut evaluator = Evaluator::new(config)?;
+    let discount = Discount {
+        gamma: config.ppo.gamma as f32,
+        lambda: config.ppo.gae_lambda as f32,
+    };
+
+    let names = ServiceNames::for_run(&run.path)?;
+    let (policy_len, value_len) = {
+        let (m, v) = obs_stats(&normaliser, config);
+        (ppo.policy_flat(&m, &v).len(), ppo.value_flat().len())
+    };
+    let mut transport = LearnerEnd::create(&names, k, layout.len(), policy_len + value_len)
+        .context("creating the run's shared-memory services")?;
+    let mut actors = ActorPool::spawn(&pool::actor_binary()?, &run.path, k)?;
+
+    let mut metrics = MetricsWriter::create(&run.file(run_dir::METRICS), &[])?;
+    let total = config.run.total_steps;
+    let rollout = config.rollout_steps() as u64;
+    let every = config.eval.every_steps;
+    let mut env_steps = 0u64;
+    let mut version = 0u64;
+    let mut returns = EpisodeReturns::default();
+    let mut last_train_return = f64::NAN;
+
+    // Evaluation at 0 steps, as every baseline has one.
+    let (m, v) = obs_stats(&normaliser, config);
+    let flat = ppo.policy_flat(&m, &v);
+    let eval0 = evaluate(&mut evaluator, &flat, run, 0)?;
+    eprintln!("mlrl-learner: 0 steps: eval return {eval0:.1}");
+
+    let outcome = loop {
+        // 1. Publish the policy of version `version`.
+        let (m, v) = obs_stats(&normaliser, config);
+        let weights = [ppo.policy_flat(&m, &v), ppo.value_flat()].concat();
+        transport.publish_weights(
+            WeightsHeader {
+                version,
+                policy_len: policy_len as u32,
+                value_len: value_len as u32,
+                stop: 0,
+                _pad: 0,
+            },
+            &weights,
+        )?;
+        if env_steps >= total {
+            break Outcome::Done;
+        }
+
+        // 2. Receive the K chunks of this version, read in place.
+        let collect_start = Instant::now();
+        let received = loop {
+            if stop.load(Ordering::Relaxed) {
+                break None;
+            }
+            match transport.receive_chunks(k, version, Duration::from_millis(200), |chunks| {
+                take_rollout(chunks, &mut normaliser, config, discount, &mut returns)
+            }) {
+                Ok(r) => break Some(r?),
+                Err(TransportError::Timeout) => actors.check()?,
+                Err(e) => return Err(e.into()),
+            }
+        };
+        let Some(batch) = received else {
+            break Outcome::Interrupted;
+        };
+        let collect_s = collect_start.elapsed().as_secs_f64();
+        env_steps += rollout;
+        let finished = returns.take_finished();
+        if !finished.is_empty() {
+            last_train_return = mean_se(&finished).0;
+        }
+
+        // 3. PPO update (SB3's progress: after the rollout is counted).
+        let update_start = Instant::now();
+        let progress = (1.0 - env_steps as f64 / total as f64).max(0.0);
+        let stats = ppo.update(&batch, progress, &mut minibatch_rng);
+        let update_s = update_start.elapsed().as_secs_f64();
+        version += 1;
+
+        // 4. Evaluate at every multiple of eval.every_steps crossed, and at the end.
+        let eval_start = Instant::now();
+        let crossed = env_steps / every > (env_steps - rollout) / every;
+        let mut eval_return = f64::NAN;
+        if crossed || env_steps >= total {
+            let (m, v) = obs_stats(&normaliser, config);
+            let flat = ppo.policy_flat(&m, &v);
+            eval_return = evaluate(&mut evaluator, &flat, run, env_steps)?;
+            save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
+        }
+        let eval_s = eval_start.elapsed().as_secs_f64();
+
+        // 5. Log.
+        let wall_s = started.elapsed().as_secs_f64();
+        let sps = env_steps as f64 / wall_s;
+        let mut row = stats_row(&stats);
+        for (name, value) in [
+            ("iteration", version as f64),
+            ("env_steps", env_steps as f64),
+            ("wall_s", wall_s),
+            ("sps", sps),
+            ("collect_s", collect_s),
+            ("update_s", update_s),
+            ("eval_s", eval_s),
+            ("train_return", last_train_return),
+            ("eval_return", eval_return),
+        ] {
+            row.insert(name.to_string(), value);
+        }
+        metrics.write(&row)?;
+        let left = total.saturating_sub(env_steps) as f64 / sps.max(1e-9);
+        eprintln!(
+            "mlrl-learner: {env_steps}/{total} steps  {sps:.0} steps/s  train return {last_train_return:.1}{}  ETA {}",
+            if eval_return.is_finite() { format!("  eval {eval_return:.1}") } else { String::new() },
+            metrics::eta(Duration::from_secs_f64(left))
+        );
+    };
+
+    // Stop the actors: the stop flag first, then a grace period.
+    let _ = transport.publish_weights(
+        WeightsHeader {
+            version: version + 1,
+            policy_len: 0,
+            value_len: 0,
+            stop: 1,
+            _pad: 0,
+        },
+        &[],
+    );
+    actors.stop(Duration::from_secs(10));
+    drop(transport);
+    if outcome == Outcome::Done {
+        save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
+    }
+    Ok(outcome)
+}
+
+/// The update's figures under their metrics.csv names.
+fn stats_row(s: &PpoStats) -> BTreeMap<String, f64> {
+    let mut row: BTreeMap<String, f64> = [
+        ("policy_loss", s.policy_loss),
+        ("value_loss", s.value_loss),
+        ("entropy", s.entropy),
+        ("approx_kl", s.approx_kl),
+        ("clip_fraction", s.clip_fraction),
+        ("explained_variance", s.explained_variance),
+        ("learning_rate", s.learning_rate),
+        ("clip_range", s.clip_range),
+        ("std", s.std),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    row.extend(s.extra.iter().cloned());
+    row
+}
+
+/// The normaliser's mean and variance as the actors receive them (f32), or
+/// mean 0 and variance 1 − 1e-8 (the identity) when `ppo.normalize_obs` is off.
+fn obs_stats(normaliser: &RunningMeanVar, config: &Config) -> (Vec<f32>, Vec<f32>) {
+    if config.ppo.normalize_obs {
+        (
+            normaliser.mean().iter().map(|&x| x as f32).collect(),
+            normaliser.var().iter().map(|&x| x as f32).collect(),
+        )
+    } else {
+        let d = normaliser.dim();
+        (vec![0.0; d], vec![(1.0 - OBS_EPS) as f32; d])
+    }
+}
+
+/// One iteration's batch from the K chunks (borrowed in place): assembled in
+/// actor → env → step order with GAE on the true reward, observations
+/// normalised with the statistics the actors used (as they computed it, in
+/// f64 from the raw observation), then the normaliser updated with the raw
+/// observations and the episode returns followed.
+fn take_rollout(
+    chunks: &[(ChunkHeader, &[f64])],
+    normaliser: &mut RunningMeanVar,
+    config: &Config,
+    discount: Discount,
+    returns: &mut EpisodeReturns,
+) -> anyhow::Result<Batch> {
+    let mut batch = assemble(chunks, discount).map_err(anyhow::Error::msg)?;
+    let (mean, var) = obs_stats(normaliser, config);
+    let std: Vec<f64> = var.iter().map(|&v| (v as f64 + OBS_EPS).sqrt()).collect();
+    let mut sorted: Vec<&(ChunkHeader, &[f64])> = chunks.iter().collect();
+    sorted.sort_by_key(|(h, _)| h.actor);
+    let o = batch.obs_dim;
+    let mut row = 0;
+    for (h, payload) in &sorted {
+        let l = ChunkLayout::from_header(h);
+        // The obs region is [env][step][obs]: the batch's row order.
+        let raw = &payload[l.obs()];
+        for (i, &x) in raw.iter().enumerate() {
+            let j = i % o;
+            batch.obs[row * o + i] =
+                ((x - mean[j] as f64) / std[j]).clamp(-OBS_CLIP, OBS_CLIP) as f32;
+        }
+        row += l.envs * l.steps;
+        if config.ppo.normalize_obs {
+            normaliser
+                .update(raw)
+                .map_err(|e| anyhow::anyhow!("observation statistics: {e:?}"))?;
+        }
+    }
+    returns.add(chunks);
+    Ok(batch)
+}
+
+fn evaluate(
+    evaluator: &mut Evaluator,
+    flat: &[f32],
+    run: &RunDir,
+    env_steps: u64,
+) -> anyhow::Result<f64> {
+    let returns = evaluator.run(flat)?;
+    let (mean, se) = mean_se(&returns);
+    run.append_eval(&EvalRow {
+        env_steps,
+        episodes: returns.len(),
+        return_mean: mean,
+        return_se: se,
+    })
+    .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
+    Ok(mean)
+}
+
+fn save_policy(
+    run: &RunDir,
+    config: &Config,
+    ppo: &Ppo,
+    normaliser: &RunningMeanVar,
+    version: u64,
+    env_steps: u64,
+) -> anyhow::Result<()> {
+    let (m, v) = obs_stats(normaliser, config);
+    let file = PolicyFile {
+        task: config.run.task.clone(),
+        obs_dim: normaliser.dim(),
+        action_dim: ppo.action_dim(),
+        policy_hidden: config.ppo.policy_hidden.clone(),
+        value_hidden: config.ppo.value_hidden.clone(),
+        activation: config.ppo.activation,
+        version,
+        env_steps,
+        policy: ppo.policy_flat(&m, &v),
+        value: ppo.value_flat(),
+    };
+    let path = run.file(POLICY_FILE);
+    file.write(&path)
+        .with_context(|| format!("writing {}", path.display()))
+}

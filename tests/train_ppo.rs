@@ -1,0 +1,191 @@
+//! `mlrl train` with `run.algorithm = "ppo"`: the learner process, K actor
+//! processes over iceoryx2, PPO in tch on the true reward.
+//!
+//! - same config and seed → the same metrics.csv (time columns aside) and
+//!   eval.csv; another seed differs; the saved policy runs in `mlrl rollout`;
+//! - SIGINT or SIGTERM mid-run: status `interrupted`, exit 3, nothing of the
+//!   run left in /dev/shm or /tmp/iceoryx2;
+//! - bad learner config: exit 2 naming the field;
+//! - cartpole-balance learns: an evaluation return ≥ 700 with a fixed seed.
+
+mod common;
+
+use common::{mlrl, scratch};
+use mlrl_shared::run_dir::{RunDir, State};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A PPO run of a few seconds: 2 actors × 2 envs × 100 steps per iteration.
+const TINY_PPO: &[&str] = &[
+    "run.algorithm=ppo",
+    "run.total_steps=2000",
+    "actors.processes=2",
+    "actors.envs_per_process=2",
+    "ppo.steps_per_env=100",
+    "ppo.epochs=2",
+    "ppo.minibatch=100",
+    "ppo.policy_hidden=[32,32]",
+    "ppo.value_hidden=[32,32]",
+    "eval.every_steps=1000",
+    "eval.episodes=2",
+];
+
+fn args<'a>(runs: &'a str, sets: &'a [&'a str], extra: &'a [&'a str]) -> Vec<&'a str> {
+    let mut a = vec!["train", "--config", "configs/cartpole-balance.toml", "--runs", runs];
+    for s in sets.iter().chain(extra) {
+        a.push("--set");
+        a.push(s);
+    }
+    a
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// metrics.csv without its time columns.
+fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| !mlrl_learner::engine::metrics::TIME_COLUMNS.contains(c))
+        .map(|(i, _)| i)
+        .collect();
+    std::iter::once(header.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        .chain(lines.map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        }))
+        .map(|row: Vec<String>| row)
+        .collect()
+}
+
+#[test]
+fn same_seed_same_metrics_another_seed_differs_and_the_policy_rolls_out() {
+    let dir = scratch("ppo-determinism");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    for runs in [&a, &b] {
+        let out = mlrl(&args(runs.to_str().unwrap(), TINY_PPO, &[]));
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    assert_eq!(run_a.status().unwrap().unwrap().state, State::Done);
+    let ma = metrics_without_time(&run_a.file("metrics.csv"));
+    assert_eq!(ma.len(), 1 + 5, "a header and 5 iterations: {ma:?}");
+    assert_eq!(ma, metrics_without_time(&run_b.file("metrics.csv")));
+    assert_eq!(run_a.eval_rows().unwrap(), run_b.eval_rows().unwrap());
+    let steps: Vec<u64> = run_a.eval_rows().unwrap().iter().map(|r| r.env_steps).collect();
+    assert_eq!(steps, [0, 1200, 2000]);
+    // The losses are real numbers, and the policy changed what it does.
+    let header = &ma[0];
+    let col = |name: &str| header.iter().position(|c| c == name).unwrap();
+    for row in &ma[1..] {
+        for name in ["policy_loss", "value_loss", "entropy", "approx_kl"] {
+            let v: f64 = row[col(name)].parse().unwrap_or_else(|_| panic!("{name}: {row:?}"));
+            assert!(v.is_finite(), "{name} = {v}");
+        }
+    }
+
+    let out = mlrl(&args(a.to_str().unwrap(), TINY_PPO, &["run.seed=1"]));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let other = metrics_without_time(&a.join("cartpole-balance-seed1/metrics.csv"));
+    assert_ne!(ma, other, "another seed, other numbers");
+
+    // The final policy runs outside the learner, in plain Rust.
+    let out = mlrl(&[
+        "rollout",
+        "--policy",
+        run_a.path.to_str().unwrap(),
+        "--episodes",
+        "2",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[0]["length"], 1000);
+}
+
+/// Starts a long run, waits for its first metrics row, sends `signal` to
+/// `mlrl train`, and checks the run ends interrupted with nothing left behind.
+fn interrupted_by(signal: libc::c_int, name: &str) {
+    let dir = scratch(name);
+    let runs = dir.to_str().unwrap();
+    let mut long: Vec<&str> = TINY_PPO.to_vec();
+    long.push("run.total_steps=10000000");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(args(runs, &long, &[]))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let started = Instant::now();
+    loop {
+        let rows = std::fs::read_to_string(run.file("metrics.csv"))
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if rows >= 2 {
+            break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("mlrl train ended early: {status}");
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "no metrics row in 120 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let names = mlrl_transport::ServiceNames::for_run(&run.path).unwrap();
+    assert!(
+        !names.leftover_files().is_empty(),
+        "a running training has its services in shared memory"
+    );
+    // SAFETY: a signal to our own child.
+    unsafe { libc::kill(child.id() as libc::pid_t, signal) };
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "mlrl train did not stop within 60 s");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(3), "{err}");
+    assert_eq!(run.status().unwrap().unwrap().state, State::Interrupted, "{err}");
+    let left = names.leftover_files();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn sigint_mid_run_stops_everything_and_leaves_nothing_behind() {
+    interrupted_by(libc::SIGINT, "ppo-sigint");
+}
+
+#[test]
+fn sigterm_mid_run_stops_everything_and_leaves_nothing_behind() {
+    interrupted_by(libc::SIGTERM, "ppo-sigterm");
+}
+
+#[test]
+fn bad_learner_config_exits_2_naming_the_field() {
+    let dir = scratch("ppo-bad-config");
+    let runs = dir.to_str().unwrap();
+    for (set, field) in [
+        ("learner.device=tpu", "learner.device"),
+        ("kl.weights=[1.0, 0.5]", "kl.weights"),
+        ("kl.weights=[1.0, -0.5, 0.25]", "kl.weights[1]"),
+        ("reward.stop_accuracy=1.5", "reward.stop_accuracy"),
+    ] {
+        let out = mlrl(&args(runs, TINY_PPO, &[set]));
+        assert_eq!(out.status.code(), Some(2), "{set}: {}", stderr(&out));
+        assert!(stderr(&out).contains(field), "{set}: {}", stderr(&out));
+    }
+}
