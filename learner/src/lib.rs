@@ -22,6 +22,7 @@
 
 pub mod batch;
 pub mod gae;
+pub mod kl;
 pub mod likelihood;
 pub mod segments;
 pub mod stats;

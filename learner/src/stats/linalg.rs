@@ -1,13 +1,21 @@
-//! Dense symmetric positive-definite linear algebra in f64, by hand: the
+//! Dense symmetric positive-definite linear algebra in f64 on faer: the
 //! Cholesky factor of a k×k matrix and what the Gaussian KL needs from it
 //! (log-determinant, triangular solves, `A⁻¹B`, `tr(A⁻¹B)`, `dᵀA⁻¹d`).
 //!
-//! For: k up to a few hundred (the state-action dimension reaches 90). Not
+//! For: k up to a few hundred (the state-action dimension reaches 90), run
+//! sequentially (`Par::Seq`: the learner's threads belong to libtorch). Not
 //! for: large or sparse systems, or anything that needs gradients.
 //!
-//! Matrices are k×k row-major; the factor `L` is lower triangular with `A = LLᵀ`.
+//! Matrices are k×k row-major `&[f64]`; the factor `L` is lower triangular
+//! with `A = LLᵀ`, kept row-major and viewed by faer without copying.
 
 use super::{check_finite, check_len, StatsError};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::{Mat, MatMut, MatRef, Par};
 
 /// The Cholesky factor `L` (lower triangular, row-major, zeros above the
 /// diagonal) of a symmetric positive-definite matrix `A = LLᵀ`.
@@ -29,22 +37,39 @@ impl Cholesky {
         check_finite("matrix", a)?;
         let max_diag = (0..k).map(|i| a[i * k + i]).fold(0.0f64, f64::max);
         let tol = k as f64 * f64::EPSILON * max_diag;
-        let mut l = vec![0.0; k * k];
+        let mut m = Mat::<f64>::from_fn(k, k, |i, j| if i >= j { a[i * k + j] } else { 0.0 });
+        let mut mem = MemBuffer::new(cholesky_in_place_scratch::<f64>(
+            k,
+            Par::Seq,
+            Default::default(),
+        ));
+        let factored = cholesky_in_place(
+            m.as_mut(),
+            Default::default(),
+            Par::Seq,
+            MemStack::new(&mut mem),
+            Default::default(),
+        );
+        if let Err(faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index }) =
+            factored
+        {
+            return Err(StatsError::NotPositiveDefinite {
+                pivot: index,
+                value: pivot_value(a, k, index),
+            });
+        }
+        // faer only rejects pivots ≤ 0; the tolerance above also rejects the
+        // ones that are rounding noise. The pivot of column j is L_jj².
         for j in 0..k {
-            let row_j = j * k;
-            let pivot = a[row_j + j] - dot(&l[row_j..row_j + j], &l[row_j..row_j + j]);
+            let pivot = m[(j, j)] * m[(j, j)];
             if !pivot.is_finite() || pivot <= tol {
-                return Err(StatsError::NotPositiveDefinite {
-                    pivot: j,
-                    value: pivot,
-                });
+                return Err(StatsError::NotPositiveDefinite { pivot: j, value: pivot });
             }
-            let d = pivot.sqrt();
-            l[row_j + j] = d;
-            for i in j + 1..k {
-                let row_i = i * k;
-                let s = a[row_i + j] - dot(&l[row_i..row_i + j], &l[row_j..row_j + j]);
-                l[row_i + j] = s / d;
+        }
+        let mut l = vec![0.0; k * k];
+        for i in 0..k {
+            for j in 0..=i {
+                l[i * k + j] = m[(i, j)];
             }
         }
         Ok(Cholesky { k, l })
@@ -60,6 +85,11 @@ impl Cholesky {
         &self.l
     }
 
+    /// `L` as a faer view.
+    fn view(&self) -> MatRef<'_, f64> {
+        MatRef::from_row_major_slice(&self.l, self.k, self.k)
+    }
+
     /// `ln det A = 2 Σ ln L_jj`.
     pub fn log_det(&self) -> f64 {
         2.0 * (0..self.k)
@@ -70,20 +100,15 @@ impl Cholesky {
     /// Solves `L y = b` in place (forward substitution); `b` has length k.
     pub fn solve_lower_in_place(&self, b: &mut [f64]) {
         assert_eq!(b.len(), self.k, "solve_lower_in_place: length");
-        for i in 0..self.k {
-            let row = &self.l[i * self.k..i * self.k + i];
-            b[i] = (b[i] - dot(row, &b[..i])) / self.l[i * self.k + i];
-        }
+        let rhs = MatMut::from_column_major_slice_mut(b, self.k, 1);
+        solve_lower_triangular_in_place(self.view(), rhs, Par::Seq);
     }
 
     /// Solves `Lᵀ x = y` in place (back substitution); `y` has length k.
     pub fn solve_upper_in_place(&self, y: &mut [f64]) {
         assert_eq!(y.len(), self.k, "solve_upper_in_place: length");
-        let k = self.k;
-        for i in (0..k).rev() {
-            let s: f64 = (i + 1..k).map(|p| self.l[p * k + i] * y[p]).sum();
-            y[i] = (y[i] - s) / self.l[i * k + i];
-        }
+        let rhs = MatMut::from_column_major_slice_mut(y, self.k, 1);
+        solve_upper_triangular_in_place(self.view().transpose(), rhs, Par::Seq);
     }
 
     /// `A⁻¹ b` for a vector `b` of length k.
@@ -98,18 +123,10 @@ impl Cholesky {
     pub fn solve_mat(&self, b: &[f64], m: usize) -> Vec<f64> {
         let k = self.k;
         assert_eq!(b.len(), k * m, "solve_mat: B must be k×m");
-        let mut out = vec![0.0; k * m];
-        let mut col = vec![0.0; k];
-        for c in 0..m {
-            for (i, v) in col.iter_mut().enumerate() {
-                *v = b[i * m + c];
-            }
-            self.solve_lower_in_place(&mut col);
-            self.solve_upper_in_place(&mut col);
-            for (i, v) in col.iter().enumerate() {
-                out[i * m + c] = *v;
-            }
-        }
+        let mut out = b.to_vec();
+        let mut x = MatMut::from_row_major_slice_mut(&mut out, k, m);
+        solve_lower_triangular_in_place(self.view(), x.rb_mut(), Par::Seq);
+        solve_upper_triangular_in_place(self.view().transpose(), x, Par::Seq);
         out
     }
 
@@ -120,24 +137,17 @@ impl Cholesky {
     }
 
     /// `tr(A⁻¹ B)` where `B = MMᵀ` is given by its factor: `‖L⁻¹ M‖²_F`.
-    /// Never negative; `L⁻¹M` is lower triangular, so only that part is solved.
+    /// Never negative.
     pub fn trace_inv_times_factored(&self, b: &Cholesky) -> f64 {
         let k = self.k;
         assert_eq!(b.k, k, "trace_inv_times_factored: dimensions differ");
-        let mut col = vec![0.0; k];
-        let mut sum = 0.0;
-        for c in 0..k {
-            // Column c of M is zero above row c, and so is column c of L⁻¹M.
-            for (i, v) in col.iter_mut().enumerate() {
-                *v = b.l[i * k + c];
-            }
-            for i in c..k {
-                let row = &self.l[i * k + c..i * k + i];
-                col[i] = (col[i] - dot(row, &col[c..i])) / self.l[i * k + i];
-            }
-            sum += dot(&col[c..], &col[c..]);
-        }
-        sum
+        let mut x = b.l.clone();
+        solve_lower_triangular_in_place(
+            self.view(),
+            MatMut::from_row_major_slice_mut(&mut x, k, k),
+            Par::Seq,
+        );
+        dot(&x, &x)
     }
 
     /// `dᵀ A⁻¹ d = ‖L⁻¹ d‖²` for `d` of length k.
@@ -145,6 +155,19 @@ impl Cholesky {
         let mut y = d.to_vec();
         self.solve_lower_in_place(&mut y);
         dot(&y, &y)
+    }
+}
+
+/// The Cholesky pivot `a_jj − ‖L₁₁⁻¹ a_{0..j, j}‖²` of column `j`, given that
+/// the leading j×j block factors (faer stopped at `j`): for the error message.
+fn pivot_value(a: &[f64], k: usize, j: usize) -> f64 {
+    let lead: Vec<f64> = (0..j * j).map(|p| a[(p / j) * k + p % j]).collect();
+    match Cholesky::new(&lead, j) {
+        Ok(c) => {
+            let col: Vec<f64> = (0..j).map(|p| a[j * k + p]).collect();
+            a[j * k + j] - c.mahalanobis_sq(&col)
+        }
+        Err(_) => f64::NAN,
     }
 }
 
@@ -156,13 +179,15 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// `A B` for `A` k×m and `B` m×n, row-major; the result is k×n.
 pub fn mat_mul(a: &[f64], b: &[f64], k: usize, m: usize, n: usize) -> Vec<f64> {
     assert!(a.len() == k * m && b.len() == m * n, "mat_mul: shapes");
+    let (a, b) = (
+        MatRef::from_row_major_slice(a, k, m),
+        MatRef::from_row_major_slice(b, m, n),
+    );
+    let c = a * b;
     let mut out = vec![0.0; k * n];
     for i in 0..k {
-        for p in 0..m {
-            let aip = a[i * m + p];
-            for j in 0..n {
-                out[i * n + j] += aip * b[p * n + j];
-            }
+        for j in 0..n {
+            out[i * n + j] = c[(i, j)];
         }
     }
     out

@@ -4,7 +4,7 @@
 //! §1.1, §1.4) — streaming moments over the (s, a) rows of rating class i
 //! ([`moments`]), a covariance regularisation that keeps every class's
 //! Gaussian positive definite however few or degenerate its rows
-//! ([`shrinkage`]), the closed-form Gaussian KL ([`gaussian`]) on hand-written
+//! ([`shrinkage`]), the closed-form Gaussian KL ([`gaussian`]) on faer's
 //! dense linear algebra ([`linalg`]) — and SB3's `RunningMeanStd` for the
 //! observation normaliser ([`running`]).
 //!
