@@ -124,7 +124,7 @@ impl KlPush {
         let present: Vec<usize> = classes.present.iter().copied().filter(|&c| c < n).collect();
         if present.is_empty() {
             return KlTerms {
-                loss: Tensor::zeros([], (kind, pi.mean.device())),
+                loss: Tensor::from(0.0f64).to_kind(kind).to_device(pi.mean.device()),
                 per_class,
                 term: 0.0,
                 active_fraction: 0.0,

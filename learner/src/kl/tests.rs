@@ -5,8 +5,6 @@ use mlrl_shared::seeding::{rng, Purpose};
 use rand::Rng as _;
 use tch::{Device, Kind, Tensor};
 
-const DOUBLE: (Kind, Device) = (Kind::Double, Device::Cpu);
-
 /// A random SPD covariance `G Gᵀ/k + s·I` and a random mean, as an f64 Gaussian.
 fn random_gaussian(k: usize, seed: u64, s: f64) -> Gaussian {
     let mut r = testdata::gen(seed);
@@ -239,7 +237,7 @@ fn the_pull_direction_lowers_the_kl() {
 #[test]
 fn the_term_is_bounded_however_small_the_policy_variance() {
     let mut s = setup();
-    let _ = s.log_std.detach_().fill_(-20.0);
+    s.log_std = Tensor::full([2], -20.0, (Kind::Float, Device::Cpu)).set_requires_grad(true);
     let floor = -(1.0 + 0.5 + 0.25) * 10.0;
     for bound in [KlBound::Hinge, KlBound::Clip, KlBound::Tanh] {
         let t = s.terms(&push(bound, KlDirection::Push));
@@ -377,5 +375,111 @@ fn config_weights_reach_the_term() {
     let p = KlPush::new(&cfg, 4);
     assert_eq!(p.weights, vec![1.0, 0.5, 0.25]);
     assert_eq!((p.bound, p.direction), (KlBound::Hinge, KlDirection::Push));
-    let _ = DOUBLE;
+}
+
+/// Timing, not a check: `cargo test -p mlrl-learner --lib kl::tests::time_ -- --ignored --nocapture`.
+/// The term (forward + backward) for B = 128, O = 24, A = 6, 3 present
+/// classes, one torch thread; and a PPO-like minibatch update of 3×256 tanh
+/// policy and value nets with Adam for comparison.
+#[test]
+#[ignore]
+fn time_the_term_against_a_ppo_minibatch() {
+    use std::time::Instant;
+    use tch::nn::{self, Module, OptimizerConfig};
+    tch::set_num_threads(1);
+    let (o, a, b) = (24usize, 6usize, 128i64);
+    let mut stats = ClassStats::new(4, o, a);
+    let mut r = testdata::gen(3);
+    for c in 0..4 {
+        for _ in 0..10 {
+            let rows = testdata::rows(&mut r, 50, o + a, 0.2 * c as f64);
+            stats.add_segment(c, &rows, o + a).unwrap();
+        }
+    }
+    let p = push(KlBound::Hinge, KlDirection::Push);
+    let (mean0, var0) = (vec![0.0; o], vec![1.0; o]);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mlp = |path: nn::Path, out: i64| {
+        nn::seq()
+            .add(nn::linear(&path / "l0", o as i64, 256, Default::default()))
+            .add_fn(|x| x.tanh())
+            .add(nn::linear(&path / "l1", 256, 256, Default::default()))
+            .add_fn(|x| x.tanh())
+            .add(nn::linear(&path / "l2", 256, 256, Default::default()))
+            .add_fn(|x| x.tanh())
+            .add(nn::linear(&path / "out", 256, out, Default::default()))
+    };
+    let pi = mlp(vs.root() / "pi", a as i64);
+    let vf = mlp(vs.root() / "vf", 1);
+    let log_std = vs.root().zeros("log_std", &[a as i64]);
+    let mut opt = nn::Adam::default().build(&vs, 5e-5).unwrap();
+    let obs = Tensor::randn([b, o as i64], (Kind::Float, Device::Cpu));
+    let act = Tensor::randn([b, a as i64], (Kind::Float, Device::Cpu));
+    let adv = Tensor::randn([b], (Kind::Float, Device::Cpu));
+    let ret = Tensor::randn([b], (Kind::Float, Device::Cpu));
+    let ppo_loss = |with_kl: bool, stats: &mut ClassStats| {
+        let mean = pi.forward(&obs);
+        let std = log_std.exp();
+        let logp = (-((&act - &mean) / &std).square() * 0.5 - &log_std)
+            .sum_dim_intlist(-1, false, None::<Kind>);
+        let ratio = logp.exp();
+        let surr = -(ratio.clamp(0.6, 1.4) * &adv).mean(Kind::Float);
+        let v = vf.forward(&obs).squeeze_dim(-1);
+        let mut loss = surr + (v - &ret).square().mean(Kind::Float) * 0.5;
+        if with_kl {
+            let g = stats.gaussians(&mean0, &var0, p.ridge, 3).unwrap();
+            let t = p
+                .terms(&g, &PolicyBatch { obs: &obs, mean: &mean, log_std: &log_std })
+                .unwrap();
+            loss = loss + t.loss;
+        }
+        loss
+    };
+    let time = |f: &mut dyn FnMut()| {
+        for _ in 0..20 {
+            f();
+        }
+        let mut v: Vec<f64> = (0..7)
+            .map(|_| {
+                let t = Instant::now();
+                for _ in 0..50 {
+                    f();
+                }
+                t.elapsed().as_secs_f64() / 50.0 * 1e6
+            })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        v[3]
+    };
+    // The term alone: forward on a detached mean with grad, and backward.
+    let mean_leaf = pi.forward(&obs).detach().set_requires_grad(true);
+    let log_std_leaf = Tensor::zeros([a as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let term_fwd = time(&mut || {
+        let g = stats.gaussians(&mean0, &var0, p.ridge, 3).unwrap();
+        let t = p
+            .terms(&g, &PolicyBatch { obs: &obs, mean: &mean_leaf, log_std: &log_std_leaf })
+            .unwrap();
+        std::hint::black_box(t.term);
+    });
+    let term_fwd_bwd = time(&mut || {
+        let g = stats.gaussians(&mean0, &var0, p.ridge, 3).unwrap();
+        let t = p
+            .terms(&g, &PolicyBatch { obs: &obs, mean: &mean_leaf, log_std: &log_std_leaf })
+            .unwrap();
+        t.loss.backward();
+    });
+    let ppo = time(&mut || {
+        opt.zero_grad();
+        ppo_loss(false, &mut stats).backward();
+        opt.step();
+    });
+    let ppo_kl = time(&mut || {
+        opt.zero_grad();
+        ppo_loss(true, &mut stats).backward();
+        opt.step();
+    });
+    println!(
+        "kl term fwd {term_fwd:.0} µs, fwd+bwd {term_fwd_bwd:.0} µs; PPO minibatch update {ppo:.0} µs, with the term {ppo_kl:.0} µs ({:.0}% more)",
+        100.0 * (ppo_kl / ppo - 1.0)
+    );
 }

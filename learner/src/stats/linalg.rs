@@ -125,7 +125,7 @@ impl Cholesky {
         assert_eq!(b.len(), k * m, "solve_mat: B must be k×m");
         let mut out = b.to_vec();
         let mut x = MatMut::from_row_major_slice_mut(&mut out, k, m);
-        solve_lower_triangular_in_place(self.view(), x.rb_mut(), Par::Seq);
+        solve_lower_triangular_in_place(self.view(), x.as_mut(), Par::Seq);
         solve_upper_triangular_in_place(self.view().transpose(), x, Par::Seq);
         out
     }
