@@ -143,6 +143,18 @@ impl Setup {
         p.terms(&g, &batch).unwrap()
     }
 
+    /// `Dπ` with ε from seed 7, as in [`Setup::terms`].
+    fn policy_gaussian(&self, ridge: f64) -> TorchGaussian {
+        tch::manual_seed(7);
+        let mean = self.obs.matmul(&self.w.tr()) + &self.b;
+        let x = policy::policy_rows(&PolicyBatch {
+            obs: &self.obs,
+            mean: &mean,
+            log_std: &self.log_std,
+        });
+        policy::rows_gaussian(&x, ridge)
+    }
+
     fn params(&self) -> [&Tensor; 3] {
         [&self.w, &self.b, &self.log_std]
     }
@@ -178,14 +190,7 @@ fn a_push_step_raises_the_kls_below_the_bound_and_leaves_saturated_ones() {
     // The saturated class alone gives no gradient at all under the hinge.
     {
         let g = s.stats.gaussians(&[0.0; 3], &[1.0; 3], p.ridge, 3).unwrap();
-        tch::manual_seed(7);
-        let mean = s.obs.matmul(&s.w.tr()) + &s.b;
-        let x = policy::policy_rows(&PolicyBatch {
-            obs: &s.obs,
-            mean: &mean,
-            log_std: &s.log_std,
-        });
-        let pi = policy::rows_gaussian(&x, p.ridge);
+        let pi = s.policy_gaussian(p.ridge);
         let only2 = TorchGaussian {
             mean: g.mean.get(2),
             chol: g.chol.get(2),
@@ -202,6 +207,7 @@ fn a_push_step_raises_the_kls_below_the_bound_and_leaves_saturated_ones() {
             chol: g.chol.get(0),
             log_det: g.log_det.get(0),
         };
+        let pi = s.policy_gaussian(p.ridge);
         s.zero_grads();
         divergence::bound(&divergence::kl(&only0, &pi), KlBound::Hinge, p.target).backward();
         assert!(s.w.grad().abs().max().double_value(&[]) > 1e-3);
