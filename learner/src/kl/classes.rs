@@ -74,7 +74,7 @@ pub struct ClassGaussians {
     /// `ln det Σᵢ`, [C].
     pub log_det: Tensor,
     /// The f64 Gaussians themselves, in the order of `present`.
-    pub f64: Vec<Gaussian>,
+    pub gaussians: Vec<Gaussian>,
 }
 
 impl ClassGaussians {
@@ -84,7 +84,7 @@ impl ClassGaussians {
             mean: self.mean.shallow_clone(),
             chol: self.chol.shallow_clone(),
             log_det: self.log_det.shallow_clone(),
-            f64: self.f64.clone(),
+            gaussians: self.gaussians.clone(),
         }
     }
 }
@@ -143,9 +143,7 @@ impl ClassStats {
         if seg.count() == 0 {
             return Ok(());
         }
-        self.classes[class]
-            .merge(&seg)
-            .context("rated segment")?;
+        self.classes[class].merge(&seg).context("rated segment")?;
         self.versions[class] += 1;
         Ok(())
     }
@@ -155,7 +153,7 @@ impl ClassStats {
     pub fn add_obs_actions(&mut self, class: usize, obs: &[f64], actions: &[f64]) -> Result<()> {
         let (o, a) = (self.obs_dim, self.act_dim);
         ensure!(
-            o > 0 && obs.len() % o == 0 && a > 0 && actions.len() % a == 0,
+            o > 0 && obs.len().is_multiple_of(o) && a > 0 && actions.len().is_multiple_of(a),
             "segment: obs length {} / actions length {} not multiples of {o} / {a}",
             obs.len(),
             actions.len()
@@ -198,7 +196,10 @@ impl ClassStats {
                 && obs_var.iter().all(|&v| v >= 0.0),
             "normaliser: non-finite mean or variance, or a negative variance"
         );
-        ensure!(ridge > 0.0 && ridge.is_finite(), "ridge = {ridge}: expected > 0");
+        ensure!(
+            ridge > 0.0 && ridge.is_finite(),
+            "ridge = {ridge}: expected > 0"
+        );
         let upto = upto.min(self.classes.len());
         let key = (obs_mean.to_vec(), obs_var.to_vec(), ridge);
         if self.cache.key.as_ref() != Some(&key) {
@@ -304,7 +305,9 @@ fn standardised(m: &Moments, shift: &[f64], scale: &[f64], ridge: f64) -> Result
     if m.count() < k as u64 + 1 {
         return Ok(None);
     }
-    let mean: Vec<f64> = (0..k).map(|i| (m.mean()[i] - shift[i]) / scale[i]).collect();
+    let mean: Vec<f64> = (0..k)
+        .map(|i| (m.mean()[i] - shift[i]) / scale[i])
+        .collect();
     let denom = (m.count() - 1) as f64;
     let m2 = m.m2();
     let mut cov = vec![0.0; k * k];
@@ -332,6 +335,6 @@ fn stack(present: Vec<usize>, gs: Vec<Gaussian>, k: usize) -> ClassGaussians {
         mean: Tensor::from_slice(&means).reshape([c, k64]),
         chol: Tensor::from_slice(&chols).reshape([c, k64, k64]),
         log_det: Tensor::from_slice(&log_dets).to_kind(Kind::Double),
-        f64: gs,
+        gaussians: gs,
     }
 }

@@ -34,7 +34,10 @@ impl TorchGaussian {
 
 /// `2 Σⱼ ln L_jj` over the last two dimensions.
 pub fn log_det_of_factor(chol: &Tensor) -> Tensor {
-    chol.diagonal(0, -2, -1).log().sum_dim_intlist(-1, false, None::<tch::Kind>) * 2.0
+    chol.diagonal(0, -2, -1)
+        .log()
+        .sum_dim_intlist(-1, false, None::<tch::Kind>)
+        * 2.0
 }
 
 /// `KL(p‖q)` in nats, in the kind of the inputs (use Double), shape the
@@ -44,11 +47,15 @@ pub fn kl(p: &TorchGaussian, q: &TorchGaussian) -> Tensor {
     let k = p.mean.size().last().copied().unwrap_or(0) as f64;
     // ‖Lq⁻¹ Lp‖²_F = tr(Σq⁻¹ Σp).
     let a = q.chol.linalg_solve_triangular(&p.chol, false, true, false);
-    let trace = a.square().sum_dim_intlist([-2, -1].as_slice(), false, None::<tch::Kind>);
+    let trace = a
+        .square()
+        .sum_dim_intlist([-2, -1].as_slice(), false, None::<tch::Kind>);
     // ‖Lq⁻¹ (μq − μp)‖² = (μq−μp)ᵀ Σq⁻¹ (μq−μp).
     let d = (&q.mean - &p.mean).unsqueeze(-1);
     let y = q.chol.linalg_solve_triangular(&d, false, true, false);
-    let maha = y.square().sum_dim_intlist([-2, -1].as_slice(), false, None::<tch::Kind>);
+    let maha = y
+        .square()
+        .sum_dim_intlist([-2, -1].as_slice(), false, None::<tch::Kind>);
     (trace + maha - k + &q.log_det - &p.log_det) * 0.5
 }
 

@@ -105,7 +105,7 @@ impl KlPush {
     pub fn terms(&self, classes: &ClassGaussians, batch: &PolicyBatch) -> Result<KlTerms> {
         let x = policy::policy_rows(batch);
         let k = x.size()[1];
-        if let Some(g) = classes.f64.first() {
+        if let Some(g) = classes.gaussians.first() {
             ensure!(
                 g.dim() as i64 == k,
                 "policy rows have dimension {k}, class Gaussians {}",
@@ -118,13 +118,20 @@ impl KlPush {
 
     /// The term against a given policy Gaussian `pi` (Double); `kind` is the
     /// kind of the returned loss.
-    pub fn terms_against(&self, classes: &ClassGaussians, pi: &TorchGaussian, kind: Kind) -> KlTerms {
+    pub fn terms_against(
+        &self,
+        classes: &ClassGaussians,
+        pi: &TorchGaussian,
+        kind: Kind,
+    ) -> KlTerms {
         let n = self.weights.len();
         let mut per_class = vec![None; n];
         let present: Vec<usize> = classes.present.iter().copied().filter(|&c| c < n).collect();
         if present.is_empty() {
             return KlTerms {
-                loss: Tensor::from(0.0f64).to_kind(kind).to_device(pi.mean.device()),
+                loss: Tensor::from(0.0f64)
+                    .to_kind(kind)
+                    .to_device(pi.mean.device()),
                 per_class,
                 term: 0.0,
                 active_fraction: 0.0,

@@ -50,9 +50,18 @@ fn batched_classes_broadcast_against_one_policy_gaussian() {
     let classes: Vec<Gaussian> = (0..3).map(|i| random_gaussian(k, 10 + i, 0.3)).collect();
     let pi = random_gaussian(k, 20, 0.2);
     let stacked = TorchGaussian {
-        mean: Tensor::stack(&classes.iter().map(|g| torch(g).mean).collect::<Vec<_>>(), 0),
-        chol: Tensor::stack(&classes.iter().map(|g| torch(g).chol).collect::<Vec<_>>(), 0),
-        log_det: Tensor::stack(&classes.iter().map(|g| torch(g).log_det).collect::<Vec<_>>(), 0),
+        mean: Tensor::stack(
+            &classes.iter().map(|g| torch(g).mean).collect::<Vec<_>>(),
+            0,
+        ),
+        chol: Tensor::stack(
+            &classes.iter().map(|g| torch(g).chol).collect::<Vec<_>>(),
+            0,
+        ),
+        log_det: Tensor::stack(
+            &classes.iter().map(|g| torch(g).log_det).collect::<Vec<_>>(),
+            0,
+        ),
     };
     let kl: Vec<f64> = Vec::try_from(divergence::kl(&stacked, &torch(&pi))).unwrap();
     for (g, v) in classes.iter().zip(&kl) {
@@ -104,12 +113,16 @@ fn setup() -> Setup {
         }
     }
     let mut r = testdata::gen(999);
-    let obs: Vec<f32> = (0..128 * 3).map(|_| testdata::normal(&mut r) as f32).collect();
+    let obs: Vec<f32> = (0..128 * 3)
+        .map(|_| testdata::normal(&mut r) as f32)
+        .collect();
     let w: Vec<f32> = W0.iter().map(|&v| v as f32).collect();
     Setup {
         stats,
         obs: Tensor::from_slice(&obs).reshape([128, 3]),
-        w: Tensor::from_slice(&w).reshape([2, 3]).set_requires_grad(true),
+        w: Tensor::from_slice(&w)
+            .reshape([2, 3])
+            .set_requires_grad(true),
         b: Tensor::zeros([2], (Kind::Float, Device::Cpu)).set_requires_grad(true),
         log_std: Tensor::zeros([2], (Kind::Float, Device::Cpu)).set_requires_grad(true),
     }
@@ -185,7 +198,10 @@ fn a_push_step_raises_the_kls_below_the_bound_and_leaves_saturated_ones() {
     let before = s.terms(&p);
     let kl0: Vec<f64> = before.per_class.iter().map(|v| v.unwrap()).collect();
     assert_eq!(kl0.len(), 3, "the top class has no term");
-    assert!(kl0[0] < kl0[1] && kl0[1] < p.target && kl0[2] > p.target, "{kl0:?}");
+    assert!(
+        kl0[0] < kl0[1] && kl0[1] < p.target && kl0[2] > p.target,
+        "{kl0:?}"
+    );
     assert!((before.active_fraction - 2.0 / 3.0).abs() < 1e-15);
     // The saturated class alone gives no gradient at all under the hinge.
     {
@@ -216,7 +232,12 @@ fn a_push_step_raises_the_kls_below_the_bound_and_leaves_saturated_ones() {
     let after = s.terms(&p);
     let kl1: Vec<f64> = after.per_class.iter().map(|v| v.unwrap()).collect();
     for i in 0..2 {
-        assert!(kl1[i] > kl0[i] + 1e-3, "class {i}: {} -> {}", kl0[i], kl1[i]);
+        assert!(
+            kl1[i] > kl0[i] + 1e-3,
+            "class {i}: {} -> {}",
+            kl0[i],
+            kl1[i]
+        );
     }
     assert!(kl1[2] > p.target, "class 2 stays saturated: {}", kl1[2]);
     // The loss moved by the unsaturated classes only: class 2's term is −0.25·target both times.
@@ -247,7 +268,11 @@ fn the_term_is_bounded_however_small_the_policy_variance() {
     let floor = -(1.0 + 0.5 + 0.25) * 10.0;
     for bound in [KlBound::Hinge, KlBound::Clip, KlBound::Tanh] {
         let t = s.terms(&push(bound, KlDirection::Push));
-        assert!(t.term.is_finite() && t.term >= floor - 1e-9, "{bound:?}: {}", t.term);
+        assert!(
+            t.term.is_finite() && t.term >= floor - 1e-9,
+            "{bound:?}: {}",
+            t.term
+        );
         let v = t.loss.double_value(&[]);
         assert!(v.is_finite() && v >= floor - 1e-4, "{bound:?}: {v}");
         // The KLs themselves are large (finite thanks to the ridge).
@@ -267,8 +292,12 @@ fn the_term_is_bounded_however_small_the_policy_variance() {
 fn absent_classes_contribute_nothing() {
     let mut stats = ClassStats::new(4, 3, 2);
     // Class 1: 5 rows (< k + 1 = 6), absent; class 0: 6 rows, present.
-    stats.add_segment(1, &world_rows(1, 5, &W0, [0.0, 0.0], 1.0), 5).unwrap();
-    stats.add_segment(0, &world_rows(2, 6, &W0, [0.0, 0.0], 1.0), 5).unwrap();
+    stats
+        .add_segment(1, &world_rows(1, 5, &W0, [0.0, 0.0], 1.0), 5)
+        .unwrap();
+    stats
+        .add_segment(0, &world_rows(2, 6, &W0, [0.0, 0.0], 1.0), 5)
+        .unwrap();
     let g = stats.gaussians(&[0.0; 3], &[1.0; 3], 1e-3, 3).unwrap();
     assert_eq!(g.present, vec![0]);
     let pi = torch(&random_gaussian(5, 4, 1.0));
@@ -279,9 +308,20 @@ fn absent_classes_contribute_nothing() {
     assert!((t.term - want).abs() < 1e-12);
     assert_eq!(t.loss.kind(), Kind::Float);
     let names: Vec<String> = t.scalars().into_iter().map(|(n, _)| n).collect();
-    assert_eq!(names, ["kl_class_0", "kl_class_1", "kl_class_2", "kl_term", "kl_active"]);
+    assert_eq!(
+        names,
+        [
+            "kl_class_0",
+            "kl_class_1",
+            "kl_class_2",
+            "kl_term",
+            "kl_active"
+        ]
+    );
     // Nothing present: a zero loss, nothing active.
-    let empty = ClassStats::new(4, 3, 2).gaussians(&[0.0; 3], &[1.0; 3], 1e-3, 3).unwrap();
+    let empty = ClassStats::new(4, 3, 2)
+        .gaussians(&[0.0; 3], &[1.0; 3], 1e-3, 3)
+        .unwrap();
     let t = push(KlBound::Hinge, KlDirection::Push).terms_against(&empty, &pi, Kind::Float);
     assert_eq!((t.term, t.active_fraction), (0.0, 0.0));
 }
@@ -298,7 +338,9 @@ fn class_gaussians_are_the_standardised_moments_plus_the_ridge() {
     let z: Vec<f64> = rows
         .chunks(5)
         .flat_map(|r| {
-            let mut out: Vec<f64> = (0..3).map(|j| (r[j] - m[j]) / (v[j] + 1e-8f64).sqrt()).collect();
+            let mut out: Vec<f64> = (0..3)
+                .map(|j| (r[j] - m[j]) / (v[j] + 1e-8f64).sqrt())
+                .collect();
             out.extend(&r[3..]);
             out
         })
@@ -307,16 +349,23 @@ fn class_gaussians_are_the_standardised_moments_plus_the_ridge() {
     let mut cov = direct.covariance(1).unwrap();
     (0..5).for_each(|i| cov[i * 5 + i] += 0.01);
     let want = Gaussian::new(direct.mean().to_vec(), cov).unwrap();
-    let got = &g.f64[0];
-    for (a, b) in got.mean().iter().zip(want.mean()).chain(got.cov().iter().zip(want.cov())) {
+    let got = &g.gaussians[0];
+    for (a, b) in got
+        .mean()
+        .iter()
+        .zip(want.mean())
+        .chain(got.cov().iter().zip(want.cov()))
+    {
         assert!((a - b).abs() < 1e-12, "{a} vs {b}");
     }
     // A new segment in class 0 changes its Gaussian; a new normaliser too.
-    stats.add_segment(0, &world_rows(6, 10, &W0, [3.0, 3.0], 0.1), 5).unwrap();
+    stats
+        .add_segment(0, &world_rows(6, 10, &W0, [3.0, 3.0], 0.1), 5)
+        .unwrap();
     let g2 = stats.gaussians(&m, &v, 0.01, 1).unwrap();
-    assert!(g2.f64[0].mean() != got.mean());
+    assert!(g2.gaussians[0].mean() != got.mean());
     let g3 = stats.gaussians(&[0.0; 3], &v, 0.01, 1).unwrap();
-    assert!(g3.f64[0].mean() != g2.f64[0].mean());
+    assert!(g3.gaussians[0].mean() != g2.gaussians[0].mean());
 }
 
 #[test]
@@ -349,7 +398,10 @@ fn incremental_class_moments_equal_a_batch_recomputation() {
         assert!(got.count() > 30_000);
         let rel = |a: &[f64], b: &[f64]| {
             let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+            a.iter()
+                .zip(b)
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+                / scale
         };
         assert!(rel(got.mean(), want.mean()) < 1e-9, "class {c} mean");
         assert!(rel(got.m2(), want.m2()) < 1e-9, "class {c} m2");
@@ -363,9 +415,12 @@ fn class_stats_round_trip_through_json_and_bytes() {
     let json = s.stats.to_json().unwrap();
     let mut back = ClassStats::from_json(&json).unwrap();
     assert_eq!(back, s.stats);
-    assert_eq!(ClassStats::from_bytes(&s.stats.to_bytes().unwrap()).unwrap(), s.stats);
+    assert_eq!(
+        ClassStats::from_bytes(&s.stats.to_bytes().unwrap()).unwrap(),
+        s.stats
+    );
     let after = back.gaussians(&[0.1; 3], &[2.0; 3], 1e-3, 3).unwrap();
-    assert_eq!(before.f64, after.f64);
+    assert_eq!(before.gaussians, after.gaussians);
     // A saved file whose class dimension disagrees is refused.
     let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
     v["obs_dim"] = 4.into();
@@ -426,8 +481,11 @@ fn time_the_term_against_a_ppo_minibatch() {
     let ppo_loss = |with_kl: bool, stats: &mut ClassStats| {
         let mean = pi.forward(&obs);
         let std = log_std.exp();
-        let logp = (-((&act - &mean) / &std).square() * 0.5 - &log_std)
-            .sum_dim_intlist(-1, false, None::<Kind>);
+        let logp = (-((&act - &mean) / &std).square() * 0.5 - &log_std).sum_dim_intlist(
+            -1,
+            false,
+            None::<Kind>,
+        );
         let ratio = logp.exp();
         let surr = -(ratio.clamp(0.6, 1.4) * &adv).mean(Kind::Float);
         let v = vf.forward(&obs).squeeze_dim(-1);
@@ -435,9 +493,16 @@ fn time_the_term_against_a_ppo_minibatch() {
         if with_kl {
             let g = stats.gaussians(&mean0, &var0, p.ridge, 3).unwrap();
             let t = p
-                .terms(&g, &PolicyBatch { obs: &obs, mean: &mean, log_std: &log_std })
+                .terms(
+                    &g,
+                    &PolicyBatch {
+                        obs: &obs,
+                        mean: &mean,
+                        log_std: &log_std,
+                    },
+                )
                 .unwrap();
-            loss = loss + t.loss;
+            loss += t.loss;
         }
         loss
     };
@@ -459,18 +524,33 @@ fn time_the_term_against_a_ppo_minibatch() {
     };
     // The term alone: forward on a detached mean with grad, and backward.
     let mean_leaf = pi.forward(&obs).detach().set_requires_grad(true);
-    let log_std_leaf = Tensor::zeros([a as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let log_std_leaf =
+        Tensor::zeros([a as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
     let term_fwd = time(&mut || {
         let g = stats.gaussians(&mean0, &var0, p.ridge, 3).unwrap();
         let t = p
-            .terms(&g, &PolicyBatch { obs: &obs, mean: &mean_leaf, log_std: &log_std_leaf })
+            .terms(
+                &g,
+                &PolicyBatch {
+                    obs: &obs,
+                    mean: &mean_leaf,
+                    log_std: &log_std_leaf,
+                },
+            )
             .unwrap();
         std::hint::black_box(t.term);
     });
     let term_fwd_bwd = time(&mut || {
         let g = stats.gaussians(&mean0, &var0, p.ridge, 3).unwrap();
         let t = p
-            .terms(&g, &PolicyBatch { obs: &obs, mean: &mean_leaf, log_std: &log_std_leaf })
+            .terms(
+                &g,
+                &PolicyBatch {
+                    obs: &obs,
+                    mean: &mean_leaf,
+                    log_std: &log_std_leaf,
+                },
+            )
             .unwrap();
         t.loss.backward();
     });

@@ -63,7 +63,10 @@ impl Cholesky {
         for j in 0..k {
             let pivot = m[(j, j)] * m[(j, j)];
             if !pivot.is_finite() || pivot <= tol {
-                return Err(StatsError::NotPositiveDefinite { pivot: j, value: pivot });
+                return Err(StatsError::NotPositiveDefinite {
+                    pivot: j,
+                    value: pivot,
+                });
             }
         }
         let mut l = vec![0.0; k * k];
