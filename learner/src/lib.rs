@@ -23,6 +23,7 @@
 pub mod batch;
 pub mod engine;
 pub mod gae;
+pub mod kl;
 pub mod likelihood;
 pub mod segments;
 pub mod stats;
