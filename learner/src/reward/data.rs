@@ -18,7 +18,10 @@ pub struct SegmentRows {
 impl SegmentRows {
     /// No segments yet, each to be `steps` rows of `obs_dim` + `act_dim`.
     pub fn new(obs_dim: usize, act_dim: usize, steps: usize) -> SegmentRows {
-        assert!(obs_dim + act_dim > 0 && steps > 0, "segments need rows and columns");
+        assert!(
+            obs_dim + act_dim > 0 && steps > 0,
+            "segments need rows and columns"
+        );
         SegmentRows {
             obs_dim,
             act_dim,
@@ -61,9 +64,10 @@ impl SegmentRows {
 
     /// Number of segments.
     pub fn len(&self) -> usize {
-        self.obs.len().checked_div(self.steps * self.obs_dim).unwrap_or_else(|| {
-            self.actions.len() / (self.steps * self.act_dim)
-        })
+        self.obs
+            .len()
+            .checked_div(self.steps * self.obs_dim)
+            .unwrap_or_else(|| self.actions.len() / (self.steps * self.act_dim))
     }
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -166,8 +170,14 @@ mod tests {
         assert_eq!(set.classes(), [2, 0, 2]);
         assert_eq!(set.rows().segment_obs(1), [1.0; 6]);
         assert_eq!(set.rows().segment_actions(2), [3.0; 3]);
-        assert!(set.push(&[0.0; 6], &[0.0; 3], 4).unwrap_err().contains("class 4"));
-        assert!(set.push(&[0.0; 5], &[0.0; 3], 1).unwrap_err().contains("expected 6"));
+        assert!(set
+            .push(&[0.0; 6], &[0.0; 3], 4)
+            .unwrap_err()
+            .contains("class 4"));
+        assert!(set
+            .push(&[0.0; 5], &[0.0; 3], 1)
+            .unwrap_err()
+            .contains("expected 6"));
         assert!(set.push(&[f32::NAN; 6], &[0.0; 3], 1).is_err());
         assert_eq!(set.len(), 3);
         let mut rows = SegmentRows::new(0, 2, 2);

@@ -150,7 +150,11 @@ mod tests {
             ..RatingParams::new(n)
         };
         let (want, want_grad) = likelihood::loss_and_grad(p, &ls, &params).unwrap();
-        assert!(close(loss, want.loss), "loss {loss} vs {} for {p:?} {labels:?}", want.loss);
+        assert!(
+            close(loss, want.loss),
+            "loss {loss} vs {} for {p:?} {labels:?}",
+            want.loss
+        );
         assert_eq!(terms.accuracy, want.accuracy, "{p:?} {labels:?}");
         assert_eq!(terms.bounds, want.bounds);
         // Gradients may cancel to ~0; compare relative to the largest entry.
@@ -172,7 +176,11 @@ mod tests {
             let scale = [1e-3, 1.0, 50.0][case % 3];
             let p: Vec<f64> = (0..b).map(|_| scale * r.gen_range(-1.0..1.0)).collect();
             // Every fourth case lacks one class (lowest, a middle one, top).
-            let skip = if case % 4 == 0 { Some(case / 4 % n) } else { None };
+            let skip = if case % 4 == 0 {
+                Some(case / 4 % n)
+            } else {
+                None
+            };
             let labels: Vec<u32> = (0..b)
                 .map(|_| loop {
                     let c = r.gen_range(0..n);

@@ -73,7 +73,9 @@ impl Member {
                 layer
             })
             .collect();
-        let opt = nn::Adam::default().build(&vs, lr).expect("Adam over the member's variables");
+        let opt = nn::Adam::default()
+            .build(&vs, lr)
+            .expect("Adam over the member's variables");
         Member { vs, layers, opt }
     }
 
@@ -123,7 +125,10 @@ impl RewardModel {
             ));
         }
         if cfg.hidden.contains(&0) {
-            return Err(format!("reward.hidden {:?}: a layer of 0 units", cfg.hidden));
+            return Err(format!(
+                "reward.hidden {:?}: a layer of 0 units",
+                cfg.hidden
+            ));
         }
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend(&cfg.hidden);
@@ -189,8 +194,13 @@ impl RewardModel {
                 for chunk in order.chunks(batch) {
                     let idx: Vec<i64> = chunk.iter().map(|&j| j as i64).collect();
                     let labels: Vec<u32> = chunk.iter().map(|&j| data.classes()[j]).collect();
-                    let x = inputs.index_select(0, &Tensor::from_slice(&idx)).view([-1, inputs.size()[2]]);
-                    let returns = member.forward(&x).view([chunk.len() as i64, steps]).sum_dim_intlist(1i64, false, Kind::Float);
+                    let x = inputs
+                        .index_select(0, &Tensor::from_slice(&idx))
+                        .view([-1, inputs.size()[2]]);
+                    let returns = member
+                        .forward(&x)
+                        .view([chunk.len() as i64, steps])
+                        .sum_dim_intlist(1i64, false, Kind::Float);
                     let terms = rating_terms(&returns, &labels, classes, k);
                     member.opt.backward_step(&terms.loss);
                     loss += terms.loss.double_value(&[]) * chunk.len() as f64;
@@ -294,12 +304,22 @@ impl RewardModel {
             .collect();
         let named = self.named_variables();
         if stored.len() != named.len() {
-            return Err(at(format!("{} tensors, expected {}", stored.len(), named.len())));
+            return Err(at(format!(
+                "{} tensors, expected {}",
+                stored.len(),
+                named.len()
+            )));
         }
         for (name, var) in &named {
-            let src = stored.get(name).ok_or_else(|| at(format!("no tensor {name}")))?;
+            let src = stored
+                .get(name)
+                .ok_or_else(|| at(format!("no tensor {name}")))?;
             if src.size() != var.size() {
-                return Err(at(format!("{name} is {:?}, expected {:?}", src.size(), var.size())));
+                return Err(at(format!(
+                    "{name} is {:?}, expected {:?}",
+                    src.size(),
+                    var.size()
+                )));
             }
         }
         tch::no_grad(|| {
@@ -316,7 +336,9 @@ impl RewardModel {
             .iter()
             .enumerate()
             .flat_map(|(i, m)| {
-                m.vs.variables().into_iter().map(move |(name, t)| (format!("m{i}.{name}"), t))
+                m.vs.variables()
+                    .into_iter()
+                    .map(move |(name, t)| (format!("m{i}.{name}"), t))
             })
             .collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));

@@ -16,7 +16,7 @@
 //!
 //! The distances are computed as ‖a‖² + ‖b‖² − 2a·b in f32 through libtorch's
 //! matrix product, in chunks of rows, after centring the batch (which keeps
-//! the cancellation small), then `kthvalue`. [`knn_distances_exact`] is the
+//! the cancellation small), then `topk`. [`knn_distances_exact`] is the
 //! plain f64 loop it is tested against.
 //!
 //! Normalisation follows PEBBLE's `TorchRunningMeanStd` (mean 0, variance 1,
@@ -101,7 +101,10 @@ pub fn knn_distances(obs: &[f32], rows: usize, dim: usize, k: usize) -> Vec<f32>
             let sqc = sq.narrow(0, start as i64, len).view([-1, 1]);
             // ‖a‖² + ‖b‖² − 2 a·b, as one fused addmm.
             let d2 = (sq.view([1, -1]) + sqc).addmm_(&xc, &xt_m2);
-            let (v, _) = d2.kthvalue(kth, 1, false);
+            // The kth smallest: the largest of the kth smallest (topk is
+            // several times faster than kthvalue here).
+            let (v, _) = d2.topk(kth, 1, false, false);
+            let (v, _) = v.max_dim(1, false);
             out.extend(Vec::<f32>::try_from(v.clamp_min(0.0).sqrt()).expect("f32"));
         }
         out
@@ -156,7 +159,9 @@ mod tests {
     fn chunked_matrix_distances_match_the_plain_loop() {
         let mut r = rng(3, Purpose::Queries);
         let (rows, dim) = (1500, 7); // more than one chunk
-        let obs: Vec<f32> = (0..rows * dim).map(|_| 5.0 + r.gen_range(-1.0..1.0)).collect();
+        let obs: Vec<f32> = (0..rows * dim)
+            .map(|_| 5.0 + r.gen_range(-1.0..1.0))
+            .collect();
         let fast = knn_distances(&obs, rows, dim, 5);
         let exact = knn_distances_exact(&obs, rows, dim, 5);
         for (f, e) in fast.iter().zip(&exact) {

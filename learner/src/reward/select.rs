@@ -79,7 +79,11 @@ pub fn disagreement_scores(member_returns: &[Vec<f64>]) -> Vec<f64> {
     (0..len)
         .map(|j| {
             let mean = member_returns.iter().map(|r| r[j]).sum::<f64>() / e;
-            let var = member_returns.iter().map(|r| (r[j] - mean).powi(2)).sum::<f64>() / e;
+            let var = member_returns
+                .iter()
+                .map(|r| (r[j] - mean).powi(2))
+                .sum::<f64>()
+                / e;
             var.sqrt()
         })
         .collect()
@@ -114,7 +118,10 @@ pub fn entropy_scores(
         };
         let norm = likelihood::normalise(scale_from, likelihood::DEFAULT_EPS);
         let min = scale_from[norm.argmin];
-        let x: Vec<f64> = returns.iter().map(|p| (p - min) / norm.denominator).collect();
+        let x: Vec<f64> = returns
+            .iter()
+            .map(|p| (p - min) / norm.denominator)
+            .collect();
         mean += class_probs(&Tensor::from_slice(&x), &bounds, k);
     }
     let q = mean / candidates.len() as f64;

@@ -67,6 +67,15 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
     cov / (va * vb).sqrt()
 }
 
+/// The model's reward of the first `count` rows of `rows`.
+fn head(m: &RewardModel, rows: &SegmentRows, count: usize) -> Vec<f32> {
+    m.predict(
+        &rows.obs()[..count * OBS],
+        &rows.actions()[..count * ACT],
+        count,
+    )
+}
+
 fn model(cfg: &RewardConfig, seed: u64) -> RewardModel {
     RewardModel::new(cfg, 4, OBS, ACT, &mut rng(seed, Purpose::Torch)).unwrap()
 }
@@ -82,10 +91,20 @@ fn train_set(seed: u64) -> (RatedSet, SegmentRows) {
 #[test]
 fn learns_a_known_reward_from_binned_ratings() {
     let (set, _) = train_set(1);
-    assert!(set.class_counts().iter().all(|&c| c > 20), "{:?}", set.class_counts());
+    assert!(
+        set.class_counts().iter().all(|&c| c > 20),
+        "{:?}",
+        set.class_counts()
+    );
     let cfg = small_cfg();
-    let one = model(&RewardConfig { max_epochs: 1, ..cfg.clone() }, 5)
-        .fit(&set, &mut rng(1, Purpose::RewardModel(0)));
+    let one = model(
+        &RewardConfig {
+            max_epochs: 1,
+            ..cfg.clone()
+        },
+        5,
+    )
+    .fit(&set, &mut rng(1, Purpose::RewardModel(0)));
     let mut m = model(&cfg, 5);
     let stats = m.fit(&set, &mut rng(1, Purpose::RewardModel(0)));
     for (first, last) in one.members.iter().zip(&stats.members) {
@@ -103,7 +122,11 @@ fn learns_a_known_reward_from_binned_ratings() {
     let rewards = m.predict(fresh.obs(), fresh.actions(), fresh.len() * STEPS);
     assert!(rewards.iter().all(|r| r.abs() <= 1.0));
     let first: f64 = rewards[..STEPS].iter().map(|&v| v as f64).sum();
-    assert!((first - mean[0]).abs() < 1e-4 * (1.0 + first.abs()), "{first} vs {}", mean[0]);
+    assert!(
+        (first - mean[0]).abs() < 1e-4 * (1.0 + first.abs()),
+        "{first} vs {}",
+        mean[0]
+    );
 }
 
 #[test]
@@ -116,7 +139,7 @@ fn same_seeds_same_model_other_seeds_other_models() {
     let fitted = |init: u64, shuffle: u64| {
         let mut m = model(&cfg, init);
         let stats = m.fit(&set, &mut rng(shuffle, Purpose::RewardModel(0)));
-        (m.predict(rows.obs(), rows.actions(), 40), stats)
+        (head(&m, &rows, 40), stats)
     };
     let (a, sa) = fitted(7, 1);
     let (b, sb) = fitted(7, 1);
@@ -139,12 +162,18 @@ fn save_then_load_gives_the_same_predictions() {
     let path = dir.path().join("reward.ot");
     a.save(&path).unwrap();
     let mut b = model(&cfg, 2);
-    let before = b.predict(rows.obs(), rows.actions(), 100);
+    let before = head(&b, &rows, 100);
     b.load(&path).unwrap();
-    let want = a.predict(rows.obs(), rows.actions(), 100);
+    let want = head(&a, &rows, 100);
     assert_ne!(before, want);
-    assert_eq!(b.predict(rows.obs(), rows.actions(), 100), want);
-    let mut other = model(&RewardConfig { hidden: vec![16], ..cfg }, 1);
+    assert_eq!(head(&b, &rows, 100), want);
+    let mut other = model(
+        &RewardConfig {
+            hidden: vec![16],
+            ..cfg
+        },
+        1,
+    );
     assert!(other.load(&path).is_err());
 }
 
@@ -166,7 +195,12 @@ fn uniform_is_reproducible_per_seed_and_distinct() {
     sorted.dedup();
     assert_eq!(sorted.len(), 10);
     assert!(a.iter().all(|&i| i < 100));
-    assert_eq!(select::uniform(3, 10, &mut rng(1, Purpose::Queries)).indices.len(), 3);
+    assert_eq!(
+        select::uniform(3, 10, &mut rng(1, Purpose::Queries))
+            .indices
+            .len(),
+        3
+    );
 }
 
 #[test]
@@ -207,11 +241,20 @@ fn entropy_prefers_segments_near_a_class_bound() {
     assert!(h2[0] > 0.6 && h2[1] < 0.1, "{h2:?}");
     // With the model, on trained data: entropies lie in [0, ln n].
     let (set, rows) = train_set(6);
-    let mut m = model(&RewardConfig { max_epochs: 2, ..small_cfg() }, 1);
+    let mut m = model(
+        &RewardConfig {
+            max_epochs: 2,
+            ..small_cfg()
+        },
+        1,
+    );
     m.fit(&set, &mut rng(0, Purpose::RewardModel(0)));
     let s = select::entropy(&m, &set, &rows, 7);
     assert_eq!(s.indices.len(), 7);
-    assert!(s.scores.iter().all(|&v| (0.0..=4f64.ln() + 1e-9).contains(&v)));
+    assert!(s
+        .scores
+        .iter()
+        .all(|&v| (0.0..=4f64.ln() + 1e-9).contains(&v)));
     let empty = RatedSet::new(OBS, ACT, STEPS, 4);
     assert_eq!(select::entropy(&m, &empty, &rows, 7).indices.len(), 7);
 }
@@ -241,7 +284,10 @@ fn timing() {
     m.fit(&set, &mut rng(0, Purpose::RewardModel(0)));
     let per_epoch = t.elapsed().as_secs_f64() / 2.0;
     let rows = 16_000;
-    let (o, a) = (&set.rows().obs()[..rows * obs], &set.rows().actions()[..rows * act]);
+    let (o, a) = (
+        &set.rows().obs()[..rows * obs],
+        &set.rows().actions()[..rows * act],
+    );
     m.predict(o, a, rows);
     let t = Instant::now();
     for _ in 0..3 {
