@@ -25,5 +25,6 @@ pub mod engine;
 pub mod gae;
 pub mod kl;
 pub mod likelihood;
+pub mod reward;
 pub mod segments;
 pub mod stats;
