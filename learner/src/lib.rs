@@ -23,5 +23,6 @@
 pub mod batch;
 pub mod gae;
 pub mod likelihood;
+pub mod ppo;
 pub mod segments;
 pub mod stats;

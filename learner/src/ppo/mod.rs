@@ -1,0 +1,603 @@
+//! PPO in tch with Stable-Baselines3's semantics: a diagonal Gaussian policy
+//! (mean MLP, state-independent log-std) and a separate value MLP, trained on
+//! one iteration's [`Batch`] by `epochs` passes of shuffled minibatches with the
+//! clipped surrogate, an unclipped value loss, the entropy bonus, Adam (eps 1e-5)
+//! and global gradient-norm clipping. The weights export to the actors' flat
+//! layout (`mlrl_actors::policy`), and [`Ppo::update_with`] lets the caller add
+//! a differentiable term to each minibatch's loss (RbRL-KL's push-away).
+//!
+//! Randomness: [`Ppo::new`] draws the initial weights from libtorch's default
+//! generator (seed it first with `tch::manual_seed`, from
+//! `Purpose::Torch`); [`Ppo::update`] draws only the minibatch permutations,
+//! from the caller's generator (`Purpose::Minibatches`).
+
+mod adam;
+mod nets;
+#[cfg(test)]
+mod tests;
+
+use crate::batch::Batch;
+use adam::Adam;
+use anyhow::{anyhow, bail, Context};
+use mlrl_shared::config::{PpoConfig, Schedule};
+use mlrl_shared::seeding::Rng;
+use nets::{to_vec, MlpVars};
+use rand::seq::SliceRandom;
+use std::collections::HashMap;
+use std::path::Path;
+use tch::{nn, Device, Kind, Tensor};
+
+/// ln √(2π).
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+/// SB3's Adam epsilon (PyTorch's default is 1e-8).
+const ADAM_EPS: f64 = 1e-5;
+/// SB3's `normalize_advantage` epsilon.
+const ADV_EPS: f64 = 1e-8;
+
+/// A schedule's value at `progress_remaining` (1 at the start of training, 0
+/// at the end): `initial · progress_remaining` when linear, else `initial`.
+pub fn scheduled(initial: f64, schedule: Schedule, progress_remaining: f64) -> f64 {
+    match schedule {
+        Schedule::Linear => initial * progress_remaining,
+        Schedule::Constant => initial,
+    }
+}
+
+/// What the extra-loss hook of [`Ppo::update_with`] sees of one minibatch.
+pub struct MinibatchCtx<'a> {
+    /// The minibatch's normalised observations, `[n, obs_dim]`, on the device.
+    pub obs: &'a Tensor,
+    /// The policy's mean for them, `[n, action_dim]`, with grad.
+    pub mean: &'a Tensor,
+    /// The policy's log-std parameter, `[action_dim]` (the same for every row),
+    /// with grad.
+    pub log_std: &'a Tensor,
+    /// The minibatch's rows of the batch, in minibatch order.
+    pub rows: &'a [i64],
+    /// The epoch (from 0) and the minibatch within it (from 0).
+    pub epoch: usize,
+    pub minibatch: usize,
+}
+
+/// One update's statistics, as SB3's PPO logs them (`train/...`): means over
+/// the minibatches of the update, unless said otherwise.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PpoStats {
+    /// The clipped surrogate loss (`-min(r·A, clip(r)·A)`, averaged).
+    pub policy_loss: f64,
+    /// MSE(returns, V).
+    pub value_loss: f64,
+    /// The Gaussian's entropy (positive; SB3 logs its negative as entropy_loss).
+    pub entropy: f64,
+    /// `mean((r − 1) − ln r)`.
+    pub approx_kl: f64,
+    /// The fraction of rows with `|r − 1| > clip_range`.
+    pub clip_fraction: f64,
+    /// Of the batch's values for its returns: `1 − Var(R − V) / Var(R)` (NaN if
+    /// Var(R) is 0).
+    pub explained_variance: f64,
+    pub learning_rate: f64,
+    pub clip_range: f64,
+    /// The last minibatch's total loss (the extra term included).
+    pub loss: f64,
+    /// `mean(exp(log_std))` after the update.
+    pub std: f64,
+    /// The global gradient norm before clipping (not in SB3's log).
+    pub grad_norm: f64,
+    /// Minibatch steps taken.
+    pub minibatches: usize,
+    /// The extra hook's named scalars, each averaged over the minibatches that
+    /// reported it, in first-reported order.
+    pub extra: Vec<(String, f64)>,
+}
+
+/// The extra-loss hook: a scalar tensor added to the minibatch's loss and
+/// named scalars to log, or nothing.
+pub type ExtraLoss<'f> = dyn FnMut(&MinibatchCtx) -> Option<(Tensor, Vec<(String, f64)>)> + 'f;
+
+/// The PPO learner: networks, log-std, Adam state.
+#[derive(Debug)]
+pub struct Ppo {
+    cfg: PpoConfig,
+    obs_dim: usize,
+    action_dim: usize,
+    device: Device,
+    vs: nn::VarStore,
+    pi: MlpVars,
+    vf: MlpVars,
+    log_std: Tensor,
+    adam: Adam,
+}
+
+/// A batch's training columns on the device.
+struct BatchTensors {
+    obs: Tensor,
+    actions: Tensor,
+    log_probs: Tensor,
+    advantages: Tensor,
+    returns: Tensor,
+}
+
+impl BatchTensors {
+    fn new(b: &Batch, device: Device) -> BatchTensors {
+        let n = b.rows as i64;
+        let t = |xs: &[f32], cols: usize| {
+            Tensor::from_slice(xs)
+                .view([n, cols as i64])
+                .to_device(device)
+        };
+        BatchTensors {
+            obs: t(&b.obs, b.obs_dim),
+            actions: t(&b.actions, b.action_dim),
+            log_probs: t(&b.log_probs, 1).view([-1]),
+            advantages: t(&b.advantages, 1).view([-1]),
+            returns: t(&b.returns, 1).view([-1]),
+        }
+    }
+
+    fn select(&self, rows: &Tensor) -> BatchTensors {
+        BatchTensors {
+            obs: self.obs.index_select(0, rows),
+            actions: self.actions.index_select(0, rows),
+            log_probs: self.log_probs.index_select(0, rows),
+            advantages: self.advantages.index_select(0, rows),
+            returns: self.returns.index_select(0, rows),
+        }
+    }
+}
+
+/// `Σ_j log N(a_j; mean_j, exp(log_std_j)²)` per row.
+fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, actions: &Tensor) -> Tensor {
+    let z = (actions - mean) / log_std.exp();
+    (z.square() * -0.5 - log_std - HALF_LN_2PI).sum_dim_intlist(1, false, Kind::Float)
+}
+
+impl Ppo {
+    /// The networks for `obs_dim` → `action_dim` with `cfg`'s hidden sizes and
+    /// activation on `device`: policy mean MLP `[obs_dim, policy_hidden...,
+    /// action_dim]` (output gain 0.01), value MLP `[obs_dim, value_hidden..., 1]`
+    /// (output gain 1), hidden gains √2, zero biases, log-std `log_std_init`.
+    ///
+    /// Draws the orthogonal weights from libtorch's default CPU generator —
+    /// policy layers first, then value layers — so `tch::manual_seed` just
+    /// before fixes them (whatever the device). Not safe to interleave with
+    /// other threads' libtorch draws if reproducibility matters.
+    pub fn new(obs_dim: usize, action_dim: usize, cfg: &PpoConfig, device: Device) -> Ppo {
+        assert!(obs_dim > 0 && action_dim > 0, "dimensions must be positive");
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let sizes = |hidden: &[usize], out: usize| -> Vec<usize> {
+            std::iter::once(obs_dim)
+                .chain(hidden.iter().copied())
+                .chain(std::iter::once(out))
+                .collect()
+        };
+        let pi = MlpVars::new(
+            &(&root / "pi"),
+            &sizes(&cfg.policy_hidden, action_dim),
+            cfg.activation,
+            0.01,
+        );
+        let vf = MlpVars::new(
+            &(&root / "vf"),
+            &sizes(&cfg.value_hidden, 1),
+            cfg.activation,
+            1.0,
+        );
+        let log_std = root.var_copy(
+            "log_std",
+            &Tensor::full(
+                [action_dim as i64],
+                cfg.log_std_init,
+                (Kind::Float, Device::Cpu),
+            ),
+        );
+        let mut ppo = Ppo {
+            cfg: cfg.clone(),
+            obs_dim,
+            action_dim,
+            device,
+            vs,
+            pi,
+            vf,
+            log_std,
+            adam: Adam::new(&[], 0.9, 0.999, ADAM_EPS),
+        };
+        let params: Vec<Tensor> = ppo.named_params().into_iter().map(|(_, t)| t).collect();
+        ppo.adam = Adam::new(&params, 0.9, 0.999, ADAM_EPS);
+        ppo
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+    pub fn device(&self) -> Device {
+        self.device
+    }
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+    /// The VarStore holding every trainable tensor (policy, value, log-std).
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+    /// Adam steps taken so far.
+    pub fn optimizer_steps(&self) -> i64 {
+        self.adam.step
+    }
+
+    /// Every trainable tensor with its checkpoint name, in a fixed order:
+    /// policy layers, log-std, value layers.
+    fn named_params(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (net, tag) in [(&self.pi, "pi"), (&self.vf, "vf")] {
+            for (l, (w, b)) in net.layers.iter().enumerate() {
+                out.push((format!("{tag}_w{l}"), w.shallow_clone()));
+                out.push((format!("{tag}_b{l}"), b.shallow_clone()));
+            }
+            if tag == "pi" {
+                out.push(("log_std".to_string(), self.log_std.shallow_clone()));
+            }
+        }
+        out
+    }
+
+    /// The policy mean for normalised observations `[n, obs_dim]` on the
+    /// device, with grad (for terms computed outside [`Ppo::update_with`]).
+    pub fn mean_tensor(&self, obs: &Tensor) -> Tensor {
+        self.pi.forward(obs)
+    }
+    /// The log-std parameter `[action_dim]`, with grad.
+    pub fn log_std_tensor(&self) -> &Tensor {
+        &self.log_std
+    }
+
+    /// One PPO update on `batch` (SB3's `PPO.train`), at `progress_remaining`
+    /// (1 → 0 over training) for the schedules, minibatch order from `rng`.
+    pub fn update(&mut self, batch: &Batch, progress_remaining: f64, rng: &mut Rng) -> PpoStats {
+        self.update_with(batch, progress_remaining, rng, &mut |_| None)
+    }
+
+    /// [`Ppo::update`] with `extra` called on every minibatch after the policy's
+    /// forward pass: a returned scalar tensor (on the device) is added to that
+    /// minibatch's loss before the backward pass, and its named scalars are
+    /// averaged into [`PpoStats::extra`].
+    pub fn update_with(
+        &mut self,
+        batch: &Batch,
+        progress_remaining: f64,
+        rng: &mut Rng,
+        extra: &mut ExtraLoss,
+    ) -> PpoStats {
+        self.check_batch(batch);
+        let cfg = &self.cfg;
+        let lr = scheduled(cfg.learning_rate, cfg.lr_schedule, progress_remaining);
+        let clip = scheduled(cfg.clip_range, cfg.clip_schedule, progress_remaining);
+        let minibatch = cfg.minibatch.max(1);
+        let epochs = cfg.epochs;
+        let data = BatchTensors::new(batch, self.device);
+
+        // Sums over minibatches, kept on the device (one sync at the end):
+        // policy loss, value loss, entropy, approx KL, clip fraction, grad norm.
+        let mut sums = Tensor::zeros([6], (Kind::Float, self.device));
+        let mut last_loss = Tensor::zeros([], (Kind::Float, self.device));
+        let mut extra_sums: Vec<(String, f64, usize)> = Vec::new();
+        let mut steps = 0;
+        let mut order: Vec<i64> = (0..batch.rows as i64).collect();
+        for epoch in 0..epochs {
+            order.shuffle(rng);
+            for (k, rows) in order.chunks(minibatch).enumerate() {
+                let index = Tensor::from_slice(rows).to_device(self.device);
+                let mb = data.select(&index);
+                let (loss, stats, named) = self.minibatch_loss(&mb, clip, rows, epoch, k, extra);
+                self.adam.zero_grad();
+                loss.backward();
+                let norm = self.clip_grad_norm();
+                self.adam.step(lr);
+                tch::no_grad(|| {
+                    sums += Tensor::cat(&[stats, norm.view([1])], 0);
+                });
+                last_loss = loss.detach();
+                for (name, value) in named {
+                    match extra_sums.iter_mut().find(|(n, _, _)| *n == name) {
+                        Some((_, s, c)) => {
+                            *s += value;
+                            *c += 1;
+                        }
+                        None => extra_sums.push((name, value, 1)),
+                    }
+                }
+                steps += 1;
+            }
+        }
+        let sums = to_vec(&sums);
+        let mean = |i: usize| {
+            if steps == 0 {
+                f64::NAN
+            } else {
+                sums[i] as f64 / steps as f64
+            }
+        };
+        let log_std = to_vec(&self.log_std);
+        PpoStats {
+            policy_loss: mean(0),
+            value_loss: mean(1),
+            entropy: mean(2),
+            approx_kl: mean(3),
+            clip_fraction: mean(4),
+            grad_norm: mean(5),
+            explained_variance: explained_variance(&batch.values, &batch.returns),
+            learning_rate: lr,
+            clip_range: clip,
+            loss: if steps == 0 {
+                f64::NAN
+            } else {
+                f64::try_from(&last_loss).expect("a scalar")
+            },
+            std: log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>() / log_std.len() as f64,
+            minibatches: steps,
+            extra: extra_sums
+                .into_iter()
+                .map(|(n, s, c)| (n, s / c as f64))
+                .collect(),
+        }
+    }
+
+    fn check_batch(&self, b: &Batch) {
+        assert_eq!(b.obs_dim, self.obs_dim, "batch obs_dim");
+        assert_eq!(b.action_dim, self.action_dim, "batch action_dim");
+        let n = b.rows;
+        for (name, len, want) in [
+            ("obs", b.obs.len(), n * self.obs_dim),
+            ("actions", b.actions.len(), n * self.action_dim),
+            ("log_probs", b.log_probs.len(), n),
+            ("values", b.values.len(), n),
+            ("advantages", b.advantages.len(), n),
+            ("returns", b.returns.len(), n),
+        ] {
+            assert_eq!(
+                len, want,
+                "batch column {name} has {len} values for {n} rows"
+            );
+        }
+    }
+
+    /// One minibatch's loss (with grad), its detached statistics `[policy loss,
+    /// value loss, entropy, approx KL, clip fraction]` and the hook's scalars.
+    fn minibatch_loss(
+        &self,
+        mb: &BatchTensors,
+        clip: f64,
+        rows: &[i64],
+        epoch: usize,
+        minibatch: usize,
+        extra: &mut ExtraLoss,
+    ) -> (Tensor, Tensor, Vec<(String, f64)>) {
+        let mean = self.pi.forward(&mb.obs);
+        let log_prob = gaussian_log_prob(&mean, &self.log_std, &mb.actions);
+        // The entropy of N(mean, diag σ²) is Σ_j (½ + ln √(2π) + ln σ_j) for
+        // every row.
+        let entropy = (&self.log_std + (0.5 + HALF_LN_2PI)).sum(Kind::Float);
+
+        let adv = &mb.advantages;
+        let adv = if rows.len() > 1 {
+            (adv - adv.mean(Kind::Float)) / (adv.std(true) + ADV_EPS)
+        } else {
+            adv.shallow_clone()
+        };
+        let log_ratio = &log_prob - &mb.log_probs;
+        let ratio = log_ratio.exp();
+        let surrogate = (&adv * &ratio).min_other(&(&adv * ratio.clamp(1.0 - clip, 1.0 + clip)));
+        let policy_loss = -surrogate.mean(Kind::Float);
+
+        let values = self.vf.forward(&mb.obs).view([-1]);
+        let value_loss = (&mb.returns - values).square().mean(Kind::Float);
+
+        let mut loss = &policy_loss + value_loss.shallow_clone() * self.cfg.value_coef
+            - entropy.shallow_clone() * self.cfg.entropy_coef;
+        let ctx = MinibatchCtx {
+            obs: &mb.obs,
+            mean: &mean,
+            log_std: &self.log_std,
+            rows,
+            epoch,
+            minibatch,
+        };
+        let mut named = Vec::new();
+        if let Some((term, scalars)) = extra(&ctx) {
+            loss = loss + term;
+            named = scalars;
+        }
+        let stats = tch::no_grad(|| {
+            let clip_fraction = (&ratio - 1.0)
+                .abs()
+                .gt(clip)
+                .to_kind(Kind::Float)
+                .mean(Kind::Float);
+            let approx_kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float);
+            Tensor::stack(
+                &[
+                    policy_loss.detach(),
+                    value_loss.detach(),
+                    entropy.detach(),
+                    approx_kl,
+                    clip_fraction,
+                ],
+                0,
+            )
+        });
+        (loss, stats, named)
+    }
+
+    /// `torch.nn.utils.clip_grad_norm_` over every parameter together, to
+    /// `max_grad_norm`, on the device; returns the norm before clipping.
+    fn clip_grad_norm(&mut self) -> Tensor {
+        let max = self.cfg.max_grad_norm;
+        tch::no_grad(|| {
+            let mut grads: Vec<Tensor> = self
+                .named_params()
+                .iter()
+                .map(|(_, p)| p.grad())
+                .filter(Tensor::defined)
+                .collect();
+            if grads.is_empty() {
+                return Tensor::zeros([], (Kind::Float, self.device));
+            }
+            let norms: Vec<Tensor> = grads.iter().map(Tensor::norm).collect();
+            let total = Tensor::stack(&norms, 0).norm();
+            let coef = ((&total + 1e-6).reciprocal() * max).clamp_max(1.0);
+            for g in &mut grads {
+                let _ = g.g_mul_(&coef);
+            }
+            total
+        })
+    }
+
+    fn rows_tensor(&self, xs: &[f32], rows: usize, cols: usize) -> Tensor {
+        assert_eq!(xs.len(), rows * cols, "expected {rows} rows of {cols}");
+        Tensor::from_slice(xs)
+            .view([rows as i64, cols as i64])
+            .to_device(self.device)
+    }
+
+    /// The policy mean (rows × action_dim) for normalised observations
+    /// (rows × obs_dim).
+    pub fn forward_mean(&self, obs_norm: &[f32], rows: usize) -> Vec<f32> {
+        let x = self.rows_tensor(obs_norm, rows, self.obs_dim);
+        tch::no_grad(|| to_vec(&self.pi.forward(&x)))
+    }
+
+    /// The value (rows) of normalised observations (rows × obs_dim).
+    pub fn value(&self, obs_norm: &[f32], rows: usize) -> Vec<f32> {
+        let x = self.rows_tensor(obs_norm, rows, self.obs_dim);
+        tch::no_grad(|| to_vec(&self.vf.forward(&x)))
+    }
+
+    /// The log-probability (rows) of raw actions (rows × action_dim) under the
+    /// policy at normalised observations (rows × obs_dim).
+    pub fn log_prob(&self, obs_norm: &[f32], actions: &[f32], rows: usize) -> Vec<f32> {
+        let x = self.rows_tensor(obs_norm, rows, self.obs_dim);
+        let a = self.rows_tensor(actions, rows, self.action_dim);
+        tch::no_grad(|| to_vec(&gaussian_log_prob(&self.pi.forward(&x), &self.log_std, &a)))
+    }
+
+    pub fn log_std(&self) -> Vec<f32> {
+        to_vec(&self.log_std)
+    }
+
+    /// The policy in `GaussianPolicy::load_flat`'s layout: mean MLP, log-std,
+    /// then the given normaliser statistics (obs_dim each).
+    pub fn policy_flat(&self, obs_mean: &[f32], obs_var: &[f32]) -> Vec<f32> {
+        assert_eq!(obs_mean.len(), self.obs_dim, "obs_mean length");
+        assert_eq!(obs_var.len(), self.obs_dim, "obs_var length");
+        let mut flat = self.pi.flat();
+        flat.extend(self.log_std());
+        flat.extend_from_slice(obs_mean);
+        flat.extend_from_slice(obs_var);
+        flat
+    }
+
+    /// The value MLP in `Mlp::load_flat`'s layout (sizes `[obs_dim,
+    /// value_hidden..., 1]`).
+    pub fn value_flat(&self) -> Vec<f32> {
+        self.vf.flat()
+    }
+
+    /// Every parameter in one vector (policy MLP, log-std, value MLP): for
+    /// comparisons.
+    pub fn all_params_flat(&self) -> Vec<f32> {
+        self.named_params()
+            .iter()
+            .flat_map(|(_, t)| to_vec(t))
+            .collect()
+    }
+
+    /// Writes the learner's state — every parameter and Adam's moments and step
+    /// count — to one file (libtorch's named-tensor format, on the CPU).
+    pub fn save(&self, path: impl AsRef<Path>) -> anyhow::Result<()> {
+        let mut named: Vec<(String, Tensor)> = Vec::new();
+        for (i, (name, p)) in self.named_params().into_iter().enumerate() {
+            named.push((
+                format!("adam_m_{name}"),
+                self.adam.m[i].to_device(Device::Cpu),
+            ));
+            named.push((
+                format!("adam_v_{name}"),
+                self.adam.v[i].to_device(Device::Cpu),
+            ));
+            named.push((name, p.detach().to_device(Device::Cpu)));
+        }
+        named.push(("adam_step".to_string(), self.adam.step_tensor()));
+        let path = path.as_ref();
+        Tensor::save_multi(&named, path).with_context(|| format!("saving {}", path.display()))
+    }
+
+    /// Reads a state written by [`Ppo::save`] for the same sizes. Checks every
+    /// name and shape before changing anything.
+    pub fn load(&mut self, path: impl AsRef<Path>) -> anyhow::Result<()> {
+        let path = path.as_ref();
+        let loaded: HashMap<String, Tensor> = Tensor::load_multi(path)
+            .with_context(|| format!("loading {}", path.display()))?
+            .into_iter()
+            .collect();
+        let get = |name: &str, like: &Tensor| -> anyhow::Result<&Tensor> {
+            let t = loaded
+                .get(name)
+                .ok_or_else(|| anyhow!("{}: no tensor {name}", path.display()))?;
+            if t.size() != like.size() {
+                bail!(
+                    "{}: {name} has shape {:?}, expected {:?}",
+                    path.display(),
+                    t.size(),
+                    like.size()
+                );
+            }
+            Ok(t)
+        };
+        let named = self.named_params();
+        for (i, (name, p)) in named.iter().enumerate() {
+            get(name, p)?;
+            get(&format!("adam_m_{name}"), &self.adam.m[i])?;
+            get(&format!("adam_v_{name}"), &self.adam.v[i])?;
+        }
+        let step = loaded
+            .get("adam_step")
+            .ok_or_else(|| anyhow!("{}: no tensor adam_step", path.display()))?;
+        let step =
+            i64::try_from(step).map_err(|e| anyhow!("{}: adam_step: {e}", path.display()))?;
+        tch::no_grad(|| -> anyhow::Result<()> {
+            for (i, (name, p)) in named.iter().enumerate() {
+                p.shallow_clone().copy_(get(name, p)?);
+                self.adam.m[i].copy_(get(&format!("adam_m_{name}"), p)?);
+                self.adam.v[i].copy_(get(&format!("adam_v_{name}"), p)?);
+            }
+            Ok(())
+        })?;
+        self.adam.step = step;
+        Ok(())
+    }
+}
+
+/// SB3's `explained_variance(y_pred = values, y_true = returns)`:
+/// `1 − Var(y_true − y_pred) / Var(y_true)`, NaN when Var(y_true) is 0.
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    assert_eq!(values.len(), returns.len());
+    let n = returns.len() as f64;
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = xs.collect();
+        let m = v.iter().sum::<f64>() / n;
+        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n
+    };
+    let var_y = var(&mut returns.iter().map(|&r| r as f64));
+    if var_y == 0.0 || returns.is_empty() {
+        return f64::NAN;
+    }
+    let var_diff = var(&mut returns
+        .iter()
+        .zip(values)
+        .map(|(&r, &v)| r as f64 - v as f64));
+    1.0 - var_diff / var_y
+}
