@@ -408,7 +408,7 @@ impl Ppo {
         };
         let mut named = Vec::new();
         if let Some((term, scalars)) = extra(&ctx) {
-            loss = loss + term;
+            loss += term;
             named = scalars;
         }
         let stats = tch::no_grad(|| {

@@ -200,10 +200,14 @@ fn same_seeds_give_identical_bits_and_different_seeds_do_not() {
 fn above_below_batch(ppo: &Ppo, rows: usize) -> Batch {
     let mut b = random_batch(ppo, rows, 8);
     let mean = ppo.forward_mean(&b.obs, rows);
-    for k in 0..rows {
+    for (k, (&m, (action, adv))) in mean
+        .iter()
+        .zip(b.actions.iter_mut().zip(&mut b.advantages))
+        .enumerate()
+    {
         let up = k % 2 == 0;
-        b.actions[k] = mean[k] + if up { 0.5 } else { -0.5 };
-        b.advantages[k] = if up { 1.0 } else { -1.0 };
+        *action = m + if up { 0.5 } else { -0.5 };
+        *adv = if up { 1.0 } else { -1.0 };
     }
     b.log_probs = ppo.log_prob(&b.obs, &b.actions, rows);
     b
@@ -384,7 +388,7 @@ fn adam_steps_like_torch_on_a_hand_computed_case() {
             k + 1
         );
     }
-    let _ = p.zero_grad();
+    p.zero_grad();
 }
 
 #[test]
