@@ -629,7 +629,7 @@ fn timing_minibatch_updates_per_second() {
         activation: Activation::Tanh,
         ..PpoConfig::default()
     };
-    let rows = 4096;
+    let rows = 1024;
     for threads in [1, 2] {
         tch::set_num_threads(threads);
         for minibatch in [64, 128] {
