@@ -25,6 +25,7 @@ pub mod engine;
 pub mod gae;
 pub mod kl;
 pub mod likelihood;
+pub mod ppo;
 pub mod reward;
 pub mod segments;
 pub mod stats;
