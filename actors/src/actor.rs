@@ -17,9 +17,9 @@
 use crate::policy::{Activation, GaussianPolicy, Mlp, Scratch};
 use crate::tasks::{Env, EnvError};
 use mlrl_shared::seeding::{rng, Purpose, Rng};
-use mlrl_shared::wire::{
-    ChunkHeader, ChunkLayout, CHUNK_VERSION, END_CONTINUE, END_TERMINATED, END_TRUNCATED,
-};
+use mlrl_shared::wire::{ChunkHeader, ChunkLayout, ChunkViewMut, EpisodeEnd, CHUNK_VERSION};
+#[cfg(test)]
+use mlrl_shared::wire::{END_CONTINUE, END_TRUNCATED};
 
 /// What an actor is.
 #[derive(Clone, Debug)]
@@ -206,7 +206,8 @@ impl Actor {
             _pad: 0,
         };
         self.sequence += 1;
-        let (o, a, s) = (l.obs_dim, l.action_dim, l.state_dim);
+        let mut chunk = ChunkViewMut::new(l, payload).expect("length checked above");
+        let (o, a) = (l.obs_dim, l.action_dim);
         let mut final_obs = vec![0.0; o];
         for t in 0..l.steps {
             self.policy.act(
@@ -219,39 +220,39 @@ impl Actor {
             );
             self.values_of_current_obs();
             for i in 0..l.envs {
-                let at = l.at(i, t);
-                let obs = &self.obs[i * o..(i + 1) * o];
-                payload[l.obs().start + at * o..][..o].copy_from_slice(obs);
-                for (dst, &src) in payload[l.actions().start + at * a..][..a]
+                chunk
+                    .obs_mut(i, t)
+                    .copy_from_slice(&self.obs[i * o..(i + 1) * o]);
+                for (dst, &src) in chunk
+                    .action_mut(i, t)
                     .iter_mut()
                     .zip(&self.raw_actions[i * a..])
                 {
                     *dst = src as f64;
                 }
-                payload[l.log_probs().start + at] = self.log_probs[i] as f64;
-                payload[l.values().start + at] = self.values[i] as f64;
-                self.envs[i]
-                    .physics()
-                    .state_into(&mut payload[l.states().start + at * s..][..s]);
+                chunk.set_log_prob(i, t, self.log_probs[i] as f64);
+                chunk.set_value(i, t, self.values[i] as f64);
+                self.envs[i].physics().state_into(chunk.state_mut(i, t));
 
                 let step = self.envs[i].step(&self.actions[i * a..(i + 1) * a], &mut final_obs);
-                payload[l.rewards().start + at] = step.reward;
+                chunk.set_reward(i, t, step.reward);
                 self.returns[i] += step.reward;
-                let (end, final_value) = if step.unstable {
+                let end = if step.unstable {
                     self.unstable_episodes += 1;
-                    (END_TERMINATED, 0.0)
+                    EpisodeEnd::Terminated
                 } else if step.last {
-                    (END_TRUNCATED, self.value_of(&final_obs) as f64)
+                    EpisodeEnd::Truncated {
+                        final_value: self.value_of(&final_obs) as f64,
+                    }
                 } else {
-                    (END_CONTINUE, 0.0)
+                    EpisodeEnd::Continue
                 };
-                payload[l.ends().start + at] = end;
-                payload[l.final_values().start + at] = final_value;
+                chunk.set_end(i, t, end);
                 let obs = &mut self.obs[i * o..(i + 1) * o];
-                if end == END_CONTINUE {
+                if !end.ends_episode() {
                     obs.copy_from_slice(&final_obs);
                 } else {
-                    if end == END_TRUNCATED {
+                    if let EpisodeEnd::Truncated { .. } = end {
                         self.finished.push(self.returns[i]);
                     }
                     self.returns[i] = 0.0;
@@ -261,7 +262,7 @@ impl Actor {
         }
         self.values_of_current_obs();
         for i in 0..l.envs {
-            payload[l.bootstrap_values().start + i] = self.values[i] as f64;
+            chunk.set_bootstrap_value(i, self.values[i] as f64);
         }
     }
 }

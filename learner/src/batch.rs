@@ -7,9 +7,7 @@
 //! f32 (what the network trains on).
 
 use crate::gae::{gae, Discount, StepEnd};
-use mlrl_shared::wire::{
-    ChunkHeader, ChunkLayout, CHUNK_VERSION, END_CONTINUE, END_TERMINATED, END_TRUNCATED,
-};
+use mlrl_shared::wire::{ChunkHeader, ChunkLayout, ChunkView, EpisodeEnd, CHUNK_VERSION};
 
 /// Rows of one iteration, row-major (`obs` is rows × obs_dim, ...).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -35,7 +33,7 @@ pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<
         return Err("no chunks".into());
     };
     let layout = ChunkLayout::from_header(first);
-    let mut by_actor: Vec<Option<&[f64]>> = vec![None; chunks.len()];
+    let mut by_actor: Vec<Option<ChunkView>> = vec![None; chunks.len()];
     for (h, payload) in chunks {
         if h.version != CHUNK_VERSION {
             return Err(format!(
@@ -56,16 +54,16 @@ pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<
                 h.actor, h.policy_version, first.policy_version
             ));
         }
-        if payload.len() != layout.len() {
+        let Ok(view) = ChunkView::new(layout, payload) else {
             return Err(format!(
                 "chunk of actor {} has {} values, its layout needs {}",
                 h.actor,
                 payload.len(),
                 layout.len()
             ));
-        }
+        };
         match by_actor.get_mut(h.actor as usize) {
-            Some(slot @ None) => *slot = Some(payload),
+            Some(slot @ None) => *slot = Some(view),
             Some(Some(_)) => return Err(format!("two chunks from actor {}", h.actor)),
             None => {
                 return Err(format!(
@@ -93,39 +91,26 @@ pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<
     };
     let to_f32 = |xs: &[f64]| xs.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let mut ends = vec![StepEnd::Continue; t_len];
-    for (actor, payload) in by_actor.into_iter().enumerate() {
-        let p = payload.expect("every slot was filled: K chunks, K distinct indices below K");
+    for (actor, chunk) in by_actor.into_iter().enumerate() {
+        let c = chunk.expect("every slot was filled: K chunks, K distinct indices below K");
         for env in 0..layout.envs {
-            let span = |region: std::ops::Range<usize>, width: usize| {
-                let start = region.start + layout.at(env, 0) * width;
-                &p[start..start + t_len * width]
-            };
             let row0 = batch.log_probs.len();
-            batch.obs.extend(to_f32(span(layout.obs(), o)));
-            batch.actions.extend(to_f32(span(layout.actions(), a)));
-            batch.log_probs.extend(to_f32(span(layout.log_probs(), 1)));
-            batch.values.extend(to_f32(span(layout.values(), 1)));
-            batch.rewards.extend(to_f32(span(layout.rewards(), 1)));
-            let final_values = span(layout.final_values(), 1);
-            for (t, (&code, end)) in span(layout.ends(), 1)
-                .iter()
-                .zip(ends.iter_mut())
-                .enumerate()
-            {
-                *end = match code {
-                    c if c == END_CONTINUE => StepEnd::Continue,
-                    c if c == END_TRUNCATED => StepEnd::Truncated {
-                        final_value: final_values[t] as f32,
+            batch.obs.extend(to_f32(c.obs_of(env)));
+            batch.actions.extend(to_f32(c.actions_of(env)));
+            batch.log_probs.extend(to_f32(c.log_probs_of(env)));
+            batch.values.extend(to_f32(c.values_of(env)));
+            batch.rewards.extend(to_f32(c.rewards_of(env)));
+            for (t, end) in ends.iter_mut().enumerate() {
+                *end = match c.end(env, t) {
+                    Ok(EpisodeEnd::Continue) => StepEnd::Continue,
+                    Ok(EpisodeEnd::Truncated { final_value }) => StepEnd::Truncated {
+                        final_value: final_value as f32,
                     },
-                    c if c == END_TERMINATED => StepEnd::Terminated,
-                    c => {
-                        return Err(format!(
-                            "actor {actor} env {env} step {t}: unknown end code {c}"
-                        ))
-                    }
+                    Ok(EpisodeEnd::Terminated) => StepEnd::Terminated,
+                    Err(e) => return Err(format!("actor {actor} env {env} step {t}: {e}")),
                 };
             }
-            let bootstrap = p[layout.bootstrap_values().start + env] as f32;
+            let bootstrap = c.bootstrap_value(env) as f32;
             let rows = row0..row0 + t_len;
             gae(
                 &batch.rewards[rows.clone()],
