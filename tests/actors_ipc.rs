@@ -42,7 +42,7 @@ fn two_actor_processes_deliver_the_in_process_chunks() {
     let len = actors[0].layout().len();
     let mut expected: Vec<Vec<(ChunkHeader, Vec<f64>)>> = vec![Vec::new(), Vec::new()];
     for version in [5u64, 6] {
-        for (k, actor) in actors.iter_mut().enumerate() {
+        for actor in actors.iter_mut() {
             actor.load_weights(version, &policy, &value).unwrap();
             let mut h = ChunkHeader::default();
             let mut payload = vec![0.0; len];
