@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod policy_file;
+pub mod rating_wire;
 pub mod run_dir;
 pub mod seeding;
 pub mod segments_file;

@@ -37,7 +37,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// The service flavour: ports are `Send`, so an end may move to a thread.
-type Svc = ipc_threadsafe::Service;
+pub(crate) type Svc = ipc_threadsafe::Service;
 
 /// `chunks_ready` event: a chunk was published.
 pub const CHUNK: EventId = EventId::new(1);
@@ -90,13 +90,13 @@ pub struct ActorEnd {
 /// removes the run's one file iceoryx2 never removes (the node counter of
 /// the prefix, a `…_node.<version>.global_mgmt` shared-memory segment):
 /// whichever end drops last sees no nodes and removes it.
-struct RunNode {
+pub(crate) struct RunNode {
     node: Option<Node<Svc>>,
     config: Config,
 }
 
 impl RunNode {
-    fn get(&self) -> &Node<Svc> {
+    pub(crate) fn get(&self) -> &Node<Svc> {
         self.node.as_ref().expect("the node lives until the end drops")
     }
 }
@@ -122,7 +122,7 @@ pub(crate) fn iceoryx2_root() -> PathBuf {
     PathBuf::from(Config::default().global.root_path().to_string())
 }
 
-fn service_error(what: &str, e: impl std::fmt::Debug) -> TransportError {
+pub(crate) fn service_error(what: &str, e: impl std::fmt::Debug) -> TransportError {
     TransportError::Service(format!("{what}: {e:?}"))
 }
 
@@ -136,7 +136,7 @@ fn config(names: &ServiceNames) -> Result<Config, TransportError> {
     Ok(config)
 }
 
-fn node(names: &ServiceNames, name: &str) -> Result<RunNode, TransportError> {
+pub(crate) fn node(names: &ServiceNames, name: &str) -> Result<RunNode, TransportError> {
     let node_name =
         NodeName::new(name).map_err(|e| service_error(&format!("node name {name}"), e))?;
     let config = config(names)?;
@@ -156,7 +156,7 @@ fn node(names: &ServiceNames, name: &str) -> Result<RunNode, TransportError> {
     Ok(node)
 }
 
-fn service_name(name: &str) -> Result<ServiceName, TransportError> {
+pub(crate) fn service_name(name: &str) -> Result<ServiceName, TransportError> {
     ServiceName::new(name).map_err(|e| service_error(&format!("service name {name}"), e))
 }
 

@@ -21,6 +21,7 @@
 pub mod ipc;
 pub mod memory;
 mod names;
+pub mod rating;
 
 pub use ipc::{ActorEnd, LearnerEnd};
 pub use names::ServiceNames;

@@ -51,6 +51,24 @@ impl ServiceNames {
         self.service("weights_ready")
     }
 
+    /// Rating queries, learner → raters (`[f64]` under a `QueryHeader`;
+    /// zero rewards).
+    pub fn queries(&self) -> String {
+        self.service("queries")
+    }
+    /// The same queries with the true rewards, for simulated raters only.
+    pub fn queries_sim(&self) -> String {
+        self.service("queries_sim")
+    }
+    /// Ratings, raters → learner (`RatingMsg`).
+    pub fn ratings(&self) -> String {
+        self.service("ratings")
+    }
+    /// Acknowledgements, learner → raters (`AckMsg`).
+    pub fn acks(&self) -> String {
+        self.service("acks")
+    }
+
     fn service(&self, what: &str) -> String {
         format!("mlrl/{:016x}/{what}", self.hash)
     }
