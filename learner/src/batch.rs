@@ -2,9 +2,12 @@
 //! order — actor, then environment, then step — whatever order the chunks
 //! arrived in, so that a run with a fixed seed is deterministic.
 //!
-//! Advantages and returns come from [`crate::gae`] per environment; the
-//! observation, action, log-probability and value columns are the chunk's, in
-//! f32 (what the network trains on).
+//! [`gather`] copies the chunks' columns (observations, actions,
+//! log-probabilities, values, true rewards, episode ends) in f32, what the
+//! network trains on; [`advantages`] then runs [`crate::gae`] per
+//! environment on whichever reward PPO trains on — the true one (`ppo`) or
+//! the reward model's (`rbrl`, `rbrl-kl`). [`assemble`] is both, on the true
+//! reward.
 
 use crate::gae::{gae, Discount, StepEnd};
 use mlrl_shared::wire::{ChunkHeader, ChunkLayout, ChunkView, EpisodeEnd, CHUNK_VERSION};
@@ -23,12 +26,46 @@ pub struct Batch {
     pub returns: Vec<f32>,
     /// The true reward of each row (for logging; PPO trains on `returns`).
     pub rewards: Vec<f32>,
+    /// Steps per environment rollout (T): rows come in runs of T per env.
+    pub steps: usize,
+    /// How each row's step ended.
+    pub ends: Vec<StepEnd>,
+    /// V(s_T) of each environment rollout, after its last step.
+    pub bootstrap_values: Vec<f32>,
 }
 
-/// Assembles the batch from one chunk per actor. `chunks` may come in any
-/// order; they must be one per actor index 0..K, with one layout and one
-/// policy version, and well-formed `ends` codes.
+/// [`gather`], then [`advantages`] on the true reward.
 pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<Batch, String> {
+    let mut batch = gather(chunks)?;
+    let rewards = batch.rewards.clone();
+    advantages(&mut batch, &rewards, discount);
+    Ok(batch)
+}
+
+/// GAE per environment rollout on `rewards` (one per row): fills
+/// `advantages` and `returns`.
+pub fn advantages(batch: &mut Batch, rewards: &[f32], discount: Discount) {
+    assert_eq!(rewards.len(), batch.rows, "one reward per row");
+    let t_len = batch.steps;
+    for (env, &bootstrap) in batch.bootstrap_values.iter().enumerate() {
+        let rows = env * t_len..(env + 1) * t_len;
+        gae(
+            &rewards[rows.clone()],
+            &batch.values[rows.clone()],
+            &batch.ends[rows.clone()],
+            bootstrap,
+            discount,
+            &mut batch.advantages[rows.clone()],
+            &mut batch.returns[rows],
+        );
+    }
+}
+
+/// The batch's columns from one chunk per actor, advantages not yet
+/// computed. `chunks` may come in any order; they must be one per actor
+/// index 0..K, with one layout and one policy version, and well-formed
+/// `ends` codes.
+pub fn gather(chunks: &[(ChunkHeader, &[f64])]) -> Result<Batch, String> {
     let Some((first, _)) = chunks.first() else {
         return Err("no chunks".into());
     };
@@ -88,6 +125,9 @@ pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<
         advantages: vec![0.0; rows],
         returns: vec![0.0; rows],
         rewards: Vec::with_capacity(rows),
+        steps: t_len,
+        ends: Vec::with_capacity(rows),
+        bootstrap_values: Vec::with_capacity(chunks.len() * layout.envs),
     };
     let to_f32 = |xs: &[f64]| xs.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let mut ends = vec![StepEnd::Continue; t_len];
@@ -110,17 +150,9 @@ pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<
                     Err(e) => return Err(format!("actor {actor} env {env} step {t}: {e}")),
                 };
             }
-            let bootstrap = c.bootstrap_value(env) as f32;
-            let rows = row0..row0 + t_len;
-            gae(
-                &batch.rewards[rows.clone()],
-                &batch.values[rows.clone()],
-                &ends,
-                bootstrap,
-                discount,
-                &mut batch.advantages[rows.clone()],
-                &mut batch.returns[rows],
-            );
+            debug_assert_eq!(row0, batch.ends.len());
+            batch.ends.extend_from_slice(&ends);
+            batch.bootstrap_values.push(c.bootstrap_value(env) as f32);
         }
     }
     Ok(batch)
