@@ -24,7 +24,7 @@ use crate::{
     answers, check_chunk, check_filled_chunk, check_weights, wanted, ChunkSink, ChunkSource,
     ServiceNames, TransportError, WeightsSink, WeightsSource,
 };
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -97,7 +97,9 @@ struct RunNode {
 
 impl RunNode {
     fn get(&self) -> &Node<Svc> {
-        self.node.as_ref().expect("the node lives until the end drops")
+        self.node
+            .as_ref()
+            .expect("the node lives until the end drops")
     }
 }
 
@@ -140,19 +142,15 @@ fn node(names: &ServiceNames, name: &str) -> Result<RunNode, TransportError> {
     let node_name =
         NodeName::new(name).map_err(|e| service_error(&format!("node name {name}"), e))?;
     let config = config(names)?;
-    let node = NodeBuilder::new()
+    let created = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Svc>();
-    // Wrapped at once, so that a failure below still removes the counter.
-    let node = RunNode {
-        node: node.ok(),
-        config,
-    };
-    if node.node.is_none() {
-        return Err(TransportError::Service(format!("creating node {name} failed")));
-    }
+    // Wrapped before anything can fail, so that a failure still removes the
+    // node counter that creating the node made.
+    let mut node = RunNode { node: None, config };
+    node.node = Some(created.map_err(|e| service_error(&format!("creating node {name}"), e))?);
     Ok(node)
 }
 
@@ -160,8 +158,8 @@ fn service_name(name: &str) -> Result<ServiceName, TransportError> {
     ServiceName::new(name).map_err(|e| service_error(&format!("service name {name}"), e))
 }
 
-/// Waits on `listener` until `deadline`; the ids that fired go to `seen`.
-/// `Ok(false)` when the deadline has passed.
+/// Waits on `listener` until `deadline` or an event; the ids that fired go
+/// to `seen`. `Ok(false)` when the deadline has passed.
 fn wait_until(
     listener: &Listener<Svc>,
     deadline: Instant,
@@ -171,10 +169,13 @@ fn wait_until(
     if now >= deadline {
         return Ok(false);
     }
-    listener
-        .timed_wait(|e| seen(e.id), deadline - now)
-        .map_err(|e| service_error("waiting for an event", e))?;
-    Ok(true)
+    match listener.timed_wait(|e| seen(e.id), deadline - now) {
+        Ok(_) => Ok(true),
+        // A signal (the process's own handlers run): return now as a timeout,
+        // so that the caller checks its flags and peers, then retries.
+        Err(ListenerWaitError::InterruptSignal) => Err(TransportError::Timeout),
+        Err(e) => Err(service_error("waiting for an event", e)),
+    }
 }
 
 impl LearnerEnd {
@@ -191,7 +192,8 @@ impl LearnerEnd {
         let node = node(names, "mlrl-learner")?;
         // NodeBuilder already cleans up dead nodes; this waits for a cleanup
         // another process may have begun.
-        node.get().blocking_cleanup_dead_nodes(Duration::from_millis(500));
+        node.get()
+            .blocking_cleanup_dead_nodes(Duration::from_millis(500));
         let nodes = actors + 2;
         let chunks = node
             .get()

@@ -31,7 +31,8 @@ use std::time::Duration;
 /// What a transport operation can fail with.
 #[derive(Debug)]
 pub enum TransportError {
-    /// Nothing arrived in time: the caller may check its peers and retry.
+    /// Nothing arrived in time (or, with iceoryx2, a signal ended the wait
+    /// early): the caller may check its flags and peers, and retry.
     Timeout,
     /// iceoryx2 refused an operation (creating or opening a service or port,
     /// loaning, sending, receiving, waiting); says which and why.
@@ -177,4 +178,57 @@ fn wanted(header: &ChunkHeader, policy_version: u64) -> Result<bool, TransportEr
 /// Whether weights with `header` answer a wait for versions above `newer_than`.
 fn answers(header: &WeightsHeader, newer_than: Option<u64>) -> bool {
     header.is_stop() || newer_than.is_none_or(|v| header.version > v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every end can move to a thread of its own.
+    #[test]
+    fn ends_are_send() {
+        fn send<T: Send>() {}
+        send::<LearnerEnd>();
+        send::<ActorEnd>();
+        send::<memory::MemoryLearner>();
+        send::<memory::MemoryActor>();
+        send::<TransportError>();
+    }
+
+    #[test]
+    fn checks_name_what_is_wrong() {
+        let h = ChunkHeader {
+            actor: 2,
+            envs: 1,
+            steps: 2,
+            obs_dim: 1,
+            action_dim: 1,
+            state_dim: 1,
+            ..Default::default()
+        };
+        // 1×2 steps × (1 + 1 + 5 + 1) + 1 bootstrap = 17 values.
+        assert!(check_chunk(&h, 17, 17).is_ok());
+        let e = check_chunk(&h, 17, 18).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "invalid message: chunk of actor 2 has 17 values and a layout of 17, \
+             the run's chunks have 18"
+        );
+        assert!(check_filled_chunk(&h, 1, 17).is_err());
+        assert!(!wanted(&h, 1).unwrap() && wanted(&h, 0).unwrap());
+        let w = WeightsHeader {
+            version: 3,
+            policy_len: 2,
+            value_len: 1,
+            ..Default::default()
+        };
+        assert!(check_weights(&w, 3, 3).is_ok());
+        assert!(check_weights(&w, 3, 4).is_err());
+        assert!(answers(&w, None) && answers(&w, Some(2)) && !answers(&w, Some(3)));
+        let stop = WeightsHeader {
+            stop: 1,
+            ..Default::default()
+        };
+        assert!(check_weights(&stop, 0, 3).is_ok() && answers(&stop, Some(9)));
+    }
 }

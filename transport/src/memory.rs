@@ -141,8 +141,8 @@ impl ChunkSource for MemoryLearner {
                     chunks.iter().map(|(h, p)| (*h, p.as_slice())).collect();
                 return Ok(f(&refs));
             }
-            state = wait_until(&shared.chunks_ready, state, deadline)
-                .ok_or(TransportError::Timeout)?;
+            state =
+                wait_until(&shared.chunks_ready, state, deadline).ok_or(TransportError::Timeout)?;
         }
     }
 

@@ -108,7 +108,10 @@ mod tests {
         assert_ne!(direct.shm_prefix(), other.shm_prefix());
         assert_ne!(direct.chunks(), other.chunks());
         let p = direct.shm_prefix();
-        assert!(p.starts_with("mlrl_") && p.ends_with('_') && p.len() == 22, "{p}");
+        assert!(
+            p.starts_with("mlrl_") && p.ends_with('_') && p.len() == 22,
+            "{p}"
+        );
         assert!(direct.weights().ends_with("/weights"));
         assert!(ServiceNames::for_run(&a.path().join("missing")).is_err());
     }

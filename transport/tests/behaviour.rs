@@ -97,7 +97,9 @@ fn the_learner_holds_k_chunks_at_once_and_keeps_them_over_a_timeout<L, A>(
 {
     let mut actors: Vec<A> = (0..K as u32).map(&mut open).collect();
     for k in [2, 0] {
-        actors[k].publish_chunk(fill(SMALL, k as u32, 0, 7)).unwrap();
+        actors[k]
+            .publish_chunk(fill(SMALL, k as u32, 0, 7))
+            .unwrap();
     }
     let r = learner.receive_chunks(K, 7, SHORT, |_| ());
     assert!(matches!(r, Err(TransportError::Timeout)), "{r:?}");
@@ -195,7 +197,9 @@ where
     // Actor 1 publishes an old chunk again; actor 0 one of version 1.
     actors[1].publish_chunk(fill(SMALL, 1, 1, 0)).unwrap();
     actors[0].publish_chunk(fill(SMALL, 0, 1, 1)).unwrap();
-    let got = learner.receive_chunks(1, 1, LONG, |c| c.iter().map(|(h, _)| *h).collect::<Vec<_>>());
+    let got = learner.receive_chunks(1, 1, LONG, |c| {
+        c.iter().map(|(h, _)| *h).collect::<Vec<_>>()
+    });
     assert_eq!(got.unwrap(), vec![header(SMALL, 0, 1, 1)]);
     assert_eq!(learner.stale_chunks(), 1);
     // A chunk held over a timeout turns stale when the learner moves on.
@@ -208,7 +212,10 @@ where
     // A chunk of a policy the learner has not published is a protocol error.
     actors[1].publish_chunk(fill(SMALL, 1, 3, 9)).unwrap();
     let r = learner.receive_chunks(1, 2, LONG, |_| ());
-    assert!(matches!(&r, Err(TransportError::Invalid(m)) if m.contains("newer")), "{r:?}");
+    assert!(
+        matches!(&r, Err(TransportError::Invalid(m)) if m.contains("newer")),
+        "{r:?}"
+    );
 }
 
 fn malformed_messages_are_refused<L, A>(mut learner: L, mut open: impl FnMut(u32) -> A)
@@ -219,12 +226,18 @@ where
     let mut actor = open(0);
     let other_actor = fill(SMALL, 1, 0, 0);
     let r = actor.publish_chunk(other_actor);
-    assert!(matches!(&r, Err(TransportError::Invalid(m)) if m.contains("names actor 1")), "{r:?}");
+    assert!(
+        matches!(&r, Err(TransportError::Invalid(m)) if m.contains("names actor 1")),
+        "{r:?}"
+    );
     let r = actor.publish_chunk(|h: &mut ChunkHeader, _: &mut [f64]| {
         *h = header(SMALL, 0, 0, 0);
         h.steps = 4;
     });
-    assert!(matches!(&r, Err(TransportError::Invalid(m)) if m.contains("layout")), "{r:?}");
+    assert!(
+        matches!(&r, Err(TransportError::Invalid(m)) if m.contains("layout")),
+        "{r:?}"
+    );
     // Nothing was sent.
     let r = learner.receive_chunks(1, 0, SHORT, |_| ());
     assert!(matches!(r, Err(TransportError::Timeout)), "{r:?}");

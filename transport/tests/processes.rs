@@ -28,7 +28,12 @@ fn names(dir: &Path) -> ServiceNames {
 /// waits until it printed `READY`.
 fn child(role: &str, dir: &Path) -> Child {
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_process_role", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "child_process_role",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env("MLRL_TRANSPORT_CHILD", role)
         .env("MLRL_TRANSPORT_RUN", dir)
         .stdout(Stdio::piped())
@@ -90,9 +95,14 @@ fn an_actor_process_publishes_chunks_the_learner_reads() {
         let got = learner
             .receive_chunks(1, v, LONG, |c| (c[0].0, bits(c[0].1)))
             .unwrap();
-        assert_eq!(got, (header(SMALL, 0, v, v), bits(&payload(SMALL.len(), 0, v))));
-        let (h, w) = weights(v + 1);
-        learner.publish_weights(h, &w).unwrap();
+        assert_eq!(
+            got,
+            (header(SMALL, 0, v, v), bits(&payload(SMALL.len(), 0, v)))
+        );
+        if v == 0 {
+            let (h, w) = weights(1);
+            learner.publish_weights(h, &w).unwrap();
+        }
     }
     learner.publish_weights(stop(2), &[]).unwrap();
     assert!(actor.wait().unwrap().success());
@@ -110,7 +120,10 @@ fn two_runs_do_not_see_each_others_chunks() {
     actor_a.publish_chunk(fill(SMALL, 0, 0, 0)).unwrap();
     let r = learner_b.receive_chunks(1, 0, Duration::from_millis(200), |_| ());
     assert!(matches!(r, Err(TransportError::Timeout)), "{r:?}");
-    assert_eq!(learner_a.receive_chunks(1, 0, LONG, |c| c.len()).unwrap(), 1);
+    assert_eq!(
+        learner_a.receive_chunks(1, 0, LONG, |c| c.len()).unwrap(),
+        1
+    );
     let (h, w) = weights(1);
     learner_b.publish_weights(h, &w).unwrap();
     let r = actor_a.wait_weights(None, Duration::from_millis(200), |_, _| ());
@@ -141,7 +154,11 @@ fn opening_a_run_without_a_learner_fails() {
     let dir = tempfile::tempdir().unwrap();
     let names = names(dir.path());
     let r = ActorEnd::open(&names, 0, SMALL.len(), WEIGHTS_LEN);
-    assert!(matches!(&r, Err(TransportError::Service(m)) if m.contains("opening")), "{:?}", r.err());
+    assert!(
+        matches!(&r, Err(TransportError::Service(m)) if m.contains("opening")),
+        "{:?}",
+        r.err()
+    );
     assert_eq!(names.leftover_files(), Vec::<PathBuf>::new());
 }
 
@@ -154,7 +171,11 @@ fn the_next_learner_cleans_up_a_run_killed_with_sigkill() {
     assert!(files.iter().any(|f| f.starts_with("/dev/shm")), "{files:?}");
     held.kill().unwrap(); // SIGKILL
     held.wait().unwrap();
-    assert_eq!(names.leftover_files(), files, "a killed process cleans up nothing");
+    assert_eq!(
+        names.leftover_files(),
+        files,
+        "a killed process cleans up nothing"
+    );
     let learner = LearnerEnd::create(&names, 1, SMALL.len(), WEIGHTS_LEN).unwrap();
     drop(learner);
     assert_eq!(names.leftover_files(), Vec::<PathBuf>::new());
