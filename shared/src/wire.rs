@@ -33,10 +33,11 @@
 //! type live in shared memory) through the small trait crate
 //! `iceoryx2-bb-elementary-traits`, not all of iceoryx2: the impls below are
 //! what `#[derive(ZeroCopySend)]` expands to (a `type_name` and a per-field
-//! check), written by hand with a stable type name that carries
-//! [`CHUNK_VERSION`].
+//! check), written by hand with a stable type name that carries the layout
+//! version (iceoryx2 refuses to connect ends whose type names differ).
 
-/// Layout version; bump when the header or the regions change.
+/// Layout version; bump when the header or the regions change (and with it
+/// the type names given to `zero_copy_send!` below).
 pub const CHUNK_VERSION: u32 = 1;
 
 /// The fixed-size header of a chunk.
@@ -92,72 +93,50 @@ impl WeightsHeader {
     }
 }
 
-// SAFETY: both headers are `#[repr(C)]`, `Copy`, made of integers only (no
-// pointers, no references, no heap), so any process that maps the memory
-// reads the same values. The per-field checks mirror the derive macro's.
-unsafe impl iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend for ChunkHeader {
-    unsafe fn type_name() -> &'static str {
-        "mlrl::wire::ChunkHeader/1"
-    }
-    fn __is_zero_copy_send(&self) {
-        use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend as Z;
-        let ChunkHeader {
-            version,
-            actor,
-            sequence,
-            policy_version,
-            envs,
-            steps,
-            obs_dim,
-            action_dim,
-            state_dim,
-            _pad,
-        } = self;
-        (
-            Z::__is_zero_copy_send(version),
-            Z::__is_zero_copy_send(actor),
-        );
-        (
-            Z::__is_zero_copy_send(sequence),
-            Z::__is_zero_copy_send(policy_version),
-        );
-        (Z::__is_zero_copy_send(envs), Z::__is_zero_copy_send(steps));
-        (
-            Z::__is_zero_copy_send(obs_dim),
-            Z::__is_zero_copy_send(action_dim),
-        );
-        (
-            Z::__is_zero_copy_send(state_dim),
-            Z::__is_zero_copy_send(_pad),
-        );
-    }
+/// `unsafe impl ZeroCopySend` as `#[derive(ZeroCopySend)]` writes it: a type
+/// name, and a call per field that compiles only if every field is
+/// `ZeroCopySend` (the pattern is exhaustive: a new field must be listed).
+macro_rules! zero_copy_send {
+    ($t:ident, $name:literal, $($field:ident),+) => {
+        // SAFETY: `#[repr(C)]`, `Copy`, integers only (no pointers, no
+        // references, no heap), so every process that maps the memory reads
+        // the same values.
+        unsafe impl iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend for $t {
+            unsafe fn type_name() -> &'static str {
+                $name
+            }
+            fn __is_zero_copy_send(&self) {
+                use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend as Z;
+                let $t { $($field),+ } = self;
+                $(Z::__is_zero_copy_send($field);)+
+            }
+        }
+    };
 }
 
-// SAFETY: as for `ChunkHeader`.
-unsafe impl iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend for WeightsHeader {
-    unsafe fn type_name() -> &'static str {
-        "mlrl::wire::WeightsHeader/1"
-    }
-    fn __is_zero_copy_send(&self) {
-        use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend as Z;
-        let WeightsHeader {
-            version,
-            policy_len,
-            value_len,
-            stop,
-            _pad,
-        } = self;
-        (
-            Z::__is_zero_copy_send(version),
-            Z::__is_zero_copy_send(policy_len),
-        );
-        (
-            Z::__is_zero_copy_send(value_len),
-            Z::__is_zero_copy_send(stop),
-        );
-        Z::__is_zero_copy_send(_pad);
-    }
-}
+zero_copy_send!(
+    ChunkHeader,
+    "mlrl::wire::ChunkHeader/1",
+    version,
+    actor,
+    sequence,
+    policy_version,
+    envs,
+    steps,
+    obs_dim,
+    action_dim,
+    state_dim,
+    _pad
+);
+zero_copy_send!(
+    WeightsHeader,
+    "mlrl::wire::WeightsHeader/1",
+    version,
+    policy_len,
+    value_len,
+    stop,
+    _pad
+);
 
 /// How step t of an environment ended: the `ends` code with, for a time
 /// limit, the `final_values` entry.
@@ -552,6 +531,24 @@ mod tests {
         };
         assert_eq!(ChunkLayout::from_header(&h).len(), 2 * 3 * 8 + 2);
         assert_eq!(std::mem::size_of::<WeightsHeader>(), 24);
+    }
+
+    /// iceoryx2 connects only ends whose type names agree: the names carry
+    /// the layout version.
+    #[test]
+    fn zero_copy_type_names_carry_the_layout_version() {
+        use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+        let (chunk, weights) = unsafe {
+            (
+                <ChunkHeader as ZeroCopySend>::type_name(),
+                <WeightsHeader as ZeroCopySend>::type_name(),
+            )
+        };
+        assert_eq!(chunk, format!("mlrl::wire::ChunkHeader/{CHUNK_VERSION}"));
+        assert_eq!(
+            weights,
+            format!("mlrl::wire::WeightsHeader/{CHUNK_VERSION}")
+        );
     }
 
     fn small() -> ChunkLayout {
