@@ -186,10 +186,10 @@ fn unknown_fields_and_wrong_types_name_file_key_and_line() {
     ] {
         assert!(e.contains(needle), "{e:?} lacks {needle:?}");
     }
-    let e = load_text("section", &format!("{WALKER}[learner]\nx = 1\n"), &[])
+    let e = load_text("section", &format!("{WALKER}[trainer]\nx = 1\n"), &[])
         .unwrap_err()
         .0;
-    assert!(e.contains("unknown field `learner`"), "{e}");
+    assert!(e.contains("unknown field `trainer`"), "{e}");
     let e = load_text("type", &format!("{WALKER}[ppo]\nepochs = \"ten\"\n"), &[])
         .unwrap_err()
         .0;
@@ -270,7 +270,7 @@ fn bad_overrides_name_the_argument() {
             "ppo.clip_rang=0.2",
             &["ppo.clip_rang=0.2", "unknown field `clip_rang`"],
         ),
-        ("learner.lr=1", &["learner.lr=1", "unknown field `learner`"]),
+        ("trainer.lr=1", &["trainer.lr=1", "unknown field `trainer`"]),
         ("base=other.toml", &["unknown field `base`"]),
         (
             "ppo.epochs=ten",
