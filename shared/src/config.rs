@@ -152,6 +152,19 @@ pub struct RatingConfig {
     /// The buttons' labels, lowest class first; absent: [`default_labels`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub labels: Option<Vec<String>>,
+    /// Who answers the queries of `rbrl` and `rbrl-kl` runs: `"simulated"`
+    /// (the learner starts `mlrl rater simulated --run-dir` beside itself) or
+    /// `"external"` (people or scripts attach: `mlrl rater web|simulated
+    /// --run-dir`, the Python example).
+    pub rater: RaterChoice,
+}
+
+/// Who rates a run's queries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RaterChoice {
+    Simulated,
+    External,
 }
 
 /// What learns in a run: `"rbrl"`, `"rbrl-kl"` (the paper's method), `"ppo"`
@@ -442,6 +455,7 @@ impl Default for RatingConfig {
             ratings_per_segment: 1,
             aggregate: Aggregate::Median,
             labels: None,
+            rater: RaterChoice::Simulated,
         }
     }
 }

@@ -6,8 +6,10 @@
 //! ```text
 //! publish the policy (weights + observation normaliser, version v)
 //! receive the K actors' chunks of version v      (iceoryx2, read in place)
-//! assemble the batch, normalise its observations (the stats the actors used)
-//! PPO update                                     (tch)
+//! cut segments; on the schedule, send queries    (ratings.rs)
+//! take ratings into the rated set and classes; fit the reward model
+//! relabel: the reward PPO trains on              (true, reward model, or PEBBLE's)
+//! PPO update (+ RbRL-KL's push-away)             (tch)
 //! evaluate, log a row of metrics.csv
 //! ```
 //!
@@ -21,8 +23,12 @@ pub mod episodes;
 pub mod eval;
 pub mod metrics;
 pub mod pool;
+pub mod ratings;
 
-use crate::batch::{assemble, Batch};
+use crate::batch::{advantages, gather, Batch};
+use crate::kl::{KlPush, PolicyBatch};
+use crate::ppo::MinibatchCtx;
+use crate::reward::StateEntropy;
 use crate::gae::Discount;
 use crate::ppo::{Ppo, PpoStats};
 use crate::stats::running::RunningMeanVar;
@@ -31,13 +37,14 @@ use episodes::EpisodeReturns;
 use eval::{mean_se, Evaluator};
 use metrics::MetricsWriter;
 use mlrl_actors::policy::{OBS_CLIP, OBS_EPS};
-use mlrl_shared::config::{Config, Device};
+use mlrl_shared::config::{Algorithm, Config, Device, RaterChoice};
 use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
 use mlrl_shared::run_dir::{self, EvalRow, RunDir};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::wire::{ChunkHeader, ChunkLayout, WeightsHeader};
 use mlrl_transport::{ChunkSource, LearnerEnd, ServiceNames, TransportError, WeightsSink};
 use pool::ActorPool;
+use ratings::{RoundReport, Ratings};
 use rand::Rng as _;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -98,9 +105,38 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     };
     let mut transport = LearnerEnd::create(&names, k, layout.len(), policy_len + value_len)
         .context("creating the run's shared-memory services")?;
+    let algorithm = config.run.algorithm;
+    let mut ratings = if algorithm.uses_ratings() {
+        Some(Ratings::new(config, &names, &run.path, obs_dim, action_dim, layout.state_dim)?)
+    } else {
+        None
+    };
+    let kl = (algorithm == Algorithm::RbrlKl)
+        .then(|| KlPush::new(&config.kl, config.rating.classes));
+    let mut pretrain = (ratings.is_some() && config.reward.pretrain_entropy)
+        .then(|| StateEntropy::new(config.reward.pretrain_knn));
     let mut actors = ActorPool::spawn(&pool::actor_binary()?, &run.path, k)?;
+    let mut rater = match (&ratings, config.rating.rater) {
+        (Some(_), RaterChoice::Simulated) => Some(pool::spawn_rater(&run.path)?),
+        _ => None,
+    };
 
-    let mut metrics = MetricsWriter::create(&run.file(run_dir::METRICS), &[])?;
+    let mut extra_columns: Vec<String> = Vec::new();
+    if ratings.is_some() {
+        extra_columns.extend(["ratings", "rounds", "reward_mean"].map(String::from));
+    }
+    if let Some(push) = &kl {
+        extra_columns.extend((0..push.weights.len()).map(|i| format!("kl_class_{i}")));
+        extra_columns.extend(["kl_term", "kl_active"].map(String::from));
+    }
+    let mut metrics = MetricsWriter::create(&run.file(run_dir::METRICS), &extra_columns)?;
+    let mut round_log = match &ratings {
+        Some(_) => Some(ratings::RoundLog::create(
+            &run.file(ratings::ROUND_METRICS),
+            config.rating.classes as usize,
+        )?),
+        None => None,
+    };
     let total = config.run.total_steps;
     let rollout = config.rollout_steps() as u64;
     let every = config.eval.every_steps;
@@ -140,14 +176,20 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                 break None;
             }
             match transport.receive_chunks(k, version, Duration::from_millis(200), |chunks| {
-                take_rollout(chunks, &mut normaliser, config, discount, &mut returns)
+                if let Some(r) = ratings.as_mut() {
+                    r.observe(chunks)?;
+                }
+                take_rollout(chunks, &mut normaliser, config, &mut returns)
             }) {
                 Ok(r) => break Some(r?),
-                Err(TransportError::Timeout) => actors.check()?,
+                Err(TransportError::Timeout) => {
+                    actors.check()?;
+                    pool::check_rater(&mut rater)?;
+                }
                 Err(e) => return Err(e.into()),
             }
         };
-        let Some(batch) = received else {
+        let Some((mut batch, raw_obs)) = received else {
             break Outcome::Interrupted;
         };
         let collect_s = collect_start.elapsed().as_secs_f64();
@@ -157,14 +199,106 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             last_train_return = mean_se(&finished).0;
         }
 
-        // 3. PPO update (SB3's progress: after the rollout is counted).
+        // 3. Ratings: a round's queries when due; its ratings (waiting for
+        //    them with reward.wait_for_ratings); the reward model fitted.
+        let mut rating_row: BTreeMap<String, f64> = BTreeMap::new();
+        if let Some(r) = ratings.as_mut() {
+            if r.due(env_steps) {
+                r.ask(env_steps)?;
+                if config.reward.wait_for_ratings {
+                    let mut last_note = Instant::now();
+                    while !r.round_complete() && r.pending() > 0 {
+                        if stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        r.poll()?;
+                        actors.check()?;
+                        pool::check_rater(&mut rater)?;
+                        if last_note.elapsed() > Duration::from_secs(30) {
+                            eprintln!(
+                                "mlrl-learner: waiting for {} ratings of round {} (mlrl rater ... --run-dir {})",
+                                r.pending(),
+                                r.rounds(),
+                                run.path.display()
+                            );
+                            last_note = Instant::now();
+                        }
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                    if stop.load(Ordering::Relaxed) {
+                        break Outcome::Interrupted;
+                    }
+                }
+            }
+            r.poll()?;
+            if r.round_complete() {
+                let report: RoundReport = r.finish_round()?;
+                eprintln!(
+                    "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
+                    report.round, r.rated.len(), report.class_counts, report.fit_s, report.pearson
+                );
+                if let Some(log) = round_log.as_mut() {
+                    log.write(env_steps, &report)?;
+                }
+            }
+            rating_row.insert("ratings".into(), r.rated.len() as f64);
+            rating_row.insert("rounds".into(), r.rounds() as f64);
+        }
+
+        // 4. Relabel: the reward PPO trains on, then GAE on it.
+        let rewards: Vec<f32> = match (&ratings, pretrain.as_mut()) {
+            (None, _) => batch.rewards.clone(),
+            (Some(r), Some(entropy)) if !r.started() => {
+                entropy.reward(&raw_obs, batch.rows, batch.obs_dim)
+            }
+            (Some(r), _) => r.model.predict(&raw_obs, &batch.actions, batch.rows),
+        };
+        if ratings.is_some() {
+            rating_row.insert(
+                "reward_mean".into(),
+                rewards.iter().map(|&x| x as f64).sum::<f64>() / rewards.len() as f64,
+            );
+        }
+        advantages(&mut batch, &rewards, discount);
+
+        // 5. PPO update (SB3's progress: after the rollout is counted), with
+        //    RbRL-KL's push-away from the non-top classes' Gaussians.
         let update_start = Instant::now();
         let progress = (1.0 - env_steps as f64 / total as f64).max(0.0);
-        let stats = ppo.update(&batch, progress, &mut minibatch_rng);
+        let stats = match (&kl, ratings.as_mut()) {
+            (Some(push), Some(r)) => {
+                let m: Vec<f64> = normaliser.mean().to_vec();
+                let v: Vec<f64> = normaliser.var().to_vec();
+                let (m, v) = if config.ppo.normalize_obs {
+                    (m, v)
+                } else {
+                    (vec![0.0; m.len()], vec![1.0 - OBS_EPS; v.len()])
+                };
+                let gaussians = r
+                    .class_stats
+                    .gaussians(&m, &v, push.ridge, push.weights.len())?;
+                let mut term = |ctx: &MinibatchCtx| {
+                    let t = push
+                        .terms(
+                            &gaussians,
+                            &PolicyBatch {
+                                obs: ctx.obs,
+                                mean: ctx.mean,
+                                log_std: ctx.log_std,
+                            },
+                        )
+                        .ok()?;
+                    let scalars = t.scalars();
+                    Some((t.loss, scalars))
+                };
+                ppo.update_with(&batch, progress, &mut minibatch_rng, &mut term)
+            }
+            _ => ppo.update(&batch, progress, &mut minibatch_rng),
+        };
         let update_s = update_start.elapsed().as_secs_f64();
         version += 1;
 
-        // 4. Evaluate at every multiple of eval.every_steps crossed, and at the end.
+        // 6. Evaluate at every multiple of eval.every_steps crossed, and at the end.
         let eval_start = Instant::now();
         let crossed = env_steps / every > (env_steps - rollout) / every;
         let mut eval_return = f64::NAN;
@@ -176,10 +310,11 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         }
         let eval_s = eval_start.elapsed().as_secs_f64();
 
-        // 5. Log.
+        // 7. Log.
         let wall_s = started.elapsed().as_secs_f64();
         let sps = env_steps as f64 / wall_s;
         let mut row = stats_row(&stats);
+        row.extend(rating_row);
         for (name, value) in [
             ("iteration", version as f64),
             ("env_steps", env_steps as f64),
@@ -214,6 +349,8 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         &[],
     );
     actors.stop(Duration::from_secs(10));
+    pool::stop_rater(&mut rater);
+    drop(ratings);
     drop(transport);
     if outcome == Outcome::Done {
         save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
@@ -255,8 +392,9 @@ fn obs_stats(normaliser: &RunningMeanVar, config: &Config) -> (Vec<f32>, Vec<f32
     }
 }
 
-/// One iteration's batch from the K chunks (borrowed in place): assembled in
-/// actor → env → step order with GAE on the true reward, observations
+/// One iteration's batch from the K chunks (borrowed in place), and its raw
+/// observations (f32, for the reward model): gathered in actor → env → step
+/// order (advantages still to compute), observations
 /// normalised with the statistics the actors used (as they computed it, in
 /// f64 from the raw observation), then the normaliser updated with the raw
 /// observations and the episode returns followed.
@@ -264,10 +402,10 @@ fn take_rollout(
     chunks: &[(ChunkHeader, &[f64])],
     normaliser: &mut RunningMeanVar,
     config: &Config,
-    discount: Discount,
     returns: &mut EpisodeReturns,
-) -> anyhow::Result<Batch> {
-    let mut batch = assemble(chunks, discount).map_err(anyhow::Error::msg)?;
+) -> anyhow::Result<(Batch, Vec<f32>)> {
+    let mut batch = gather(chunks).map_err(anyhow::Error::msg)?;
+    let raw_obs = batch.obs.clone();
     let (mean, var) = obs_stats(normaliser, config);
     let std: Vec<f64> = var.iter().map(|&v| (v as f64 + OBS_EPS).sqrt()).collect();
     let mut sorted: Vec<&(ChunkHeader, &[f64])> = chunks.iter().collect();
@@ -291,7 +429,7 @@ fn take_rollout(
         }
     }
     returns.add(chunks);
-    Ok(batch)
+    Ok((batch, raw_obs))
 }
 
 fn evaluate(

@@ -113,3 +113,68 @@ impl Drop for ActorPool {
         }
     }
 }
+
+/// Starts `mlrl-rater simulated --run-dir RUN` (the binary beside the
+/// learner's, or `$MLRL_RATER_BIN`) for a run whose `rating.rater` is
+/// `simulated`; it dies with the learner.
+pub fn spawn_rater(run_dir: &Path) -> anyhow::Result<Child> {
+    let binary = match std::env::var_os("MLRL_RATER_BIN") {
+        Some(p) => PathBuf::from(p),
+        None => {
+            let exe = std::env::current_exe()?;
+            let beside = exe.with_file_name("mlrl-rater");
+            match exe.parent().and_then(Path::parent) {
+                Some(up) if !beside.is_file() => up.join("mlrl-rater"),
+                _ => beside,
+            }
+        }
+    };
+    let mut cmd = Command::new(&binary);
+    cmd.arg("simulated").arg("--run-dir").arg(run_dir);
+    // SAFETY: prctl is async-signal-safe.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn().with_context(|| {
+        format!(
+            "starting the simulated rater {} (build it: cargo build -p mlrl-raters --bins)",
+            binary.display()
+        )
+    })
+}
+
+/// An error if the simulated rater has exited.
+pub fn check_rater(rater: &mut Option<Child>) -> anyhow::Result<()> {
+    if let Some(child) = rater {
+        if let Some(status) = child.try_wait()? {
+            anyhow::bail!(
+                "the simulated rater (pid {}) exited ({status}) while the run waited for ratings; \
+                 its error, if it printed one, is above",
+                child.id()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Stops the simulated rater: SIGTERM, a grace period, then SIGKILL.
+pub fn stop_rater(rater: &mut Option<Child>) {
+    if let Some(mut child) = rater.take() {
+        // SAFETY: a signal to our own child.
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}

@@ -1,0 +1,476 @@
+//! The rating side of the learner's loop (RbRL and RbRL-KL): segments cut
+//! from the rollouts, rating rounds on the `[rating]` schedule, queries out
+//! and ratings in over the run's rating services, every rating stored in
+//! `ratings.jsonl` before it is acknowledged, the rated set that the reward
+//! model trains on, and the class statistics of RbRL-KL.
+//!
+//! Schedule: the first round once `rating.pretrain_steps` environment steps
+//! are done, then one every `rating.round_every_steps`, each of
+//! `rating.round_size` queries, until `rating.budget` are spent. With
+//! `reward.wait_for_ratings` the learner waits for a round's ratings before
+//! it trains on (the run is then deterministic whatever the raters' timing:
+//! a round's ratings enter the rated set in query order, not arrival order);
+//! otherwise ratings are taken as they come, at each iteration.
+//!
+//! Exactly once (`mlrl_shared::rating_wire`): per source, only ratings with
+//! a seq above the last applied one count; each is appended to
+//! `ratings.jsonl` and fsynced, then applied, then acknowledged. A rating
+//! for a segment that was never queried (or was already rated) or with a
+//! class outside 0..n is refused with the reason in its ack, and the run
+//! goes on.
+
+use crate::kl::ClassStats;
+use crate::reward::{select, FitStats, RatedSet, RewardModel, SegmentRows};
+use crate::segments::{Segment, Segmenter};
+use anyhow::Context;
+use mlrl_shared::config::{Config, QuerySelection};
+use mlrl_shared::rating_wire::{to_fixed, AckMsg, QueryHeader};
+use mlrl_shared::seeding::{rng, Purpose, Rng};
+use mlrl_shared::wire::ChunkHeader;
+use mlrl_transport::rating::QueryEnd;
+use mlrl_transport::ServiceNames;
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// `ratings.jsonl` in the run directory: one line per rating received.
+pub const RATINGS_LOG: &str = "ratings.jsonl";
+
+/// A query sent and not yet rated.
+struct Pending {
+    segment: Segment,
+    /// Its place among all queries of the run (0, 1, …).
+    order: usize,
+    round: u64,
+}
+
+/// What one finished round did, for `rating_metrics.csv`.
+#[derive(Debug, Clone)]
+pub struct RoundReport {
+    pub round: u64,
+    pub ratings: usize,
+    pub class_counts: Vec<usize>,
+    pub fit: FitStats,
+    pub fit_s: f64,
+    pub wait_s: f64,
+    pub pearson: f64,
+    pub spearman: f64,
+    pub selection_score: f64,
+}
+
+/// The learner's rating state.
+pub struct Ratings {
+    classes: u32,
+    task: String,
+    round_size: usize,
+    budget: usize,
+    every: u64,
+    next_round_at: u64,
+    selection: QuerySelection,
+    candidates_factor: usize,
+    segmenter: Segmenter,
+    end: QueryEnd,
+    queries_rng: Rng,
+    fit_rng: Rng,
+    round: u64,
+    asked: usize,
+    pending: BTreeMap<String, Pending>,
+    /// Rated in the current round, waiting to enter the rated set in order.
+    staged: Vec<(usize, Segment, u32)>,
+    last_applied: HashMap<u64, u64>,
+    log: std::fs::File,
+    last_publish: Instant,
+    round_started: Instant,
+    last_selection_score: f64,
+    pub rated: RatedSet,
+    pub class_stats: ClassStats,
+    pub model: RewardModel,
+    refused: u64,
+}
+
+impl Ratings {
+    pub fn new(
+        config: &Config,
+        names: &ServiceNames,
+        run_dir: &Path,
+        obs_dim: usize,
+        action_dim: usize,
+        state_dim: usize,
+    ) -> anyhow::Result<Ratings> {
+        let r = &config.rating;
+        let seed = config.run.seed;
+        let steps = r.segment_steps;
+        let capacity = (r.round_size * config.reward.candidates_factor).max(1000);
+        let end = QueryEnd::create(names, steps * (state_dim + action_dim + 1))
+            .context("creating the run's rating services")?;
+        let mut init = rng(seed, Purpose::RewardModel(u32::MAX));
+        let model = RewardModel::new(
+            &config.reward,
+            r.classes as usize,
+            obs_dim,
+            action_dim,
+            &mut init,
+        )
+        .map_err(anyhow::Error::msg)?;
+        let log_path = run_dir.join(RATINGS_LOG);
+        let log = std::fs::File::create(&log_path)
+            .with_context(|| format!("creating {}", log_path.display()))?;
+        Ok(Ratings {
+            classes: r.classes,
+            task: config.run.task.clone(),
+            round_size: r.round_size,
+            budget: r.budget,
+            every: r.round_every_steps,
+            next_round_at: r.pretrain_steps,
+            selection: config.reward.query_selection,
+            candidates_factor: config.reward.candidates_factor,
+            segmenter: Segmenter::new(steps, capacity, steps)?,
+            end,
+            queries_rng: rng(seed, Purpose::Queries),
+            fit_rng: rng(seed, Purpose::RewardModel(0)),
+            round: 0,
+            asked: 0,
+            pending: BTreeMap::new(),
+            staged: Vec::new(),
+            last_applied: HashMap::new(),
+            log,
+            last_publish: Instant::now(),
+            round_started: Instant::now(),
+            last_selection_score: f64::NAN,
+            rated: RatedSet::new(obs_dim, action_dim, steps, r.classes as usize),
+            class_stats: ClassStats::new(r.classes as usize, obs_dim, action_dim),
+            model,
+            refused: 0,
+        })
+    }
+
+    /// Cuts this iteration's chunks into candidate segments.
+    pub fn observe(&mut self, chunks: &[(ChunkHeader, &[f64])]) -> anyhow::Result<()> {
+        let mut sorted: Vec<&(ChunkHeader, &[f64])> = chunks.iter().collect();
+        sorted.sort_by_key(|(h, _)| h.actor);
+        for (h, payload) in sorted {
+            self.segmenter
+                .push(h, payload)
+                .map_err(|e| anyhow::anyhow!("segments: {e}"))?;
+        }
+        Ok(())
+    }
+
+    /// Whether a round is due after `env_steps`.
+    pub fn due(&self, env_steps: u64) -> bool {
+        env_steps >= self.next_round_at && self.asked < self.budget && self.pending.is_empty()
+    }
+
+    /// Whether the first round has been asked (pre-training is over).
+    pub fn started(&self) -> bool {
+        self.round > 0
+    }
+
+    /// Queries outstanding.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    pub fn rounds(&self) -> u64 {
+        self.round
+    }
+
+    /// Ratings refused so far.
+    pub fn refused(&self) -> u64 {
+        self.refused
+    }
+
+    /// Selects and sends the next round's queries.
+    pub fn ask(&mut self, env_steps: u64) -> anyhow::Result<()> {
+        let m = self.round_size.min(self.budget - self.asked);
+        let pool: Vec<&Segment> = self.segmenter.pool().iter().collect();
+        if pool.is_empty() {
+            return Ok(());
+        }
+        let m = m.min(pool.len());
+        // Candidates: uniform draws of candidates_factor × m (all if fewer).
+        let n_cand = (m * self.candidates_factor).min(pool.len());
+        let cand = select::uniform(pool.len(), n_cand, &mut self.queries_rng).indices;
+        let chosen = match self.selection {
+            QuerySelection::Uniform => (0..m).collect::<Vec<usize>>(),
+            QuerySelection::Disagreement | QuerySelection::Entropy => {
+                let rows = self.rows_of(cand.iter().map(|&i| pool[i]))?;
+                let sel = if self.selection == QuerySelection::Disagreement {
+                    select::disagreement(&self.model, &rows, m)
+                } else {
+                    select::entropy(&self.model, &self.rated, &rows, m)
+                };
+                self.last_selection_score = mean(&sel.scores);
+                sel.indices
+            }
+        };
+        let ids: Vec<_> = chosen.iter().map(|&c| pool[cand[c]].id).collect();
+        self.round += 1;
+        for id in ids {
+            let segment = self.segmenter.take(id).expect("a pool segment");
+            let order = self.asked;
+            self.asked += 1;
+            self.pending.insert(
+                id.to_string(),
+                Pending {
+                    segment,
+                    order,
+                    round: self.round,
+                },
+            );
+        }
+        self.next_round_at = env_steps + self.every;
+        self.round_started = Instant::now();
+        self.publish()
+    }
+
+    /// (Re)publishes every pending query.
+    pub fn publish(&mut self) -> anyhow::Result<()> {
+        for (id, p) in &self.pending {
+            let s = &p.segment;
+            let steps = s.steps();
+            let state_dim = s.states.len() / steps;
+            let action_dim = s.actions.len() / steps;
+            let header = QueryHeader {
+                classes: self.classes,
+                steps: steps as u32,
+                state_dim: state_dim as u32,
+                action_dim: action_dim as u32,
+                round: p.round,
+                id: to_fixed(id).map_err(anyhow::Error::msg)?,
+                task: to_fixed(&self.task).map_err(anyhow::Error::msg)?,
+                ..Default::default()
+            };
+            let sa = [s.states.as_slice(), s.actions.as_slice()].concat();
+            self.end.publish_query(&header, &sa, &s.rewards)?;
+        }
+        self.last_publish = Instant::now();
+        Ok(())
+    }
+
+    /// Takes the ratings that arrived: stores, stages (or applies) and
+    /// acknowledges them. Republishes pending queries every 2 s so that
+    /// raters that attach late see them.
+    pub fn poll(&mut self) -> anyhow::Result<usize> {
+        if !self.pending.is_empty() && self.last_publish.elapsed() > Duration::from_secs(2) {
+            self.publish()?;
+        }
+        let mut msgs = self.end.receive_ratings()?;
+        msgs.sort_by_key(|m| (m.source, m.seq));
+        let mut taken = 0;
+        let mut acks: BTreeMap<u64, AckMsg> = BTreeMap::new();
+        for m in msgs {
+            let last = self.last_applied.entry(m.source).or_insert(0);
+            if m.seq <= *last {
+                acks.insert(m.source, AckMsg::new(m.source, *last, None));
+                continue; // sent again before our ack arrived
+            }
+            let id = m.id();
+            let verdict = if m.class >= self.classes {
+                Err(format!(
+                    "class {} is out of range: this run has {} classes, 0..{}",
+                    m.class,
+                    self.classes,
+                    self.classes - 1
+                ))
+            } else if !self.pending.contains_key(&id) {
+                Err(format!(
+                    "segment {id:?} is not a pending query of this run (unknown or already rated)"
+                ))
+            } else {
+                Ok(())
+            };
+            let line = serde_json::json!({
+                "source": m.source, "seq": m.seq, "id": id, "class": m.class,
+                "applied": verdict.is_ok(), "reason": verdict.as_ref().err(),
+            });
+            writeln!(self.log, "{line}")?;
+            self.log.sync_data()?;
+            *last = m.seq;
+            match verdict {
+                Ok(()) => {
+                    let p = self.pending.remove(&id).expect("checked above");
+                    self.staged.push((p.order, p.segment, m.class));
+                    acks.insert(m.source, AckMsg::new(m.source, m.seq, None));
+                    taken += 1;
+                }
+                Err(reason) => {
+                    self.refused += 1;
+                    eprintln!("mlrl-learner: refused rating {} of source {:x}: {reason}", m.seq, m.source);
+                    let ack = AckMsg::new(m.source, m.seq, Some((m.seq, &reason)));
+                    self.end.publish_ack(&ack)?;
+                    acks.remove(&m.source);
+                }
+            }
+        }
+        for ack in acks.values() {
+            self.end.publish_ack(ack)?;
+        }
+        Ok(taken)
+    }
+
+    /// Whether every query of the current round has its rating.
+    pub fn round_complete(&self) -> bool {
+        self.pending.is_empty() && !self.staged.is_empty()
+    }
+
+    /// Moves the staged ratings (in query order) into the rated set and the
+    /// class statistics, and fits the reward model on all ratings so far.
+    pub fn finish_round(&mut self) -> anyhow::Result<RoundReport> {
+        let wait_s = self.round_started.elapsed().as_secs_f64();
+        let mut staged = std::mem::take(&mut self.staged);
+        staged.sort_by_key(|(order, _, _)| *order);
+        let n = staged.len();
+        for (_, s, class) in &staged {
+            let obs: Vec<f32> = s.obs.iter().map(|&x| x as f32).collect();
+            let act: Vec<f32> = s.actions.iter().map(|&x| x as f32).collect();
+            self.rated.push(&obs, &act, *class).map_err(anyhow::Error::msg)?;
+            self.class_stats.add_obs_actions(*class as usize, &s.obs, &s.actions)?;
+        }
+        let started = Instant::now();
+        let fit = self.model.fit(&self.rated, &mut self.fit_rng);
+        let fit_s = started.elapsed().as_secs_f64();
+        let (pearson, spearman) = self.correlation()?;
+        Ok(RoundReport {
+            round: self.round,
+            ratings: n,
+            class_counts: self.rated.class_counts().to_vec(),
+            fit,
+            fit_s,
+            wait_s,
+            pearson,
+            spearman,
+            selection_score: self.last_selection_score,
+        })
+    }
+
+    /// Pearson and Spearman correlation of predicted with true segment
+    /// return on up to 200 fresh (unrated) segments of the pool.
+    fn correlation(&self) -> anyhow::Result<(f64, f64)> {
+        let fresh: Vec<&Segment> = self.segmenter.pool().iter().rev().take(200).collect();
+        if fresh.len() < 3 {
+            return Ok((f64::NAN, f64::NAN));
+        }
+        let rows = self.rows_of(fresh.iter().copied())?;
+        let (pred, _) = self.model.segment_returns(&rows);
+        let pred: Vec<f64> = pred.iter().map(|&x| x as f64).collect();
+        let truth: Vec<f64> = fresh.iter().map(|s| s.true_return()).collect();
+        Ok((pearson(&pred, &truth), pearson(&ranks(&pred), &ranks(&truth))))
+    }
+
+    fn rows_of<'a>(&self, segs: impl Iterator<Item = &'a Segment>) -> anyhow::Result<SegmentRows> {
+        let mut rows = SegmentRows::new(self.rated.rows().obs_dim(), self.rated.rows().act_dim(), self.rated.rows().steps());
+        for s in segs {
+            rows.push_f64(&s.obs, &s.actions).map_err(anyhow::Error::msg)?;
+        }
+        Ok(rows)
+    }
+}
+
+fn mean(xs: &[f64]) -> f64 {
+    if xs.is_empty() {
+        f64::NAN
+    } else {
+        xs.iter().sum::<f64>() / xs.len() as f64
+    }
+}
+
+/// Pearson's r (NaN when either side is constant).
+pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let (mx, my) = (mean(x), mean(y));
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx) * (a - mx);
+        syy += (b - my) * (b - my);
+    }
+    sxy / (sxx * syy).sqrt()
+}
+
+/// Ranks with ties averaged (for Spearman's ρ as Pearson's r of ranks).
+pub fn ranks(x: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..x.len()).collect();
+    idx.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+    let mut r = vec![0.0; x.len()];
+    let mut i = 0;
+    while i < idx.len() {
+        let mut j = i;
+        while j + 1 < idx.len() && x[idx[j + 1]] == x[idx[i]] {
+            j += 1;
+        }
+        let rank = (i + j) as f64 / 2.0 + 1.0;
+        for &k in &idx[i..=j] {
+            r[k] = rank;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn correlations_of_hand_made_data() {
+        assert!((pearson(&[1.0, 2.0, 3.0], &[2.0, 4.0, 6.0]) - 1.0).abs() < 1e-12);
+        assert!((pearson(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        assert_eq!(ranks(&[10.0, 30.0, 20.0, 20.0]), [1.0, 4.0, 2.5, 2.5]);
+        // Monotone but not linear: Spearman 1, Pearson below 1.
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let y = [1.0, 4.0, 9.0, 100.0];
+        assert!((pearson(&ranks(&x), &ranks(&y)) - 1.0).abs() < 1e-12);
+        assert!(pearson(&x, &y) < 0.9);
+    }
+}
+
+/// `rating_metrics.csv`: one row per finished rating round.
+pub const ROUND_METRICS: &str = "rating_metrics.csv";
+
+/// Appends rows to `rating_metrics.csv`.
+pub struct RoundLog {
+    file: std::fs::File,
+    classes: usize,
+}
+
+impl RoundLog {
+    pub fn create(path: &Path, classes: usize) -> std::io::Result<RoundLog> {
+        let mut file = std::fs::File::create(path)?;
+        let counts: Vec<String> = (0..classes).map(|i| format!("class_{i}")).collect();
+        writeln!(
+            file,
+            "round,env_steps,ratings_total,ratings_round,{},fit_epochs,fit_loss,fit_accuracy,fit_s,wait_s,pearson,spearman,selection_score",
+            counts.join(",")
+        )?;
+        Ok(RoundLog { file, classes })
+    }
+
+    pub fn write(&mut self, env_steps: u64, r: &RoundReport) -> std::io::Result<()> {
+        let members = r.fit.members.len().max(1) as f64;
+        let avg = |f: &dyn Fn(&crate::reward::MemberFit) -> f64| {
+            r.fit.members.iter().map(f).sum::<f64>() / members
+        };
+        let counts: Vec<String> = (0..self.classes)
+            .map(|i| r.class_counts.get(i).copied().unwrap_or(0).to_string())
+            .collect();
+        let total: usize = r.class_counts.iter().sum();
+        let num = |x: f64| if x.is_finite() { format!("{x}") } else { String::new() };
+        writeln!(
+            self.file,
+            "{},{env_steps},{total},{},{},{},{},{},{},{},{},{},{}",
+            r.round,
+            r.ratings,
+            counts.join(","),
+            num(avg(&|m| m.epochs as f64)),
+            num(avg(&|m| m.loss)),
+            num(avg(&|m| m.accuracy)),
+            num(r.fit_s),
+            num(r.wait_s),
+            num(r.pearson),
+            num(r.spearman),
+            num(r.selection_score),
+        )?;
+        self.file.flush()
+    }
+}
