@@ -50,14 +50,27 @@
 //! beside the one writer, writes take the lock up front (`BEGIN IMMEDIATE`),
 //! and a busy database is waited on for up to [`BUSY_TIMEOUT`].
 //!
-//! # Tokens
+//! # Sessions, personal codes, leases
 //!
-//! A sign-in returns a fresh token, 32 bytes from the operating system's
-//! generator in hex; the store keeps only its SHA-256 ([`sha256`]), so a copy
-//! of the database signs no one in. A token that random needs no key or salt.
-//! Signing in again under the same name is the same rater with a new token,
-//! and the old token stops working: names are identities, not secrets (this
-//! is a rating page for invited people, not an account system).
+//! A sign-in returns a fresh session token, 32 bytes from the operating
+//! system's generator in hex; the store keeps only its SHA-256 ([`sha256`])
+//! in `sessions`, so a copy of the database signs no one in. A rater may
+//! have several sessions (several devices); each expires after the store's
+//! session lifetime ([`Store::with_session_ttl`], [`DEFAULT_SESSION_TTL`])
+//! and [`Store::sign_out`] deletes it.
+//!
+//! Over the web a name is claimed by its first sign-in
+//! ([`Store::sign_in_with_code`]), which returns a personal code (about 59
+//! bits, shown once); the store keeps its salted SHA-256. Signing in under a
+//! taken name needs that code. [`Store::sign_in`] is the local way in, for
+//! processes that hold the database file anyway (the simulated rater): it
+//! needs no code and a rater it creates has none, so no one can sign into
+//! that name over the web.
+//!
+//! [`Store::lease_next`] gives a rater the next segment and leases it to
+//! them for a while: a segment that asks for k ratings is leased to at most
+//! k people at once (counting its ratings), so concurrent raters get
+//! different segments. Rating or skipping ends the lease; it also expires.
 
 mod delivery;
 mod schema;
@@ -86,6 +99,18 @@ pub const MAX_ID_CHARS: usize = 200;
 pub const MAX_WANTED: u32 = 1000;
 /// Most classes a segment may have.
 pub const MAX_CLASSES: u32 = 1000;
+/// How long a session lasts unless [`Store::with_session_ttl`] says otherwise.
+pub const DEFAULT_SESSION_TTL: Duration = Duration::from_secs(30 * 24 * 3600);
+
+/// A new session: who signed in, the token for their cookie and, at the
+/// first sign-in under a name, the personal code that name now needs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Session {
+    pub rater: Rater,
+    pub token: String,
+    /// Shown to the person once; `None` for a name that already existed.
+    pub code: Option<String>,
+}
 
 /// A segment as raters see it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -180,6 +205,7 @@ pub struct Store {
     how: Aggregate,
     path: PathBuf,
     clock: Box<dyn Fn() -> u64 + Send + Sync>,
+    session_ttl: i64,
 }
 
 impl fmt::Debug for Store {
@@ -191,11 +217,14 @@ impl fmt::Debug for Store {
     }
 }
 
-/// The conditions under which a segment is open to `?1` (a rater id):
-/// still short of its ratings, not aggregated, not rated or skipped by them.
+/// The conditions under which a segment is open to `?1` (a rater id) at
+/// time `?2`: not aggregated, its ratings plus the live leases of other
+/// raters short of what it asks for, not rated or skipped by them.
 const OPEN_TO_RATER: &str = "
     s.done = 0
-    AND (SELECT COUNT(*) FROM ratings r WHERE r.segment_id = s.id) < s.wanted
+    AND (SELECT COUNT(*) FROM ratings r WHERE r.segment_id = s.id)
+        + (SELECT COUNT(*) FROM leases l WHERE l.segment_id = s.id AND l.rater_id != ?1
+           AND l.expires_unix > ?2) < s.wanted
     AND NOT EXISTS (SELECT 1 FROM ratings r WHERE r.segment_id = s.id AND r.rater_id = ?1)
     AND NOT EXISTS (SELECT 1 FROM skips k WHERE k.segment_id = s.id AND k.rater_id = ?1)";
 
@@ -203,6 +232,9 @@ impl Store {
     /// Opens the store at `path`, creating it or migrating it to this
     /// program's schema; `how` aggregates the segments completed from now on.
     pub fn open(path: &Path, how: Aggregate) -> Result<Store, StoreError> {
+        private_file(path).map_err(|e| {
+            StoreError::Invalid(format!("{}: cannot make it private: {e}", path.display()))
+        })?;
         let mut conn = Connection::open(path)?;
         conn.busy_timeout(BUSY_TIMEOUT)?;
         let mode: String = conn.query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))?;
@@ -212,14 +244,37 @@ impl Store {
                 path.display()
             ));
         }
-        conn.execute_batch("PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;")?;
+        // Migrations rebuild tables: foreign keys are checked after them.
+        conn.execute_batch("PRAGMA synchronous=FULL; PRAGMA foreign_keys=OFF;")?;
         schema::migrate(&mut conn)?;
+        conn.execute_batch("PRAGMA foreign_keys=ON;")?;
+        // The journal files SQLite made beside it hold the same data.
+        for suffix in ["-wal", "-shm"] {
+            let mut p = path.as_os_str().to_owned();
+            p.push(suffix);
+            let p = PathBuf::from(p);
+            if p.exists() {
+                let _ = set_private(&p);
+            }
+        }
         Ok(Store {
             conn: Mutex::new(conn),
             how,
             path: path.to_path_buf(),
             clock: Box::new(now_unix),
+            session_ttl: DEFAULT_SESSION_TTL.as_secs() as i64,
         })
+    }
+
+    /// The same store with sessions lasting `ttl` (at least a second).
+    pub fn with_session_ttl(mut self, ttl: Duration) -> Store {
+        self.session_ttl = to_i64(ttl.as_secs().max(1));
+        self
+    }
+
+    /// How long a new session lasts.
+    pub fn session_ttl(&self) -> Duration {
+        Duration::from_secs(self.session_ttl as u64)
     }
 
     /// The same store with `clock` (unix seconds) in place of the system
@@ -332,33 +387,24 @@ impl Store {
         Ok(seg)
     }
 
-    /// Signs in the person called `name` (trimmed; 1 to [`MAX_NAME_CHARS`]
-    /// characters, no control characters): the rater of that name, created
-    /// if new, and a fresh token that replaces their previous one.
+    /// Signs in the person called `name` locally (trimmed; 1 to
+    /// [`MAX_NAME_CHARS`] characters, no control characters), with no code:
+    /// for processes that hold the database file (the simulated rater). The
+    /// rater of that name, created without a personal code if new, and a new
+    /// session's token; their other sessions go on.
     pub fn sign_in(&self, name: &str) -> Result<(Rater, String), StoreError> {
-        let name = name.trim();
-        let chars = name.chars().count();
-        if chars == 0 || chars > MAX_NAME_CHARS {
-            return invalid(format!(
-                "a name must be 1 to {MAX_NAME_CHARS} characters, got {chars}"
-            ));
-        }
-        if name.chars().any(char::is_control) {
-            return invalid(
-                "a name must not contain control characters (tabs, newlines, …)".into(),
-            );
-        }
-        let token = new_token();
+        let name = check_name(name)?;
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         tx.execute(
-            "INSERT INTO raters (name, token_hash, created_unix) VALUES (?1, ?2, ?3)
-             ON CONFLICT (name) DO UPDATE SET token_hash = excluded.token_hash",
-            params![name, token_hash(&token), self.now()],
+            "INSERT INTO raters (name, credential_hash, created_unix) VALUES (?1, NULL, ?2)
+             ON CONFLICT (name) DO NOTHING",
+            params![name, self.now()],
         )?;
         let id: i64 = tx.query_row("SELECT id FROM raters WHERE name = ?1", [name], |r| {
             r.get(0)
         })?;
+        let token = self.new_session(&tx, id)?;
         tx.commit()?;
         Ok((
             Rater {
@@ -369,8 +415,91 @@ impl Store {
         ))
     }
 
-    /// The rater whose current token this is; `None` for an unknown, replaced
-    /// or malformed token.
+    /// Signs in over the web: a new name is claimed, and the session comes
+    /// with the personal code it needs from now on; a taken name needs its
+    /// `code` (any case, dashes and spaces ignored). `Ok(None)`: the name is
+    /// taken and `code` is missing or not its code (or it has none).
+    pub fn sign_in_with_code(
+        &self,
+        name: &str,
+        code: Option<&str>,
+    ) -> Result<Option<Session>, StoreError> {
+        let name = check_name(name)?;
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let existing: Option<(i64, Option<String>)> = tx
+            .query_row(
+                "SELECT id, credential_hash FROM raters WHERE name = ?1",
+                [name],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?;
+        let (id, new_code) = match existing {
+            Some((id, stored)) => {
+                let given = code.map(|c| code_hash(name, c));
+                let ok = match (stored, given) {
+                    (Some(stored), Some(given)) => {
+                        subtle::ConstantTimeEq::ct_eq(stored.as_bytes(), given.as_bytes()).into()
+                    }
+                    _ => false,
+                };
+                if !ok {
+                    return Ok(None);
+                }
+                (id, None)
+            }
+            None => {
+                let code = new_code();
+                tx.execute(
+                    "INSERT INTO raters (name, credential_hash, created_unix) VALUES (?1, ?2, ?3)",
+                    params![name, code_hash(name, &code), self.now()],
+                )?;
+                (tx.last_insert_rowid(), Some(code))
+            }
+        };
+        let token = self.new_session(&tx, id)?;
+        tx.commit()?;
+        Ok(Some(Session {
+            rater: Rater {
+                id,
+                name: name.to_string(),
+            },
+            token,
+            code: new_code,
+        }))
+    }
+
+    /// A new session for rater `id` (and expired ones pruned).
+    fn new_session(&self, tx: &Connection, id: i64) -> Result<String, StoreError> {
+        let now = self.now();
+        tx.execute("DELETE FROM sessions WHERE expires_unix <= ?1", [now])?;
+        let token = new_token();
+        tx.execute(
+            "INSERT INTO sessions (token_hash, rater_id, created_unix, expires_unix)
+             VALUES (?1, ?2, ?3, ?4)",
+            params![
+                token_hash(&token),
+                id,
+                now,
+                now.saturating_add(self.session_ttl)
+            ],
+        )?;
+        Ok(token)
+    }
+
+    /// Ends the session of `token`: it signs no one in any more. Whether
+    /// there was such a session.
+    pub fn sign_out(&self, token: &str) -> Result<bool, StoreError> {
+        let conn = self.conn();
+        let n = conn.execute(
+            "DELETE FROM sessions WHERE token_hash = ?1",
+            [token_hash(token)],
+        )?;
+        Ok(n > 0)
+    }
+
+    /// The rater whose live session this token is; `None` for an unknown,
+    /// signed-out, expired or malformed token.
     pub fn rater_by_token(&self, token: &str) -> Result<Option<Rater>, StoreError> {
         if token.len() != 64
             || !token
@@ -382,8 +511,9 @@ impl Store {
         let conn = self.conn();
         let rater = conn
             .query_row(
-                "SELECT id, name FROM raters WHERE token_hash = ?1",
-                [token_hash(token)],
+                "SELECT r.id, r.name FROM sessions s JOIN raters r ON r.id = s.rater_id
+                 WHERE s.token_hash = ?1 AND s.expires_unix > ?2",
+                params![token_hash(token), self.now()],
                 |r| {
                     Ok(Rater {
                         id: r.get(0)?,
@@ -404,7 +534,9 @@ impl Store {
             "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
              ORDER BY s.seq LIMIT 1"
         );
-        Ok(conn.query_row(&sql, [rater], segment_meta).optional()?)
+        Ok(conn
+            .query_row(&sql, params![rater, self.now()], segment_meta)
+            .optional()?)
     }
 
     /// Like [`next_for`](Self::next_for), passing over the segments in
@@ -419,13 +551,58 @@ impl Store {
         rater_name(&conn, rater)?;
         let sql = format!(
             "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
-             AND s.id NOT IN (SELECT value FROM json_each(?2))
+             AND s.id NOT IN (SELECT value FROM json_each(?3))
              ORDER BY s.seq LIMIT 1"
         );
         let exclude = serde_json::to_string(exclude).expect("strings serialise");
         Ok(conn
-            .query_row(&sql, rusqlite::params![rater, exclude], segment_meta)
+            .query_row(&sql, params![rater, self.now(), exclude], segment_meta)
             .optional()?)
+    }
+
+    /// Like [`next_for_excluding`](Self::next_for_excluding), and leases the
+    /// segment to `rater` for `lease` (renewed if they hold it already, which
+    /// they then get first, so a reload shows the same clip). Their other
+    /// leases end, except on the segments in `exclude` (the page still holds
+    /// their ratings). While leased, a segment counts one of its ratings as
+    /// taken for everyone else.
+    pub fn lease_next(
+        &self,
+        rater: i64,
+        exclude: &[String],
+        lease: Duration,
+    ) -> Result<Option<SegmentMeta>, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+        rater_name(&tx, rater)?;
+        let now = self.now();
+        tx.execute("DELETE FROM leases WHERE expires_unix <= ?1", [now])?;
+        let sql = format!(
+            "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
+             AND s.id NOT IN (SELECT value FROM json_each(?3))
+             ORDER BY EXISTS (SELECT 1 FROM leases l WHERE l.segment_id = s.id AND l.rater_id = ?1) DESC,
+                      s.seq
+             LIMIT 1"
+        );
+        let exclude = serde_json::to_string(exclude).expect("strings serialise");
+        let seg = tx
+            .query_row(&sql, params![rater, now, exclude], segment_meta)
+            .optional()?;
+        tx.execute(
+            "DELETE FROM leases WHERE rater_id = ?1
+             AND segment_id NOT IN (SELECT value FROM json_each(?2))
+             AND segment_id IS NOT ?3",
+            params![rater, exclude, seg.as_ref().map(|s| s.id.as_str())],
+        )?;
+        if let Some(seg) = &seg {
+            tx.execute(
+                "INSERT INTO leases (segment_id, rater_id, expires_unix) VALUES (?1, ?2, ?3)
+                 ON CONFLICT (segment_id, rater_id) DO UPDATE SET expires_unix = excluded.expires_unix",
+                params![seg.id, rater, now.saturating_add(to_i64(lease.as_secs().max(1)))],
+            )?;
+        }
+        tx.commit()?;
+        Ok(seg)
     }
 
     /// How many segments [`next_for`](Self::next_for) could still give
@@ -434,7 +611,7 @@ impl Store {
         let conn = self.conn();
         rater_name(&conn, rater)?;
         let sql = format!("SELECT COUNT(*) FROM segments s WHERE {OPEN_TO_RATER}");
-        let n: i64 = conn.query_row(&sql, [rater], |r| r.get(0))?;
+        let n: i64 = conn.query_row(&sql, params![rater, self.now()], |r| r.get(0))?;
         Ok(n as usize)
     }
 
@@ -482,6 +659,10 @@ impl Store {
             "INSERT INTO ratings (segment_id, rater_id, class, created_unix) VALUES (?1, ?2, ?3, ?4)",
             params![segment_id, rater, class, now],
         )?;
+        tx.execute(
+            "DELETE FROM leases WHERE segment_id = ?1 AND rater_id = ?2",
+            params![segment_id, rater],
+        )?;
         let classes: Vec<u32> = tx
             .prepare("SELECT class FROM ratings WHERE segment_id = ?1 ORDER BY id")?
             .query_map([segment_id], |r| r.get(0))?
@@ -496,6 +677,7 @@ impl Store {
             )?;
             let seq = tx.last_insert_rowid() as u64;
             tx.execute("UPDATE segments SET done = 1 WHERE id = ?1", [segment_id])?;
+            tx.execute("DELETE FROM leases WHERE segment_id = ?1", [segment_id])?;
             completed = Some(Aggregated {
                 seq,
                 segment_id: segment_id.to_string(),
@@ -531,6 +713,10 @@ impl Store {
         tx.execute(
             "INSERT OR IGNORE INTO skips (segment_id, rater_id, created_unix) VALUES (?1, ?2, ?3)",
             params![segment_id, rater, self.now()],
+        )?;
+        tx.execute(
+            "DELETE FROM leases WHERE segment_id = ?1 AND rater_id = ?2",
+            params![segment_id, rater],
         )?;
         tx.commit()?;
         Ok(())
@@ -570,6 +756,78 @@ fn segment_shape(conn: &Connection, id: &str) -> Result<(u32, u32), StoreError> 
         Some(shape) => Ok(shape),
         None => invalid(format!("unknown segment {id:?}")),
     }
+}
+
+/// A rater's name, trimmed: 1 to [`MAX_NAME_CHARS`] characters, no control characters.
+fn check_name(name: &str) -> Result<&str, StoreError> {
+    let name = name.trim();
+    let chars = name.chars().count();
+    if chars == 0 || chars > MAX_NAME_CHARS {
+        return invalid(format!(
+            "a name must be 1 to {MAX_NAME_CHARS} characters, got {chars}"
+        ));
+    }
+    if name.chars().any(char::is_control) {
+        return invalid("a name must not contain control characters (tabs, newlines, …)".into());
+    }
+    Ok(name)
+}
+
+/// The letters of personal codes: lower case and digits, no look-alikes.
+pub const CODE_ALPHABET: &[u8] = b"abcdefghjkmnpqrstuvwxyz23456789";
+
+/// A new personal code: 12 letters of [`CODE_ALPHABET`] (about 59 bits)
+/// from the operating system's generator, as `xxxx-xxxx-xxxx`.
+fn new_code() -> String {
+    use rand::Rng;
+    let mut rng = rand::rngs::OsRng;
+    let mut s = String::with_capacity(14);
+    for i in 0..12 {
+        if i > 0 && i % 4 == 0 {
+            s.push('-');
+        }
+        s.push(CODE_ALPHABET[rng.gen_range(0..CODE_ALPHABET.len())] as char);
+    }
+    s
+}
+
+/// What the store keeps of a personal code: SHA-256 of the name and the
+/// code (lower case, without dashes and spaces), so equal codes of two
+/// raters hash differently.
+fn code_hash(name: &str, code: &str) -> String {
+    let code: String = code
+        .chars()
+        .filter(|c| !c.is_whitespace() && *c != '-')
+        .flat_map(char::to_lowercase)
+        .collect();
+    let mut msg = b"mlrl-rater personal code\0".to_vec();
+    msg.extend_from_slice(name.as_bytes());
+    msg.push(0);
+    msg.extend_from_slice(code.as_bytes());
+    sha256::hex(&sha256::sha256(&msg))
+}
+
+/// Makes `path` readable and writable by its owner only, creating it empty
+/// if it does not exist (so SQLite's file and its journals are never
+/// readable by others, not even for a moment).
+fn private_file(path: &Path) -> std::io::Result<()> {
+    let mut opts = std::fs::OpenOptions::new();
+    opts.write(true).create(true).truncate(false);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut opts, 0o600);
+    opts.open(path)?;
+    set_private(path)
+}
+
+fn set_private(path: &Path) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))?;
+    }
+    #[cfg(not(unix))]
+    let _ = path;
+    Ok(())
 }
 
 /// `what` must be 1 to `max` characters with no control characters.

@@ -4,7 +4,7 @@
 //! exactly. A new version appends a step; a step never changes once released.
 
 use super::StoreError;
-use rusqlite::{Connection, TransactionBehavior};
+use rusqlite::{Connection, OptionalExtension, TransactionBehavior};
 
 /// Step i brings a file from version i to version i + 1.
 const MIGRATIONS: &[&str] = &[
@@ -56,6 +56,41 @@ const MIGRATIONS: &[&str] = &[
     );
     INSERT INTO delivery (id, acked_seq) VALUES (1, 0);
     ",
+    // Version 2: sessions (several per rater, expiring, revocable), personal
+    // codes, leases. Runs with foreign keys off (`Store::open`), as SQLite's
+    // procedure for rebuilding a table asks. A v1 rater keeps their token as
+    // a session (30 days from the migration) and has no personal code: their
+    // name can no longer be signed into by typing it.
+    "
+    CREATE TABLE raters_v2 (
+        id              INTEGER PRIMARY KEY,
+        name            TEXT NOT NULL UNIQUE,
+        credential_hash TEXT,                     -- hex SHA-256 of the personal code; NULL: none
+        created_unix    INTEGER NOT NULL
+    );
+    INSERT INTO raters_v2 (id, name, credential_hash, created_unix)
+        SELECT id, name, NULL, created_unix FROM raters;
+    CREATE TABLE sessions (
+        token_hash   TEXT PRIMARY KEY NOT NULL,   -- hex SHA-256 of the cookie's token
+        rater_id     INTEGER NOT NULL REFERENCES raters(id),
+        created_unix INTEGER NOT NULL,
+        expires_unix INTEGER NOT NULL
+    );
+    INSERT INTO sessions (token_hash, rater_id, created_unix, expires_unix)
+        SELECT token_hash, id, CAST(strftime('%s', 'now') AS INTEGER),
+               CAST(strftime('%s', 'now') AS INTEGER) + 2592000 FROM raters;
+    DROP TABLE raters;
+    ALTER TABLE raters_v2 RENAME TO raters;
+    CREATE INDEX sessions_by_rater ON sessions(rater_id);
+    -- Who is being shown which segment, until when (/api/next).
+    CREATE TABLE leases (
+        segment_id   TEXT NOT NULL REFERENCES segments(id),
+        rater_id     INTEGER NOT NULL REFERENCES raters(id),
+        expires_unix INTEGER NOT NULL,
+        PRIMARY KEY (segment_id, rater_id)
+    );
+    CREATE INDEX leases_by_rater ON leases(rater_id);
+    ",
 ];
 
 /// The version this program writes.
@@ -76,6 +111,14 @@ pub fn migrate(conn: &mut Connection) -> Result<(), StoreError> {
     }
     for step in &MIGRATIONS[current as usize..] {
         tx.execute_batch(step)?;
+    }
+    let broken: Option<String> = tx
+        .query_row("PRAGMA foreign_key_check", [], |r| r.get(0))
+        .optional()?;
+    if let Some(table) = broken {
+        return Err(StoreError::Invalid(format!(
+            "the rating database's table {table} has rows whose references are broken"
+        )));
     }
     tx.execute("DELETE FROM schema_version", [])?;
     tx.execute(

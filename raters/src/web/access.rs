@@ -14,14 +14,37 @@
 //!   directory ([`SECRET_FILE`]), so the value survives a restart of the web
 //!   process without being stored anywhere.
 //! - **Invite code**: on a non-loopback bind, signing in needs the code given
-//!   with `--invite` (or generated and printed at start), so strangers on the
-//!   network cannot sign in.
+//!   with `--invite` (at least [`MIN_INVITE_CHARS`] characters, of which
+//!   [`MIN_INVITE_DISTINCT`] different; or generated and printed at start),
+//!   so strangers on the network cannot sign in.
+//! - **Personal codes** (the store's): a name already taken needs its code.
+//! - **Failed attempts** (a wrong invite or personal code) are limited per
+//!   client address and per name ([`Limiter`]): past [`MAX_FAILURES`] in
+//!   [`FAILURE_WINDOW`], sign-in answers 429 until the window has passed.
+//!
+//! HMAC-SHA-256 is RustCrypto's `hmac` and `sha2`; comparisons of secrets
+//! are constant-time (`hmac`'s `verify_slice`, `subtle`).
 
 use super::http::{ApiError, Incoming};
-use crate::store::sha256::{hex, sha256};
+use crate::store::sha256::hex;
+use hmac::{Hmac, KeyInit, Mac};
+use sha2::Sha256;
+use std::collections::{HashMap, VecDeque};
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::Path;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use subtle::ConstantTimeEq;
+
+/// The shortest `--invite` accepted.
+pub const MIN_INVITE_CHARS: usize = 10;
+/// How many different characters an `--invite` must have at least.
+pub const MIN_INVITE_DISTINCT: usize = 6;
+/// Failed attempts allowed per client address, and per name, in [`FAILURE_WINDOW`].
+pub const MAX_FAILURES: usize = 10;
+/// The window over which failed attempts are counted.
+pub const FAILURE_WINDOW: Duration = Duration::from_secs(300);
 
 /// The sign-in cookie's name.
 pub const COOKIE: &str = "mlrl_rater";
@@ -34,6 +57,8 @@ pub struct Access {
     secret: [u8; 32],
     bound: SocketAddr,
     invite: Option<String>,
+    /// Failed invite and personal-code attempts.
+    pub failures: Limiter,
 }
 
 impl Access {
@@ -42,6 +67,7 @@ impl Access {
             secret,
             bound,
             invite,
+            failures: Limiter::new(MAX_FAILURES, FAILURE_WINDOW),
         }
     }
 
@@ -111,7 +137,7 @@ impl Access {
                 403,
                 "signing in here needs the invite code: ask whoever runs this rater",
             ))
-        } else if eq_const(given.as_bytes(), want.as_bytes()) {
+        } else if bool::from(given.as_bytes().ct_eq(want.as_bytes())) {
             Ok(())
         } else {
             Err(ApiError::new(403, "that invite code is not right"))
@@ -125,9 +151,11 @@ impl Access {
 
     /// Checks the `X-CSRF-Token` header against the sign-in token.
     pub fn check_csrf(&self, req: &Incoming, token: &str) -> Result<(), ApiError> {
-        let want = self.csrf_for(token);
+        let mut mac = <Hmac<Sha256> as KeyInit>::new_from_slice(&self.secret)
+            .expect("HMAC takes keys of any length");
+        mac.update(token.as_bytes());
         match req.header("x-csrf-token") {
-            Some(got) if eq_const(got.as_bytes(), want.as_bytes()) => Ok(()),
+            Some(got) if unhex(got).is_some_and(|tag| mac.verify_slice(&tag).is_ok()) => Ok(()),
             Some(_) => Err(ApiError::new(
                 403,
                 "the X-CSRF-Token header does not match this sign-in: reload the page",
@@ -173,34 +201,99 @@ pub fn load_or_make_secret(dir: &Path) -> std::io::Result<[u8; 32]> {
     Ok(secret)
 }
 
-/// A random code of 10 lower-case letters and digits (no look-alikes), about 50 bits.
+/// A random code of 12 lower-case letters and digits (no look-alikes), about
+/// 59 bits, from the operating system's generator.
 pub fn make_invite() -> String {
     use rand::Rng;
-    const ALPHABET: &[u8] = b"abcdefghjkmnpqrstuvwxyz23456789";
-    let mut rng = rand::thread_rng();
-    (0..10)
-        .map(|_| ALPHABET[rng.gen_range(0..ALPHABET.len())] as char)
-        .collect()
-}
-
-/// HMAC-SHA-256 (RFC 2104) with a key of at most 64 bytes.
-pub fn hmac_sha256(key: &[u8], msg: &[u8]) -> [u8; 32] {
-    let mut k = [0u8; 64];
-    if key.len() > 64 {
-        k[..32].copy_from_slice(&sha256(key));
-    } else {
-        k[..key.len()].copy_from_slice(key);
+    const ALPHABET: &[u8] = crate::store::CODE_ALPHABET;
+    let mut rng = rand::rngs::OsRng;
+    loop {
+        let code: String = (0..12)
+            .map(|_| ALPHABET[rng.gen_range(0..ALPHABET.len())] as char)
+            .collect();
+        if check_invite_strength(&code).is_ok() {
+            return code;
+        }
     }
-    let mut inner: Vec<u8> = k.iter().map(|b| b ^ 0x36).collect();
-    inner.extend_from_slice(msg);
-    let mut outer: Vec<u8> = k.iter().map(|b| b ^ 0x5c).collect();
-    outer.extend_from_slice(&sha256(&inner));
-    sha256(&outer)
 }
 
-/// Equality whose time does not depend on where the inputs differ.
-fn eq_const(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+/// Whether a hand-given invite code is strong enough: at least
+/// [`MIN_INVITE_CHARS`] characters, [`MIN_INVITE_DISTINCT`] of them different.
+pub fn check_invite_strength(code: &str) -> Result<(), String> {
+    let chars = code.chars().count();
+    let distinct = code.chars().collect::<std::collections::HashSet<_>>().len();
+    if chars < MIN_INVITE_CHARS || distinct < MIN_INVITE_DISTINCT {
+        return Err(format!(
+            "--invite: the code is too weak ({chars} characters, {distinct} different): use at \
+             least {MIN_INVITE_CHARS} characters with {MIN_INVITE_DISTINCT} different ones, or \
+             leave --invite out to have one made"
+        ));
+    }
+    Ok(())
+}
+
+/// HMAC-SHA-256 (RFC 2104), RustCrypto's.
+pub fn hmac_sha256(key: &[u8], msg: &[u8]) -> [u8; 32] {
+    let mut mac =
+        <Hmac<Sha256> as KeyInit>::new_from_slice(key).expect("HMAC takes keys of any length");
+    mac.update(msg);
+    mac.finalize()
+        .into_bytes()
+        .as_slice()
+        .try_into()
+        .expect("HMAC-SHA-256 is 32 bytes")
+}
+
+/// Counts failed attempts per key (a client address, a name) over a sliding
+/// window; a key with `max` failures in the window is refused until the
+/// oldest one leaves it.
+pub struct Limiter {
+    max: usize,
+    window: Duration,
+    failures: Mutex<HashMap<String, VecDeque<Instant>>>,
+}
+
+impl Limiter {
+    pub fn new(max: usize, window: Duration) -> Limiter {
+        Limiter {
+            max: max.max(1),
+            window,
+            failures: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// `Err(wait)` if `key` has used up its failures; `wait` is how long until it may try again.
+    pub fn check(&self, key: &str) -> Result<(), Duration> {
+        let now = Instant::now();
+        let mut map = self.failures.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(q) = map.get_mut(key) else {
+            return Ok(());
+        };
+        while q.front().is_some_and(|t| now.duration_since(*t) >= self.window) {
+            q.pop_front();
+        }
+        if q.len() < self.max {
+            return Ok(());
+        }
+        let oldest = *q.front().expect("max >= 1");
+        Err(self.window.saturating_sub(now.duration_since(oldest)))
+    }
+
+    /// Records a failed attempt of `key`.
+    pub fn fail(&self, key: &str) {
+        let now = Instant::now();
+        let mut map = self.failures.lock().unwrap_or_else(|e| e.into_inner());
+        if map.len() > 10_000 {
+            // Forget the keys with no failure left in the window.
+            let window = self.window;
+            map.retain(|_, q| q.back().is_some_and(|t| now.duration_since(*t) < window));
+        }
+        let q = map.entry(key.to_string()).or_default();
+        q.push_back(now);
+        while q.len() > self.max {
+            q.pop_front();
+        }
+    }
 }
 
 fn unhex(s: &str) -> Option<Vec<u8>> {
@@ -306,7 +399,32 @@ mod tests {
             .message
             .contains("needs the invite"));
         assert!(access("127.0.0.1:1", None).check_invite(None).is_ok());
-        assert_eq!(make_invite().len(), 10);
+        assert_eq!(make_invite().len(), 12);
+        assert!(check_invite_strength(&make_invite()).is_ok());
+    }
+
+    #[test]
+    fn weak_invites_are_refused() {
+        for weak in ["1", "123456789", "aaaaaaaaaaaaaaaa", "ababababcc"] {
+            assert!(check_invite_strength(weak).is_err(), "{weak}");
+        }
+        let e = check_invite_strength("7").unwrap_err();
+        assert!(e.contains("too weak (1 characters"), "{e}");
+        assert!(check_invite_strength("open-sesame").is_ok());
+    }
+
+    #[test]
+    fn the_limiter_refuses_after_max_failures_until_the_window_passes() {
+        let l = Limiter::new(3, Duration::from_millis(300));
+        for _ in 0..3 {
+            assert!(l.check("ip:1").is_ok());
+            l.fail("ip:1");
+        }
+        let wait = l.check("ip:1").unwrap_err();
+        assert!(wait > Duration::from_millis(100) && wait <= Duration::from_millis(300));
+        assert!(l.check("ip:2").is_ok(), "other keys are not affected");
+        std::thread::sleep(Duration::from_millis(320));
+        assert!(l.check("ip:1").is_ok());
     }
 
     #[test]

@@ -12,6 +12,7 @@ use mlrl_shared::InputError;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Mutex, RwLock};
+use std::time::Duration;
 
 /// How segments are rated.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,6 +25,8 @@ pub struct Settings {
     pub ratings_per_segment: u32,
     /// `rater_metrics.csv`: a row per aggregation.
     pub metrics_path: PathBuf,
+    /// How long `/api/next` holds a clip for the person shown it.
+    pub lease: Duration,
 }
 
 pub struct App {

@@ -5,7 +5,7 @@
 //! byte ranges). Nothing here knows about ratings.
 
 use serde_json::{json, Value};
-use std::io::{Cursor, Read};
+use std::net::IpAddr;
 
 /// The largest request body accepted, in bytes (a rating is about 60).
 pub const MAX_BODY: usize = 4096;
@@ -35,6 +35,8 @@ pub struct Incoming {
     pub headers: Vec<(String, String)>,
     /// The body, or the error that reading it gave (too large, unreadable).
     pub body: Result<Vec<u8>, ApiError>,
+    /// The client's address (`None` in tests that build requests by hand).
+    pub peer: Option<IpAddr>,
 }
 
 impl Incoming {
@@ -47,46 +49,7 @@ impl Incoming {
             query,
             headers: Vec::new(),
             body: Ok(Vec::new()),
-        }
-    }
-
-    /// Reads a tiny_http request: at most [`MAX_BODY`] bytes of body.
-    pub fn from_tiny(req: &mut tiny_http::Request) -> Incoming {
-        let (path, query) = split_url(req.url());
-        let headers = req
-            .headers()
-            .iter()
-            .map(|h| {
-                (
-                    h.field.as_str().as_str().to_ascii_lowercase(),
-                    h.value.as_str().to_string(),
-                )
-            })
-            .collect();
-        let method = req.method().as_str().to_ascii_uppercase();
-        let body = if req.body_length().unwrap_or(0) > MAX_BODY {
-            Err(too_large())
-        } else {
-            let mut buf = Vec::new();
-            match req
-                .as_reader()
-                .take(MAX_BODY as u64 + 1)
-                .read_to_end(&mut buf)
-            {
-                Ok(_) if buf.len() > MAX_BODY => Err(too_large()),
-                Ok(_) => Ok(buf),
-                Err(e) => Err(ApiError::new(
-                    400,
-                    format!("cannot read the request body: {e}"),
-                )),
-            }
-        };
-        Incoming {
-            method,
-            path,
-            query,
-            headers,
-            body,
+            peer: None,
         }
     }
 
@@ -147,14 +110,16 @@ impl Incoming {
     }
 }
 
-fn too_large() -> ApiError {
+/// The 413 of a body over [`MAX_BODY`].
+pub fn too_large() -> ApiError {
     ApiError::new(
         413,
         format!("the request body is larger than {MAX_BODY} bytes"),
     )
 }
 
-fn split_url(url: &str) -> (String, String) {
+/// `(path, query)` of a request target.
+pub fn split_url(url: &str) -> (String, String) {
     match url.split_once('?') {
         Some((p, q)) => (p.to_string(), q.to_string()),
         None => (url.to_string(), String::new()),
@@ -202,7 +167,7 @@ impl std::fmt::Display for ApiError {
     }
 }
 
-/// A response. [`Reply::into_tiny`] adds [`SECURITY_HEADERS`] and `Cache-Control`.
+/// A response. [`Reply::all_headers`] adds [`SECURITY_HEADERS`] and `Cache-Control`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reply {
     pub status: u16,
@@ -247,27 +212,16 @@ impl Reply {
         serde_json::from_slice(&self.body).unwrap_or(Value::Null)
     }
 
-    pub fn into_tiny(self) -> tiny_http::Response<Cursor<Vec<u8>>> {
-        // Bodies are in memory: always send Content-Length, never chunks
-        // (media players seek by byte ranges of a known length).
-        let mut r = tiny_http::Response::from_data(self.body)
-            .with_status_code(self.status)
-            .with_chunked_threshold(usize::MAX);
-        let mut add = |name: &str, value: &str| {
-            // A value that is not valid in a header (a handler bug) is dropped.
-            if let Ok(h) = tiny_http::Header::from_bytes(name.as_bytes(), value.as_bytes()) {
-                r.add_header(h);
-            }
-        };
-        add("Content-Type", self.content_type);
-        add("Cache-Control", self.cache);
-        for (name, value) in SECURITY_HEADERS {
-            add(name, value);
-        }
-        for (name, value) in &self.headers {
-            add(name, value);
-        }
-        r
+    /// Every header the response carries: its content type, cache policy,
+    /// [`SECURITY_HEADERS`], then the handler's own.
+    pub fn all_headers(&self) -> Vec<(&str, &str)> {
+        let mut h = vec![
+            ("Content-Type", self.content_type),
+            ("Cache-Control", self.cache),
+        ];
+        h.extend(SECURITY_HEADERS);
+        h.extend(self.headers.iter().map(|(n, v)| (n.as_str(), v.as_str())));
+        h
     }
 }
 

@@ -10,8 +10,9 @@
 //! ([`crate::store`]) aggregates them into the one the learner receives and
 //! keeps everything in SQLite (WAL).
 //!
-//! Parts: [`http`] (requests, replies, parsers), [`access`] (host, origin,
-//! cookie, CSRF and invite checks), [`routes`] (the handlers), [`app`] (the
+//! Parts: [`server`] (hyper on tokio, with its timeouts and limits),
+//! [`http`] (requests, replies, parsers), [`access`] (host, origin,
+//! cookie, CSRF, invite and rate-limit checks), [`routes`] (the handlers), [`app`] (the
 //! shared state), [`source`] (where segments come from and where aggregates
 //! go: the ends a live training will plug into), [`stats`] (the progress page
 //! and `rater_metrics.csv`), [`tasks`] (what "good" means for each task).
@@ -33,6 +34,7 @@ pub mod access;
 pub mod app;
 pub mod http;
 pub mod routes;
+pub mod server;
 pub mod source;
 pub mod stats;
 pub mod tasks;
@@ -122,9 +124,18 @@ pub struct Options {
     pub bind: SocketAddr,
     /// The sign-in code; generated when binding beyond loopback without one.
     pub invite: Option<String>,
-    /// HTTP worker threads.
-    pub workers: usize,
+    /// How long a sign-in lasts.
+    pub session_ttl: Duration,
+    /// How long `/api/next` holds a clip for the person it showed it to.
+    pub lease: Duration,
+    /// The HTTP server's timeouts and limits.
+    pub limits: server::Limits,
 }
+
+/// How long a sign-in lasts by default.
+pub const DEFAULT_SESSION_TTL: Duration = crate::store::DEFAULT_SESSION_TTL;
+/// How long a clip is held for the person shown it, by default.
+pub const DEFAULT_LEASE: Duration = Duration::from_secs(180);
 
 impl Options {
     /// `--segments FILE`: the state directory defaults to `FILE.rater/`.
@@ -146,7 +157,9 @@ impl Options {
             rating,
             bind,
             invite: None,
-            workers: 4,
+            session_ttl: DEFAULT_SESSION_TTL,
+            lease: DEFAULT_LEASE,
+            limits: server::Limits::default(),
         }
     }
 
@@ -184,7 +197,9 @@ impl Options {
             rating,
             bind,
             invite: None,
-            workers: 4,
+            session_ttl: DEFAULT_SESSION_TTL,
+            lease: DEFAULT_LEASE,
+            limits: server::Limits::default(),
         })
     }
 }
@@ -215,60 +230,50 @@ pub struct Running {
     /// The invite code sign-in needs, if any.
     pub invite: Option<String>,
     pub app: Arc<App>,
-    server: Arc<tiny_http::Server>,
-    workers: Vec<std::thread::JoinHandle<()>>,
-    /// Each worker's reason for stopping (`None`: unblocked).
-    stopped: std::sync::mpsc::Receiver<Option<String>>,
+    server: server::Server,
 }
 
 impl Running {
     /// Serves until the process ends; an error if the server stopped (it
     /// could no longer accept connections).
     pub fn wait(self) -> anyhow::Result<()> {
-        let why = self.stopped.recv().ok().flatten();
-        Err(anyhow::anyhow!(
-            "the HTTP server stopped: {}",
-            why.unwrap_or_else(|| "no reason given".into())
-        ))
+        self.server.wait()
     }
 
     /// Stops accepting requests (tests).
     pub fn stop(self) {
-        self.server.unblock();
-        for _ in &self.workers {
-            self.server.unblock();
-        }
-        for w in self.workers {
-            let _ = w.join();
-        }
+        self.server.stop()
     }
 }
 
 /// Opens the store and the video cache, adds the segments, binds and serves.
-/// Input problems (the segments file, the address) are [`InputError`]s.
+/// Input problems (the segments file, the address, a weak invite code) are
+/// [`InputError`]s.
 pub fn start(opts: Options) -> anyhow::Result<Running> {
-    let (source, first, store) = opts.open()?;
-    let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
-    let secret = access::load_or_make_secret(&opts.state_dir)?;
     let invite = match (&opts.invite, opts.bind.ip().is_loopback()) {
         (Some(code), _) if code.trim().is_empty() => {
             return Err(input_error!("--invite: the code must not be empty").into())
         }
-        (Some(code), _) => Some(code.trim().to_string()),
+        (Some(code), _) => {
+            access::check_invite_strength(code.trim()).map_err(InputError)?;
+            Some(code.trim().to_string())
+        }
         (None, true) => None,
         (None, false) => Some(access::make_invite()),
     };
-    let server = tiny_http::Server::http(opts.bind)
+    let (source, first, store) = opts.open()?;
+    let store = store.with_session_ttl(opts.session_ttl);
+    let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
+    let secret = access::load_or_make_secret(&opts.state_dir)?;
+    let listener = server::bind(opts.bind)
         .map_err(|e| input_error!("cannot listen on {}: {e}", opts.bind))?;
-    let addr = server
-        .server_addr()
-        .to_ip()
-        .ok_or_else(|| anyhow::anyhow!("tiny_http bound no IP address"))?;
+    let addr = listener.local_addr()?;
     let settings = Settings {
         classes: opts.rating.classes,
         labels: opts.rating.labels.clone(),
         ratings_per_segment: opts.rating.ratings_per_segment,
         metrics_path: opts.state_dir.join(stats::RATER_METRICS),
+        lease: opts.lease,
     };
     let app = Arc::new(App::new(
         store,
@@ -290,58 +295,16 @@ pub fn start(opts: Options) -> anyhow::Result<Running> {
                 )
             })?;
     }
-    let server = Arc::new(server);
-    let mut workers = Vec::new();
-    let (tx, stopped) = std::sync::mpsc::channel();
-    for i in 0..opts.workers.max(1) {
-        let (server, app, tx) = (Arc::clone(&server), Arc::clone(&app), tx.clone());
-        workers.push(
-            std::thread::Builder::new()
-                .name(format!("mlrl-rater-http-{i}"))
-                .spawn(move || {
-                    let _ = tx.send(serve(&server, &app));
-                })?,
-        );
-    }
+    let handler: server::Handler = {
+        let app = Arc::clone(&app);
+        Arc::new(move |req| routes::handle(&app, &req))
+    };
+    let server = server::serve(listener, opts.limits, handler)?;
     Ok(Running {
         url: format!("http://{addr}/"),
         addr,
         invite,
         app,
         server,
-        workers,
-        stopped,
     })
-}
-
-/// One worker: answers requests until the server is unblocked (`None`) or
-/// fails (the error).
-fn serve(server: &tiny_http::Server, app: &App) -> Option<String> {
-    loop {
-        let mut req = match server.recv() {
-            Ok(r) => r,
-            Err(e) if e.to_string() == "thread unblocked" => return None,
-            Err(e) => return Some(e.to_string()),
-        };
-        let incoming = http::Incoming::from_tiny(&mut req);
-        let reply = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            routes::handle(app, &incoming)
-        }))
-        .unwrap_or_else(|_| {
-            http::ApiError::new(500, "the rater hit a bug; the error is in its log").into()
-        });
-        if reply.status >= 400 {
-            eprintln!(
-                "mlrl-rater: {} {} -> {} {}",
-                incoming.method,
-                incoming.path,
-                reply.status,
-                String::from_utf8_lossy(&reply.body)
-                    .chars()
-                    .take(200)
-                    .collect::<String>()
-            );
-        }
-        let _ = req.respond(reply.into_tiny());
-    }
 }

@@ -1,0 +1,310 @@
+//! The web rater's HTTP server: hyper 1 (HTTP/1.1) on a tokio runtime of its
+//! own thread, in front of a synchronous handler (`Incoming` → `Reply`).
+//!
+//! Limits hold by construction ([`Limits`]): a request's headers, and an
+//! idle keep-alive connection, get `header_timeout` (hyper's header-read
+//! timer starts as soon as the connection waits for a request); a body gets
+//! `body_timeout` and at most [`MAX_BODY`] bytes, and a declared
+//! `Content-Length` above that is refused (413, connection closed) before
+//! any of it is read, so no length a client declares is ever allocated;
+//! at most `max_connections` connections are served at once (more wait in
+//! the kernel's backlog) and each lives at most `connection_lifetime`. A
+//! waiting connection costs a small task, not a thread, so idle or
+//! half-sent requests hold nothing that others need. The handler runs on
+//! tokio's blocking pool (it uses SQLite), at most `max_handlers` at once;
+//! a handler that panics answers 500 and the server goes on.
+
+use super::http::{split_url, too_large, ApiError, Incoming, Reply, MAX_BODY};
+use http_body_util::{BodyExt, Full, LengthLimitError, Limited};
+use hyper::body::Bytes;
+use hyper::header::{HeaderName, HeaderValue, CONNECTION, CONTENT_LENGTH};
+use hyper::{Request, Response, StatusCode};
+use hyper_util::rt::{TokioIo, TokioTimer};
+use std::convert::Infallible;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{oneshot, Semaphore};
+
+/// What the server allows each client.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// For a request's headers to arrive, and for an idle connection to send its next request.
+    pub header_timeout: Duration,
+    /// For a request's body to arrive.
+    pub body_timeout: Duration,
+    /// Connections served at once.
+    pub max_connections: usize,
+    /// Handler calls running at once.
+    pub max_handlers: usize,
+    /// The longest a connection stays open.
+    pub connection_lifetime: Duration,
+}
+
+impl Default for Limits {
+    fn default() -> Limits {
+        Limits {
+            header_timeout: Duration::from_secs(10),
+            body_timeout: Duration::from_secs(10),
+            max_connections: 512,
+            max_handlers: 32,
+            connection_lifetime: Duration::from_secs(300),
+        }
+    }
+}
+
+/// What answers each request.
+pub type Handler = Arc<dyn Fn(Incoming) -> Reply + Send + Sync>;
+
+/// A running server.
+pub struct Server {
+    /// The address bound (with the port actually chosen).
+    pub addr: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+impl Server {
+    /// Serves until the server stops: an error if it could no longer accept
+    /// connections, or was stopped.
+    pub fn wait(mut self) -> anyhow::Result<()> {
+        let thread = self.thread.take().expect("joined once");
+        match thread.join() {
+            Ok(Ok(())) => Err(anyhow::anyhow!("the HTTP server was stopped")),
+            Ok(Err(e)) => Err(anyhow::anyhow!("the HTTP server stopped: {e}")),
+            Err(_) => Err(anyhow::anyhow!("the HTTP server's thread panicked")),
+        }
+    }
+
+    /// Stops accepting and drops the open connections.
+    pub fn stop(mut self) {
+        self.shut();
+    }
+
+    fn shut(&mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.shut();
+    }
+}
+
+/// Binds `addr` (an input error names it if that fails).
+pub fn bind(addr: SocketAddr) -> std::io::Result<std::net::TcpListener> {
+    std::net::TcpListener::bind(addr)
+}
+
+/// Serves `listener` with `handler` under `limits`, on a thread of its own.
+pub fn serve(
+    listener: std::net::TcpListener,
+    limits: Limits,
+    handler: Handler,
+) -> std::io::Result<Server> {
+    let addr = listener.local_addr()?;
+    listener.set_nonblocking(true)?;
+    let threads = std::thread::available_parallelism()
+        .map_or(2, |n| n.get())
+        .clamp(2, 8);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(threads)
+        .max_blocking_threads(limits.max_handlers.max(1))
+        .thread_name("mlrl-rater-http")
+        .enable_all()
+        .build()?;
+    let (stop, stopped) = oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name("mlrl-rater-accept".into())
+        .spawn(move || {
+            let result = runtime.block_on(accept_loop(listener, limits, handler, stopped));
+            runtime.shutdown_timeout(Duration::from_millis(100));
+            result
+        })?;
+    Ok(Server {
+        addr,
+        stop: Some(stop),
+        thread: Some(thread),
+    })
+}
+
+async fn accept_loop(
+    listener: std::net::TcpListener,
+    limits: Limits,
+    handler: Handler,
+    mut stopped: oneshot::Receiver<()>,
+) -> std::io::Result<()> {
+    let listener = tokio::net::TcpListener::from_std(listener)?;
+    let connections = Arc::new(Semaphore::new(limits.max_connections.max(1)));
+    let handlers = Arc::new(Semaphore::new(limits.max_handlers.max(1)));
+    loop {
+        let permit = tokio::select! {
+            p = Arc::clone(&connections).acquire_owned() => p.expect("never closed"),
+            _ = &mut stopped => return Ok(()),
+        };
+        let (stream, peer) = tokio::select! {
+            r = listener.accept() => match r {
+                Ok(c) => c,
+                Err(e) => {
+                    // Out of file descriptors, a connection reset before
+                    // accept: wait a little and go on.
+                    eprintln!("mlrl-rater: accept: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            _ = &mut stopped => return Ok(()),
+        };
+        let _ = stream.set_nodelay(true);
+        let (handler, handlers) = (Arc::clone(&handler), Arc::clone(&handlers));
+        tokio::spawn(async move {
+            let _permit = permit;
+            let service = hyper::service::service_fn(move |req| {
+                respond(
+                    req,
+                    peer,
+                    limits,
+                    Arc::clone(&handlers),
+                    Arc::clone(&handler),
+                )
+            });
+            let mut http = hyper::server::conn::http1::Builder::new();
+            http.timer(TokioTimer::new())
+                .header_read_timeout(limits.header_timeout)
+                .max_buf_size(64 * 1024)
+                .keep_alive(true);
+            let conn = http.serve_connection(TokioIo::new(stream), service);
+            let _ = tokio::time::timeout(limits.connection_lifetime, conn).await;
+        });
+    }
+}
+
+/// Reads the body under the limits, calls the handler off the runtime's
+/// threads, and turns its reply into a response.
+async fn respond(
+    req: Request<hyper::body::Incoming>,
+    peer: SocketAddr,
+    limits: Limits,
+    handlers: Arc<Semaphore>,
+    handler: Handler,
+) -> Result<Response<Full<Bytes>>, Infallible> {
+    let (parts, body) = req.into_parts();
+    let declared = parts
+        .headers
+        .get(CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    // After a body that was not read to its end, the connection cannot carry
+    // another request: it closes after this answer.
+    let mut close = false;
+    let body = if declared.is_some_and(|n| n > MAX_BODY as u64) {
+        close = true;
+        Err(too_large())
+    } else {
+        match tokio::time::timeout(limits.body_timeout, Limited::new(body, MAX_BODY).collect())
+            .await
+        {
+            Ok(Ok(collected)) => Ok(collected.to_bytes().to_vec()),
+            Ok(Err(e)) if e.downcast_ref::<LengthLimitError>().is_some() => {
+                close = true;
+                Err(too_large())
+            }
+            Ok(Err(e)) => {
+                close = true;
+                Err(ApiError::new(
+                    400,
+                    format!("cannot read the request body: {e}"),
+                ))
+            }
+            Err(_) => {
+                close = true;
+                Err(ApiError::new(
+                    408,
+                    format!(
+                        "the request body did not arrive within {} s",
+                        limits.body_timeout.as_secs()
+                    ),
+                ))
+            }
+        }
+    };
+    let target = parts
+        .uri
+        .path_and_query()
+        .map_or_else(|| parts.uri.to_string(), |p| p.as_str().to_string());
+    let (path, query) = split_url(&target);
+    let headers = parts
+        .headers
+        .iter()
+        .map(|(n, v)| {
+            (
+                n.as_str().to_ascii_lowercase(),
+                String::from_utf8_lossy(v.as_bytes()).into_owned(),
+            )
+        })
+        .collect();
+    let incoming = Incoming {
+        method: parts.method.as_str().to_ascii_uppercase(),
+        path,
+        query,
+        headers,
+        body,
+        peer: Some(peer.ip()),
+    };
+    let (method, path) = (incoming.method.clone(), incoming.path.clone());
+    let reply = {
+        let _running = handlers.acquire_owned().await.expect("never closed");
+        let call = tokio::task::spawn_blocking(move || {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handler(incoming)))
+        });
+        match call.await {
+            Ok(Ok(reply)) => reply,
+            // The panic hook printed the panic.
+            Ok(Err(_)) | Err(_) => {
+                ApiError::new(500, "the rater hit a bug; the error is in its log").into()
+            }
+        }
+    };
+    if reply.status >= 400 {
+        eprintln!(
+            "mlrl-rater: {method} {} -> {} {}",
+            path.chars().take(200).collect::<String>(),
+            reply.status,
+            String::from_utf8_lossy(&reply.body)
+                .chars()
+                .take(200)
+                .collect::<String>()
+        );
+    }
+    Ok(to_response(reply, close))
+}
+
+/// The hyper response of a reply: status, every header of
+/// [`Reply::all_headers`] (a value a handler made invalid is dropped), and
+/// the body with its `Content-Length` (never chunked: media players seek by
+/// byte ranges of a known length).
+fn to_response(reply: Reply, close: bool) -> Response<Full<Bytes>> {
+    let mut resp = Response::new(Full::new(Bytes::new()));
+    *resp.status_mut() =
+        StatusCode::from_u16(reply.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+    let headers = resp.headers_mut();
+    for (name, value) in reply.all_headers() {
+        if let (Ok(n), Ok(v)) = (
+            HeaderName::from_bytes(name.as_bytes()),
+            HeaderValue::from_str(value),
+        ) {
+            headers.append(n, v);
+        }
+    }
+    if close {
+        headers.insert(CONNECTION, HeaderValue::from_static("close"));
+    }
+    *resp.body_mut() = Full::new(Bytes::from(reply.body));
+    resp
+}
