@@ -11,8 +11,10 @@
 //! {"segment_id":"s1","task":"walker-walk","rater":"alice","class":2,"time":"2024-01-02T03:04:05Z","unix":1704164645}
 //! ```
 //!
-//! The data is written as stored: a name that begins with `=` stays as it
-//! is, so open the CSV in a spreadsheet with care (formula injection).
+//! JSON Lines has the data as stored. In CSV, a field that a spreadsheet
+//! would take for a formula (it begins with `=`, `+`, `-`, `@`, a tab or a
+//! carriage return) gets a leading `'`, as OWASP advises against formula
+//! injection: a rater named `=HYPERLINK(...)` is shown as text.
 
 use crate::store::{RatingRow, Store};
 use serde::Serialize;
@@ -125,8 +127,14 @@ pub fn write_rows(
 }
 
 /// A CSV field (RFC 4180): quoted, with quotes doubled, when it holds a
-/// comma, quote, CR or LF, or begins or ends with a space.
+/// comma, quote, CR or LF, or begins or ends with a space; a leading `'`
+/// first when it begins with a character that starts a spreadsheet formula.
 pub fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
+    let s: std::borrow::Cow<'_, str> = if s.starts_with(['=', '+', '-', '@', '\t', '\r']) {
+        format!("'{s}").into()
+    } else {
+        s.into()
+    };
     let needs = s.contains([',', '"', '\r', '\n']) || s.starts_with(' ') || s.ends_with(' ');
     if needs {
         format!("\"{}\"", s.replace('"', "\"\"")).into()
@@ -185,6 +193,22 @@ mod tests {
         assert_eq!(csv_field("say \"hi\""), "\"say \"\"hi\"\"\"");
         assert_eq!(csv_field("a\nb"), "\"a\nb\"");
         assert_eq!(csv_field(" x"), "\" x\"");
+    }
+
+    #[test]
+    fn csv_formulas_are_defused() {
+        assert_eq!(csv_field("=1+2"), "'=1+2");
+        assert_eq!(csv_field("+cmd"), "'+cmd");
+        assert_eq!(csv_field("-2"), "'-2");
+        assert_eq!(csv_field("@SUM(A1)"), "'@SUM(A1)");
+        assert_eq!(csv_field("\tx"), "'\tx");
+        assert_eq!(
+            csv_field("=HYPERLINK(\"http://x\",\"y\")"),
+            "\"'=HYPERLINK(\"\"http://x\"\",\"\"y\"\")\""
+        );
+        // Inside a name, the characters are harmless.
+        assert_eq!(csv_field("Ada-Lovelace"), "Ada-Lovelace");
+        assert_eq!(csv_field("a0-e3-s12050"), "a0-e3-s12050");
     }
 
     #[test]

@@ -394,17 +394,18 @@ impl Store {
     /// session's token; their other sessions go on.
     pub fn sign_in(&self, name: &str) -> Result<(Rater, String), StoreError> {
         let name = check_name(name)?;
+        let now = self.now();
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         tx.execute(
             "INSERT INTO raters (name, credential_hash, created_unix) VALUES (?1, NULL, ?2)
              ON CONFLICT (name) DO NOTHING",
-            params![name, self.now()],
+            params![name, now],
         )?;
         let id: i64 = tx.query_row("SELECT id FROM raters WHERE name = ?1", [name], |r| {
             r.get(0)
         })?;
-        let token = self.new_session(&tx, id)?;
+        let token = self.new_session(&tx, id, now)?;
         tx.commit()?;
         Ok((
             Rater {
@@ -425,6 +426,7 @@ impl Store {
         code: Option<&str>,
     ) -> Result<Option<Session>, StoreError> {
         let name = check_name(name)?;
+        let now = self.now();
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         let existing: Option<(i64, Option<String>)> = tx
@@ -452,12 +454,12 @@ impl Store {
                 let code = new_code();
                 tx.execute(
                     "INSERT INTO raters (name, credential_hash, created_unix) VALUES (?1, ?2, ?3)",
-                    params![name, code_hash(name, &code), self.now()],
+                    params![name, code_hash(name, &code), now],
                 )?;
                 (tx.last_insert_rowid(), Some(code))
             }
         };
-        let token = self.new_session(&tx, id)?;
+        let token = self.new_session(&tx, id, now)?;
         tx.commit()?;
         Ok(Some(Session {
             rater: Rater {
@@ -469,9 +471,8 @@ impl Store {
         }))
     }
 
-    /// A new session for rater `id` (and expired ones pruned).
-    fn new_session(&self, tx: &Connection, id: i64) -> Result<String, StoreError> {
-        let now = self.now();
+    /// A new session for rater `id` from `now` (and expired ones pruned).
+    fn new_session(&self, tx: &Connection, id: i64, now: i64) -> Result<String, StoreError> {
         tx.execute("DELETE FROM sessions WHERE expires_unix <= ?1", [now])?;
         let token = new_token();
         tx.execute(

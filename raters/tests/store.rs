@@ -260,13 +260,17 @@ fn reopening_loses_nothing() {
 }
 
 #[test]
-fn signing_in_again_is_the_same_rater_with_a_new_token() {
+fn signing_in_again_is_the_same_rater_with_a_second_session() {
     let dir = TempDir::new("sign-in");
     let store = open(&dir.db());
     let (first, old) = store.sign_in("alice").unwrap();
     let (again, new) = store.sign_in("alice").unwrap();
     assert_eq!(first, again);
     assert_ne!(old, new);
+    // Two devices: both sessions work; signing one out ends that one only.
+    assert_eq!(store.rater_by_token(&old).unwrap(), Some(first.clone()));
+    assert!(store.sign_out(&old).unwrap());
+    assert!(!store.sign_out(&old).unwrap());
     assert_eq!(store.rater_by_token(&old).unwrap(), None);
     assert_eq!(store.rater_by_token(&new).unwrap(), Some(first));
     assert_eq!(store.rater_by_token("").unwrap(), None);
@@ -606,7 +610,7 @@ fn the_file_is_in_wal_mode_with_a_schema_version() {
     let version: i64 = conn
         .query_row("SELECT version FROM schema_version", [], |r| r.get(0))
         .unwrap();
-    assert_eq!(version, 1);
+    assert_eq!(version, 2);
     drop(store);
 
     // A file from a newer program is refused, not mangled.
@@ -615,4 +619,195 @@ fn the_file_is_in_wal_mode_with_a_schema_version() {
     drop(conn);
     let msg = invalid_message(Store::open(&dir.db(), Aggregate::Median));
     assert!(msg.contains("schema version 99"), "{msg}");
+}
+
+#[test]
+fn a_name_is_claimed_with_a_personal_code() {
+    let dir = TempDir::new("codes");
+    let store = open(&dir.db());
+    let ada = store.sign_in_with_code(" Ada ", None).unwrap().unwrap();
+    let code = ada.code.clone().expect("a new name gets a code");
+    assert_eq!(ada.rater.name, "Ada");
+    assert_eq!(code.len(), 14, "{code}");
+    assert_eq!(code.matches('-').count(), 2, "{code}");
+    // Taken: no code, a wrong code → refused; the first session goes on.
+    assert_eq!(store.sign_in_with_code("Ada", None).unwrap(), None);
+    assert_eq!(store.sign_in_with_code("Ada", Some("aaaa-bbbb-cccc")).unwrap(), None);
+    assert_eq!(store.rater_by_token(&ada.token).unwrap(), Some(ada.rater.clone()));
+    // The right code, in any case and without dashes: a second device.
+    let typed = code.to_uppercase().replace('-', " ");
+    let again = store.sign_in_with_code("Ada", Some(&typed)).unwrap().unwrap();
+    assert_eq!((again.rater.clone(), again.code.clone()), (ada.rater.clone(), None));
+    assert_ne!(again.token, ada.token);
+    assert_eq!(store.rater_by_token(&ada.token).unwrap(), Some(ada.rater.clone()));
+    // Another name's code does not open this one.
+    let bob = store.sign_in_with_code("Bob", None).unwrap().unwrap();
+    assert_eq!(store.sign_in_with_code("Ada", bob.code.as_deref()).unwrap(), None);
+    // A name made locally (the simulated rater) has no code: the web cannot take it.
+    store.sign_in("simulated").unwrap();
+    assert_eq!(store.sign_in_with_code("simulated", None).unwrap(), None);
+    assert_eq!(store.sign_in_with_code("simulated", Some("")).unwrap(), None);
+    // The file keeps no code.
+    drop(store);
+    let bytes = std::fs::read(dir.db()).unwrap();
+    let wal = std::fs::read(dir.0.join("ratings.sqlite-wal")).unwrap_or_default();
+    for haystack in [&bytes, &wal] {
+        assert!(!haystack.windows(14).any(|w| w == code.as_bytes()));
+    }
+}
+
+#[test]
+fn sessions_expire() {
+    let dir = TempDir::new("expiry");
+    let now = Arc::new(AtomicU64::new(1_000_000));
+    let clock = Arc::clone(&now);
+    let store = open(&dir.db())
+        .with_clock(move || clock.load(Ordering::Relaxed))
+        .with_session_ttl(std::time::Duration::from_secs(60));
+    assert_eq!(store.session_ttl().as_secs(), 60);
+    let (alice, token) = store.sign_in("alice").unwrap();
+    now.fetch_add(59, Ordering::Relaxed);
+    assert_eq!(store.rater_by_token(&token).unwrap(), Some(alice));
+    now.fetch_add(1, Ordering::Relaxed);
+    assert_eq!(store.rater_by_token(&token).unwrap(), None);
+}
+
+#[test]
+fn leases_give_concurrent_raters_different_segments() {
+    let dir = TempDir::new("leases");
+    let now = Arc::new(AtomicU64::new(1_000_000));
+    let clock = Arc::clone(&now);
+    let store = open(&dir.db()).with_clock(move || clock.load(Ordering::Relaxed));
+    for id in ["a", "b"] {
+        store.add_segment(&seg(id, 3), 2).unwrap();
+    }
+    let lease = std::time::Duration::from_secs(100);
+    let ids: Vec<i64> = ["p", "q", "r", "s", "t"]
+        .iter()
+        .map(|n| store.sign_in(n).unwrap().0.id)
+        .collect();
+    let next = |r: i64| store.lease_next(r, &[], lease).unwrap().map(|s| s.id);
+    // "a" needs 2 ratings: two people at most; then "b"; then nothing.
+    assert_eq!(next(ids[0]).as_deref(), Some("a"));
+    assert_eq!(next(ids[0]).as_deref(), Some("a"), "asking again renews, same clip");
+    assert_eq!(next(ids[1]).as_deref(), Some("a"));
+    assert_eq!(next(ids[2]).as_deref(), Some("b"));
+    assert_eq!(next(ids[3]).as_deref(), Some("b"));
+    assert_eq!(next(ids[4]), None);
+    assert_eq!(store.waiting_for(ids[4]).unwrap(), 0);
+    // A rating ends its lease and counts instead: still full.
+    store.rate(ids[0], "a", 1).unwrap();
+    assert_eq!(next(ids[4]), None);
+    // A skip frees the place.
+    store.skip(ids[1], "a").unwrap();
+    assert_eq!(next(ids[4]).as_deref(), Some("a"));
+    // Leases expire: after 100 s, "b" is open to others again.
+    now.fetch_add(100, Ordering::Relaxed);
+    assert_eq!(store.waiting_for(ids[0]).unwrap(), 1);
+    assert_eq!(next(ids[0]).as_deref(), Some("b"));
+    // A rater's other leases end when they move on, except those they exclude.
+    assert_eq!(
+        store
+            .lease_next(ids[1], &["b".to_string()], lease)
+            .unwrap(),
+        None
+    );
+}
+
+#[test]
+fn leases_hold_under_concurrent_requests() {
+    let dir = TempDir::new("leases-threads");
+    let store = Arc::new(open(&dir.db()));
+    for i in 0..8 {
+        store.add_segment(&seg(&format!("s{i}"), 3), 1).unwrap();
+    }
+    let got: Vec<Option<String>> = (0..8)
+        .map(|t| {
+            let store = Arc::clone(&store);
+            std::thread::spawn(move || {
+                let (me, _) = store.sign_in(&format!("rater {t}")).unwrap();
+                store
+                    .lease_next(me.id, &[], std::time::Duration::from_secs(60))
+                    .unwrap()
+                    .map(|s| s.id)
+            })
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .map(|h| h.join().unwrap())
+        .collect();
+    let mut ids: Vec<String> = got.into_iter().map(Option::unwrap).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), 8, "eight raters, eight different segments: {ids:?}");
+}
+
+#[cfg(unix)]
+#[test]
+fn the_database_is_private_to_its_owner() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = TempDir::new("private");
+    let store = open(&dir.db());
+    store.sign_in("alice").unwrap();
+    for name in ["ratings.sqlite", "ratings.sqlite-wal", "ratings.sqlite-shm"] {
+        let mode = std::fs::metadata(dir.0.join(name)).unwrap().permissions().mode();
+        assert_eq!(mode & 0o077, 0, "{name}: {mode:o}");
+    }
+    // A file made readable by others is made private again when opened.
+    drop(store);
+    std::fs::set_permissions(dir.db(), std::fs::Permissions::from_mode(0o644)).unwrap();
+    let _store = open(&dir.db());
+    let mode = std::fs::metadata(dir.db()).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o600);
+}
+
+/// Version 1 of the schema, as released (a step never changes).
+const SCHEMA_V1: &str = "
+    CREATE TABLE segments (id TEXT PRIMARY KEY NOT NULL, seq INTEGER NOT NULL UNIQUE,
+        task TEXT NOT NULL, steps INTEGER NOT NULL CHECK (steps > 0),
+        n_classes INTEGER NOT NULL CHECK (n_classes >= 2), wanted INTEGER NOT NULL CHECK (wanted >= 1),
+        created_unix INTEGER NOT NULL, done INTEGER NOT NULL DEFAULT 0 CHECK (done IN (0, 1)));
+    CREATE INDEX segments_open ON segments(seq) WHERE done = 0;
+    CREATE TABLE raters (id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE,
+        token_hash TEXT NOT NULL UNIQUE, created_unix INTEGER NOT NULL);
+    CREATE TABLE ratings (id INTEGER PRIMARY KEY, segment_id TEXT NOT NULL REFERENCES segments(id),
+        rater_id INTEGER NOT NULL REFERENCES raters(id), class INTEGER NOT NULL CHECK (class >= 0),
+        created_unix INTEGER NOT NULL, UNIQUE (segment_id, rater_id));
+    CREATE INDEX ratings_by_rater ON ratings(rater_id);
+    CREATE TABLE skips (segment_id TEXT NOT NULL REFERENCES segments(id),
+        rater_id INTEGER NOT NULL REFERENCES raters(id), created_unix INTEGER NOT NULL,
+        UNIQUE (segment_id, rater_id));
+    CREATE TABLE aggregated (seq INTEGER PRIMARY KEY AUTOINCREMENT,
+        segment_id TEXT NOT NULL UNIQUE REFERENCES segments(id), class INTEGER NOT NULL,
+        n_ratings INTEGER NOT NULL, created_unix INTEGER NOT NULL);
+    CREATE TABLE delivery (id INTEGER PRIMARY KEY CHECK (id = 1), acked_seq INTEGER NOT NULL);
+    INSERT INTO delivery (id, acked_seq) VALUES (1, 0);
+    CREATE TABLE schema_version (version INTEGER NOT NULL);
+    INSERT INTO schema_version (version) VALUES (1);
+";
+
+#[test]
+fn a_version_1_file_keeps_its_raters_ratings_and_sign_ins() {
+    let dir = TempDir::new("v1");
+    let token = "ab".repeat(32);
+    let hash = mlrl_raters::store::sha256::hex(&mlrl_raters::store::sha256::sha256(token.as_bytes()));
+    {
+        let conn = rusqlite::Connection::open(dir.db()).unwrap();
+        conn.execute_batch(SCHEMA_V1).unwrap();
+        conn.execute_batch(&format!(
+            "INSERT INTO segments VALUES ('s1', 1, 'walker-walk', 50, 3, 2, 0, 0);
+             INSERT INTO raters VALUES (7, 'alice', '{hash}', 0);
+             INSERT INTO ratings VALUES (1, 's1', 7, 2, 0);"
+        ))
+        .unwrap();
+    }
+    let store = open(&dir.db());
+    let alice = store.rater_by_token(&token).unwrap().expect("the v1 sign-in still works");
+    assert_eq!((alice.id, alice.name.as_str()), (7, "alice"));
+    assert_eq!(store.rating_of(7, "s1").unwrap(), Some(2));
+    assert_eq!(store.per_rater().unwrap(), vec![("alice".to_string(), 1)]);
+    // No personal code came with v1: the name cannot be typed into.
+    assert_eq!(store.sign_in_with_code("alice", None).unwrap(), None);
+    let (bob, _) = store.sign_in("bob").unwrap();
+    store.rate(bob.id, "s1", 1).unwrap().expect("s1 completes");
 }

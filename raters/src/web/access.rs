@@ -168,10 +168,14 @@ impl Access {
     }
 }
 
-/// The `Set-Cookie` value that signs a browser in (a year) or out (`None`).
-pub fn cookie_header(token: Option<&str>) -> String {
+/// The `Set-Cookie` value that signs a browser in (for `max_age`, the
+/// session's lifetime) or out (`None`).
+pub fn cookie_header(token: Option<&str>, max_age: std::time::Duration) -> String {
     match token {
-        Some(t) => format!("{COOKIE}={t}; Path=/; HttpOnly; SameSite=Strict; Max-Age=31536000"),
+        Some(t) => format!(
+            "{COOKIE}={t}; Path=/; HttpOnly; SameSite=Strict; Max-Age={}",
+            max_age.as_secs()
+        ),
         None => format!("{COOKIE}=; Path=/; HttpOnly; SameSite=Strict; Max-Age=0"),
     }
 }

@@ -7,9 +7,9 @@
 //! | `GET /` | the page (sign-in, then rating) |
 //! | `GET /static/<file>` | the page's script and style (embedded; nothing else is served) |
 //! | `GET /api/session` | `{signed_in, name?, csrf?, invite_required}` |
-//! | `POST /api/signin` | `{name, invite?}` → sets the sign-in cookie; `{name, csrf}` |
-//! | `POST /api/signout` | clears the cookie |
-//! | `GET /api/next?exclude=a,b` | the next clip for this person, or `{"state": "empty"}` |
+//! | `POST /api/signin` | `{name, invite?, code?}` → sets the sign-in cookie; `{name, csrf, code?}` (`code`: the new name's personal code, shown once) |
+//! | `POST /api/signout` | ends the session on the server and clears the cookie |
+//! | `GET /api/next?exclude=a,b` | the next clip for this person, leased to them for a while, or `{"state": "empty"}` |
 //! | `GET /video/<id>.webm` | the clip's video (ranges supported); 202 while it is being made |
 //! | `POST /api/rate` | `{segment, class}` |
 //! | `POST /api/skip` | `{segment}` |
@@ -25,6 +25,7 @@ use mlrl_shared::config::default_labels;
 use mlrl_shared::segments_file::valid_id;
 use serde::Deserialize;
 use serde_json::json;
+use std::time::Duration;
 
 /// The page's files, embedded in the binary: `(name, content type, bytes)`.
 pub const STATIC_FILES: [(&str, &str, &str); 4] = [
@@ -82,13 +83,14 @@ fn route(app: &App, req: &Incoming) -> Result<Reply, Reply> {
         }
         "/api/signin" => {
             method(req, "POST")?;
-            Ok(sign_in(app, req)?)
+            sign_in(app, req)
         }
         "/api/signout" => {
             method(req, "POST")?;
-            post_auth(app, req)?;
+            let (_, token) = post_auth(app, req)?;
+            app.store().sign_out(&token).map_err(db)?;
             Ok(Reply::json(200, &json!({"ok": true}))
-                .with_header("Set-Cookie", cookie_header(None)))
+                .with_header("Set-Cookie", cookie_header(None, Duration::ZERO)))
         }
         "/api/next" => {
             method(req, "GET")?;
@@ -168,18 +170,19 @@ fn signed_in(app: &App, req: &Incoming) -> Result<(Rater, String), ApiError> {
         Some(r) => Ok((r, token.to_string())),
         None => Err(ApiError::new(
             401,
-            "this sign-in is no longer valid (you signed in elsewhere, or the rating \
+            "this sign-in is no longer valid (you signed out, it expired, or the rating \
              database is new): sign in again",
         )),
     }
 }
 
 /// A POST by a signed-in person: JSON, same origin, the right CSRF token.
-fn post_auth(app: &App, req: &Incoming) -> Result<Rater, ApiError> {
+/// The person and their sign-in token.
+fn post_auth(app: &App, req: &Incoming) -> Result<(Rater, String), ApiError> {
     app.access.check_post(req)?;
     let (rater, token) = signed_in(app, req)?;
     app.access.check_csrf(req, &token)?;
-    Ok(rater)
+    Ok((rater, token))
 }
 
 fn stats_gate(app: &App, req: &Incoming) -> Result<(), ApiError> {
@@ -210,15 +213,72 @@ struct SignIn {
     name: String,
     #[serde(default)]
     invite: Option<String>,
+    /// The personal code of a name signed into before.
+    #[serde(default)]
+    code: Option<String>,
 }
 
-fn sign_in(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
+/// An optional text field, trimmed; `None` if absent or blank.
+fn given(v: &Option<String>) -> Option<&str> {
+    v.as_deref().map(str::trim).filter(|v| !v.is_empty())
+}
+
+/// 429: too many failed attempts from here, or at this name.
+fn too_many(wait: Duration) -> Reply {
+    let secs = wait.as_secs().max(1);
+    Reply::from(ApiError::new(
+        429,
+        format!("too many wrong codes: wait {secs} s before trying again"),
+    ))
+    .with_header("Retry-After", secs.to_string())
+}
+
+fn sign_in(app: &App, req: &Incoming) -> Result<Reply, Reply> {
     app.access.check_post(req)?;
     let body: SignIn = req.json()?;
-    app.access.check_invite(body.invite.as_deref())?;
-    let (rater, token) = app.store().sign_in(&body.name).map_err(store_err)?;
-    let reply = json!({"name": rater.name, "csrf": app.access.csrf_for(&token)});
-    Ok(Reply::json(200, &reply).with_header("Set-Cookie", cookie_header(Some(&token))))
+    let limits = &app.access.failures;
+    let peer_key = format!("peer:{}", req.peer.map_or("-".into(), |p| p.to_string()));
+    let name_key = format!("name:{}", body.name.trim());
+    for key in [&peer_key, &name_key] {
+        limits.check(key).map_err(too_many)?;
+    }
+    if let Err(e) = app.access.check_invite(body.invite.as_deref()) {
+        if given(&body.invite).is_some() {
+            limits.fail(&peer_key);
+        }
+        return Err(e.into());
+    }
+    let code = given(&body.code);
+    let Some(session) = app
+        .store()
+        .sign_in_with_code(&body.name, code)
+        .map_err(store_err)?
+    else {
+        let name = body.name.trim();
+        if code.is_none() {
+            return Err(ApiError::new(
+                403,
+                format!(
+                    "the name {name:?} is taken: if it is yours, type the personal code you were \
+                     shown when you first signed in; if not, choose another name"
+                ),
+            )
+            .into());
+        }
+        limits.fail(&peer_key);
+        limits.fail(&name_key);
+        return Err(ApiError::new(
+            403,
+            format!("that is not the personal code of {name:?}"),
+        )
+        .into());
+    };
+    let mut reply = json!({"name": session.rater.name, "csrf": app.access.csrf_for(&session.token)});
+    if let Some(code) = &session.code {
+        reply["code"] = json!(code);
+    }
+    let cookie = cookie_header(Some(&session.token), app.store().session_ttl());
+    Ok(Reply::json(200, &reply).with_header("Set-Cookie", cookie))
 }
 
 /// What the stats page and API show: counts, ratings per rater, α.
@@ -253,7 +313,7 @@ fn next(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     let waiting = store.waiting_for(rater.id).map_err(store_err)?;
     let waiting = waiting.saturating_sub(exclude.len());
     let Some(seg) = store
-        .next_for_excluding(rater.id, &exclude)
+        .lease_next(rater.id, &exclude, app.settings.lease)
         .map_err(store_err)?
     else {
         if exclude.is_empty() {
@@ -318,7 +378,7 @@ fn known_segment(app: &App, id: &str) -> Result<SegmentMeta, ApiError> {
 }
 
 fn rate(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
-    let rater = post_auth(app, req)?;
+    let (rater, _) = post_auth(app, req)?;
     let body: RateBody = req.json()?;
     let seg = known_segment(app, &body.segment)?;
     let n = i64::from(seg.n_classes);
@@ -364,7 +424,7 @@ fn rate(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
 }
 
 fn skip(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
-    let rater = post_auth(app, req)?;
+    let (rater, _) = post_auth(app, req)?;
     let body: SkipBody = req.json()?;
     let seg = known_segment(app, &body.segment)?;
     app.store().skip(rater.id, &seg.id).map_err(store_err)?;
@@ -379,6 +439,10 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
         .strip_suffix(".webm")
         .filter(|id| valid_id(id))
         .ok_or_else(no_video)?;
+    // Only the videos of the segments being rated, whatever else is in the folder.
+    if app.store().segment(id).map_err(db)?.is_none() {
+        return Err(no_video());
+    }
     let status = match app.videos.status(id) {
         VideoStatus::Missing => match app.with_segment(id, |rec| app.videos.request(rec)) {
             Some(()) => app.videos.status(id),
@@ -393,13 +457,27 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
             return Ok(Reply::json(202, &body).with_header("Retry-After", "1"));
         }
         VideoStatus::Failed(e) => {
+            // The reason names files and ffmpeg's output: for the log only.
+            eprintln!("mlrl-rater: the video of {id} could not be made: {e}");
             return Err(ApiError::new(
                 500,
-                format!("this clip could not be made into a video: {e}"),
+                "this clip could not be made into a video; the reason is in the rater's log",
             ));
         }
     }
-    let bytes = std::fs::read(app.videos.path(id)).map_err(|e| {
+    let path = app.videos.path(id);
+    // A plain file only: a link in the folder is not followed.
+    match std::fs::symlink_metadata(&path) {
+        Ok(m) if m.file_type().is_file() => {}
+        _ => {
+            eprintln!(
+                "mlrl-rater: {} is not a plain file: not served",
+                path.display()
+            );
+            return Err(no_video());
+        }
+    }
+    let bytes = std::fs::read(&path).map_err(|e| {
         eprintln!("mlrl-rater: reading the video of {id}: {e}");
         ApiError::new(500, "the clip's video could not be read")
     })?;

@@ -3,8 +3,10 @@
 // A rating is held on the page for HOLD_MS (Undo takes it back), then moved
 // to the outbox, which is kept in localStorage and sent in order; a send that
 // fails for want of the server is retried, so a restart of the rater process
-// (or a reload of this page) loses nothing. The page shows no ids and no
-// numbers beyond counts.
+// (or a reload of this page) loses nothing. Each outbox item names the person
+// who made it and is sent only while they are signed in: someone else signing
+// in on the same browser neither sends nor sees it. The page shows no ids and
+// no numbers beyond counts.
 "use strict";
 
 const HOLD_MS = 3000;
@@ -17,6 +19,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   csrf: null,
+  name: null,      // who is signed in
   current: null,   // the clip on screen, as /api/next gave it
   pending: null,   // {kind: "rate", segment, class, label, clip, timer}
   outbox: loadOutbox(),
@@ -40,7 +43,12 @@ function saveOutbox() {
   try {
     localStorage.setItem(OUTBOX_KEY, JSON.stringify(state.outbox));
   } catch (_) { /* private mode: the outbox lives in memory only */ }
-  document.body.dataset.outbox = String(state.outbox.length);
+  document.body.dataset.outbox = String(mine().length);
+}
+
+// The outbox items of the person signed in.
+function mine() {
+  return state.outbox.filter((i) => state.name !== null && i.rater === state.name);
 }
 
 // --- talking to the server ------------------------------------------------
@@ -77,6 +85,9 @@ function show(view) {
 
 function showSignin(inviteRequired, message) {
   state.current = null;
+  state.name = null;
+  state.csrf = null;
+  saveOutbox();
   $("who").hidden = true;
   $("invite-row").hidden = !inviteRequired;
   $("signin-error").textContent = message || "";
@@ -84,9 +95,16 @@ function showSignin(inviteRequired, message) {
   $("name").focus();
 }
 
-function signedIn(name, csrf) {
+function signedIn(name, csrf, code) {
   state.csrf = csrf;
+  state.name = name;
+  saveOutbox();
   $("who-name").textContent = name;
+  if (code) {
+    $("code-value").textContent = code;
+    $("code-name").textContent = name;
+    $("code-note").hidden = false;
+  }
   $("who").hidden = false;
   flush();
   loadNext();
@@ -115,25 +133,37 @@ async function onSignin(ev) {
   }
   const body = { name };
   if (!$("invite-row").hidden) body.invite = $("invite").value.trim();
+  const code = $("code").value.trim();
+  if (code) body.code = code;
   try {
     const { status, data } = await api("POST", "/api/signin", body);
-    if (status === 200) signedIn(data.name, data.csrf);
-    else $("signin-error").textContent = data.error || "Signing in did not work. Please try again.";
+    if (status === 200) {
+      $("code").value = "";
+      signedIn(data.name, data.csrf, data.code);
+    } else {
+      $("signin-error").textContent = data.error || "Signing in did not work. Please try again.";
+      if (status === 403 && !code && !/invite/.test(data.error || "")) $("code").focus();
+    }
   } catch (_) {
     $("signin-error").textContent = "Can't reach the rating server. Please try again in a moment.";
   }
 }
 
 async function onSignout() {
+  // A held rating goes to the outbox under this person, for their next sign-in.
+  if (state.pending) commit();
   try { await api("POST", "/api/signout", {}); } catch (_) { /* signed out locally anyway */ }
   state.csrf = null;
+  state.name = null;
+  $("code-note").hidden = true;
+  stopVideo();
   init();
 }
 
 // --- the next clip --------------------------------------------------------
 
 function unsentIds() {
-  const ids = state.outbox.map((i) => i.segment);
+  const ids = mine().map((i) => i.segment);
   if (state.pending) ids.push(state.pending.segment);
   return ids;
 }
@@ -323,7 +353,7 @@ function commit() {
   clearTimeout(p.timer);
   state.pending = null;
   hidePending();
-  state.outbox.push({ kind: p.kind, segment: p.segment, class: p.cls });
+  state.outbox.push({ kind: p.kind, segment: p.segment, class: p.cls, rater: state.name });
   saveOutbox();
   if (state.current && state.current.segment === p.segment) {
     state.current.done = true;
@@ -344,7 +374,7 @@ function skip() {
   } else if (p) {
     commit();
   }
-  state.outbox.push({ kind: "skip", segment: clip.segment });
+  state.outbox.push({ kind: "skip", segment: clip.segment, rater: state.name });
   saveOutbox();
   state.current = null;
   stopVideo();
@@ -369,8 +399,9 @@ async function flush() {
   if (state.flushing || !state.csrf) return;
   state.flushing = true;
   let sentAny = false;
-  while (state.outbox.length > 0) {
-    const item = state.outbox[0];
+  while (mine().length > 0) {
+    const item = mine()[0];
+    const who = state.name;
     const path = item.kind === "skip" ? "/api/skip" : "/api/rate";
     const body = item.kind === "skip" ? { segment: item.segment } : { segment: item.segment, class: item.class };
     let r;
@@ -390,7 +421,8 @@ async function flush() {
       setTimeout(flush, RETRY_MS);
       return;
     }
-    state.outbox.shift();
+    if (state.name !== who) break; // signed out meanwhile: the item stays
+    state.outbox.splice(state.outbox.indexOf(item), 1);
     saveOutbox();
     sentAny = true;
     if (r.status === 200) {
@@ -446,6 +478,7 @@ document.addEventListener("DOMContentLoaded", () => {
   $("signout").addEventListener("click", onSignout);
   $("skip").addEventListener("click", skip);
   $("undo").addEventListener("click", undo);
+  $("code-ok").addEventListener("click", () => { $("code-note").hidden = true; });
   for (const b of document.querySelectorAll(".speed button")) {
     b.addEventListener("click", () => applySpeed(Number(b.dataset.speed)));
   }
