@@ -119,18 +119,27 @@ impl Server {
         request(&self.addr, "POST", path, &h, body.to_string().as_bytes())
     }
 
-    fn sign_in(&self, name: &str) -> Session {
+    /// A sign-in request as the page sends it, with `body` as given.
+    fn sign_in_raw(&self, body: &Value) -> Resp {
         let h = vec![
             ("Content-Type", "application/json".to_string()),
             ("Origin", format!("http://{}", self.addr)),
         ];
-        let r = request(
+        request(
             &self.addr,
             "POST",
             "/api/signin",
             &h,
-            json!({"name": name}).to_string().as_bytes(),
-        );
+            body.to_string().as_bytes(),
+        )
+    }
+
+    fn sign_in(&self, name: &str) -> Session {
+        self.sign_in_with(&json!({ "name": name }))
+    }
+
+    fn sign_in_with(&self, body: &Value) -> Session {
+        let r = self.sign_in_raw(body);
         assert_eq!(r.status, 200, "{}", r.text());
         let set = r.header("set-cookie").expect("a cookie").to_string();
         assert!(
@@ -140,6 +149,7 @@ impl Server {
         Session {
             cookie: set.split(';').next().unwrap().to_string(),
             csrf: r.json()["csrf"].as_str().unwrap().to_string(),
+            code: r.json()["code"].as_str().map(String::from),
         }
     }
 }
@@ -155,6 +165,8 @@ impl Drop for Server {
 struct Session {
     cookie: String,
     csrf: String,
+    /// The personal code a new name got.
+    code: Option<String>,
 }
 
 struct Resp {
@@ -381,6 +393,15 @@ fn sign_in_rate_and_stats() {
         416
     );
     assert!(state.join("videos/cp-0.webm").is_file());
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(state.join("ratings.sqlite"))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o077, 0, "ratings.sqlite is private: {mode:o}");
+    }
 }
 
 #[test]
@@ -869,6 +890,14 @@ fn command_line_errors_exit_2_naming_the_problem() {
         ),
         (vec!["export", f, "--format", "xml"], "'xml'"),
         (
+            vec!["web", "--segments", f, "--invite", "7"],
+            "--invite: the code is too weak (1 characters",
+        ),
+        (
+            vec!["web", "--segments", f, "--invite", "aaaaaaaaaaaa"],
+            "too weak",
+        ),
+        (
             vec![
                 "web",
                 "--segments",
@@ -891,6 +920,312 @@ fn command_line_errors_exit_2_naming_the_problem() {
         err.contains("not built"),
         "the run-dir error says live feeding is not there yet: {err}"
     );
+}
+
+// --- the HTTP layer and sessions under hostile clients ----------------------
+
+fn loopback_server(name: &str, n: usize, extra: &[&str]) -> (PathBuf, Server) {
+    let (dir, file) = scratch(name, n);
+    let mut args = vec!["--segments", file.to_str().unwrap(), "--bind", "127.0.0.1:0"];
+    args.extend_from_slice(extra);
+    let s = Server::start(&args);
+    (dir, s)
+}
+
+/// Sends `raw` over a fresh connection and reads what comes back within
+/// `wait` (the status line and headers, as text; empty if nothing).
+fn exchange(addr: &str, raw: &[u8], wait: Duration) -> String {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(wait)).unwrap();
+    let _ = s.write_all(raw);
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    while let Ok(n) = s.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+        got.extend_from_slice(&buf[..n]);
+        if got.windows(4).any(|w| w == b"\r\n\r\n") {
+            break;
+        }
+    }
+    String::from_utf8_lossy(&got).into_owned()
+}
+
+#[test]
+fn hostile_content_lengths_leave_the_server_answering() {
+    let (_dir, s) = loopback_server("content-length", 1, &[]);
+    for length in [
+        "1000000000000000000",
+        "18446744073709551615",
+        "18446744073709551614",
+        "18446744073709551616",
+        "99999999999999999999999999",
+        "-1",
+        "4097",
+    ] {
+        for host in [s.addr.as_str(), "evil.example"] {
+            let raw = format!(
+                "POST /api/signin HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n\
+                 Origin: http://{host}\r\nContent-Length: {length}\r\n\r\n{{\"name\":"
+            );
+            let head = exchange(&s.addr, raw.as_bytes(), Duration::from_secs(5));
+            let status = head.split(' ').nth(1).unwrap_or("");
+            assert!(
+                ["400", "413", "421", "431"].contains(&status),
+                "Content-Length {length}, Host {host}: {head:?}"
+            );
+            let r = s.get("/api/session", None);
+            assert_eq!(r.status, 200, "after Content-Length {length}: {}", r.text());
+        }
+    }
+}
+
+#[test]
+fn connections_holding_half_sent_requests_do_not_stop_others() {
+    let (_dir, s) = loopback_server("slow", 1, &[]);
+    let ada = s.sign_in("Ada");
+    let origin = format!("http://{}", s.addr);
+    let holders: Vec<TcpStream> = (0..8)
+        .map(|i| {
+            let mut c = TcpStream::connect(&s.addr).unwrap();
+            let raw = match i % 4 {
+                // Half a body.
+                0 | 1 => format!(
+                    "POST /api/rate HTTP/1.1\r\nHost: {}\r\nOrigin: {origin}\r\n\
+                     Content-Type: application/json\r\nCookie: {}\r\nX-CSRF-Token: {}\r\n\
+                     Content-Length: 100\r\n\r\n{{\"segment\":",
+                    s.addr, ada.cookie, ada.csrf
+                ),
+                // An oversized body, refused, then never finished.
+                2 => format!(
+                    "POST /api/signin HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\n\
+                     Content-Length: 100000\r\n\r\n{}",
+                    s.addr,
+                    "x".repeat(2000)
+                ),
+                // An upgrade, and half a header.
+                _ if i == 3 => format!(
+                    "GET / HTTP/1.1\r\nHost: {}\r\nConnection: Upgrade\r\nUpgrade: websocket\r\n\r\n",
+                    s.addr
+                ),
+                _ => format!("GET / HTTP/1.1\r\nHost: {}\r\nX-Slow:", s.addr),
+            };
+            c.write_all(raw.as_bytes()).unwrap();
+            c
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(200));
+    let started = Instant::now();
+    let r = s.get("/api/session", Some(&ada.cookie));
+    let took = started.elapsed();
+    assert_eq!(r.status, 200);
+    assert!(took < Duration::from_secs(1), "the ninth request took {took:?}");
+    let next = s.get("/api/next", Some(&ada.cookie));
+    assert_eq!(next.json()["state"], "segment");
+    drop(holders);
+}
+
+#[test]
+fn signing_out_revokes_the_token_on_the_server() {
+    let (_dir, s) = loopback_server("sign-out", 1, &[]);
+    let ada = s.sign_in("Ada");
+    assert_eq!(s.get("/api/next", Some(&ada.cookie)).status, 200);
+    let r = s.post("/api/signout", &ada, &json!({}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert!(r.header("set-cookie").unwrap().contains("Max-Age=0"));
+    // The old cookie, sent again as it was (not expired by the browser): refused.
+    let r = s.get("/api/next", Some(&ada.cookie));
+    assert_eq!(r.status, 401, "{}", r.text());
+    assert!(r.error().contains("sign in again"), "{}", r.error());
+    let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 1}));
+    assert_eq!(r.status, 401, "{}", r.text());
+    assert_eq!(
+        s.get("/api/session", Some(&ada.cookie)).json()["signed_in"],
+        false
+    );
+}
+
+#[test]
+fn sessions_expire_after_their_lifetime() {
+    let (_dir, s) = loopback_server("expiry", 1, &["--session-hours", "0.0004"]);
+    let ada = s.sign_in("Ada");
+    let r = s.sign_in_raw(&json!({"name": "Bea"}));
+    let cookie = r.header("set-cookie").unwrap();
+    assert!(cookie.ends_with("; Max-Age=1"), "{cookie}");
+    assert_eq!(s.get("/api/next", Some(&ada.cookie)).status, 200);
+    std::thread::sleep(Duration::from_millis(2100));
+    assert_eq!(s.get("/api/next", Some(&ada.cookie)).status, 401);
+}
+
+#[test]
+fn a_taken_name_needs_its_personal_code() {
+    let (_dir, s) = loopback_server("taken", 2, &[]);
+    let ada = s.sign_in("Ada");
+    let code = ada.code.clone().expect("the first sign-in shows a personal code");
+    // Someone else types "Ada": refused, and Ada stays signed in.
+    let r = s.sign_in_raw(&json!({"name": "Ada"}));
+    assert_eq!(r.status, 403, "{}", r.text());
+    assert!(r.error().contains("is taken"), "{}", r.error());
+    assert!(r.header("set-cookie").is_none());
+    let r = s.sign_in_raw(&json!({"name": "Ada", "code": "abcd-efgh-jkmn"}));
+    assert_eq!(r.status, 403, "{}", r.text());
+    assert!(r.error().contains("not the personal code"), "{}", r.error());
+    let next = s.get("/api/next", Some(&ada.cookie)).json();
+    assert_eq!(next["segment"], "cp-0");
+    // Ada on a second device, with her code: both sessions work.
+    let phone = s.sign_in_with(&json!({"name": "Ada", "code": code}));
+    assert_eq!(phone.code, None, "the code is shown once");
+    assert_ne!(phone.cookie, ada.cookie);
+    let r = s.post("/api/rate", &phone, &json!({"segment": "cp-0", "class": 1}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(
+        s.get("/api/session", Some(&ada.cookie)).json()["name"],
+        "Ada"
+    );
+}
+
+#[test]
+fn wrong_codes_are_rate_limited() {
+    let (_dir, s) = loopback_server("limit", 1, &[]);
+    let ada = s.sign_in("Ada");
+    let code = ada.code.clone().unwrap();
+    for i in 0..10 {
+        let r = s.sign_in_raw(&json!({"name": "Ada", "code": format!("wrong-{i}")}));
+        assert_eq!(r.status, 403, "attempt {i}: {}", r.text());
+    }
+    let r = s.sign_in_raw(&json!({"name": "Ada", "code": "wrong-10"}));
+    assert_eq!(r.status, 429, "{}", r.text());
+    assert!(r.error().contains("too many wrong codes"), "{}", r.error());
+    let wait: u64 = r.header("retry-after").unwrap().parse().unwrap();
+    assert!((1..=300).contains(&wait), "{wait}");
+    // Even the right code waits now; the signed-in session is not touched.
+    assert_eq!(
+        s.sign_in_raw(&json!({"name": "Ada", "code": code})).status,
+        429
+    );
+    assert_eq!(s.get("/api/next", Some(&ada.cookie)).status, 200);
+}
+
+#[test]
+fn beyond_loopback_wrong_invites_are_rate_limited() {
+    let (_dir, file) = scratch("invite-limit", 1);
+    let s = Server::start(&[
+        "--segments",
+        file.to_str().unwrap(),
+        "--bind",
+        "0.0.0.0:0",
+        "--invite",
+        "open-sesame",
+    ]);
+    let addr = format!("127.0.0.1:{}", s.port());
+    let h = vec![
+        ("Content-Type", "application/json".to_string()),
+        ("Origin", format!("http://{addr}")),
+    ];
+    let sign = |invite: &str| {
+        let body = json!({"name": "Eve", "invite": invite}).to_string();
+        request(&addr, "POST", "/api/signin", &h, body.as_bytes())
+    };
+    for i in 0..10 {
+        assert_eq!(sign(&format!("guess-{i}")).status, 403);
+    }
+    assert_eq!(sign("guess-10").status, 429);
+    assert_eq!(sign("open-sesame").status, 429);
+}
+
+#[test]
+fn raters_asking_at_once_get_different_clips() {
+    let (_dir, s) = loopback_server("leases", 3, &[]);
+    let sessions: Vec<Session> = ["Ada", "Bea", "Cy"].iter().map(|n| s.sign_in(n)).collect();
+    let barrier = std::sync::Barrier::new(3);
+    let got: Vec<String> = std::thread::scope(|scope| {
+        let handles: Vec<_> = sessions
+            .iter()
+            .map(|sess| {
+                let (barrier, s) = (&barrier, &s);
+                scope.spawn(move || {
+                    barrier.wait();
+                    let r = s.get("/api/next", Some(&sess.cookie)).json();
+                    r["segment"].as_str().unwrap().to_string()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let mut distinct = got.clone();
+    distinct.sort();
+    distinct.dedup();
+    assert_eq!(distinct, ["cp-0", "cp-1", "cp-2"], "{got:?}");
+    // Asking again shows each the clip they hold; a fourth rater gets none.
+    for (sess, want) in sessions.iter().zip(&got) {
+        assert_eq!(&s.get("/api/next", Some(&sess.cookie)).json()["segment"], want);
+    }
+    let dan = s.sign_in("Dan");
+    assert_eq!(s.get("/api/next", Some(&dan.cookie)).json()["state"], "empty");
+}
+
+#[test]
+fn a_handler_panic_answers_500_and_the_server_goes_on() {
+    use mlrl_raters::web::http::Reply;
+    use mlrl_raters::web::server;
+    let listener = server::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+    let handler: server::Handler = std::sync::Arc::new(|req| {
+        if req.path == "/panic" {
+            panic!("injected by the test");
+        }
+        Reply::json(200, &json!({"ok": true}))
+    });
+    let srv = server::serve(listener, server::Limits::default(), handler).unwrap();
+    let addr = srv.addr.to_string();
+    for _ in 0..3 {
+        let r = request(&addr, "GET", "/panic", &[], b"");
+        assert_eq!(r.status, 500);
+        assert!(r.error().contains("hit a bug"), "{}", r.text());
+        assert_eq!(r.header("x-frame-options"), Some("DENY"));
+        let r = request(&addr, "GET", "/fine", &[], b"");
+        assert_eq!((r.status, r.json()), (200, json!({"ok": true})));
+    }
+    srv.stop();
+}
+
+#[test]
+fn videos_are_only_those_of_known_segments_as_plain_files() {
+    let (dir, file) = scratch("video-files", 3);
+    let state = dir.join("state");
+    let videos = state.join("videos");
+    std::fs::create_dir_all(&videos).unwrap();
+    std::fs::write(videos.join("stray.webm"), b"not a segment").unwrap();
+    std::fs::write(
+        videos.join("cp-1.error"),
+        "ffmpeg failed (exit status: 1): /home/someone/secret/cp-1.webm: Permission denied",
+    )
+    .unwrap();
+    #[cfg(unix)]
+    std::os::unix::fs::symlink(&file, videos.join("cp-2.webm")).unwrap();
+    let s = Server::start(&[
+        "--segments",
+        file.to_str().unwrap(),
+        "--state-dir",
+        state.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ]);
+    let ada = s.sign_in("Ada");
+    let r = s.get("/video/stray.webm", Some(&ada.cookie));
+    assert_eq!((r.status, r.error()), (404, "no such clip".to_string()));
+    let r = s.get("/video/cp-1.webm", Some(&ada.cookie));
+    assert_eq!(r.status, 500);
+    assert!(r.error().contains("could not be made into a video"), "{}", r.text());
+    for leak in ["/home", "ffmpeg", "Permission"] {
+        assert!(!r.text().contains(leak), "{leak} in {}", r.text());
+    }
+    #[cfg(unix)]
+    {
+        let r = s.get("/video/cp-2.webm", Some(&ada.cookie));
+        assert_eq!(r.status, 404, "a link is not followed: {}", r.text());
+        assert!(!r.text().contains("cartpole"), "{}", r.text());
+    }
 }
 
 // --- in a browser -----------------------------------------------------------

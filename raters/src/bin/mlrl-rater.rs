@@ -5,7 +5,9 @@
 //! ```text
 //! mlrl-rater web --segments FILE [--state-dir DIR] [--classes N] [--labels a,b,..]
 //!                [--ratings-per-segment K] [--aggregate median|mean] [--bind ADDR] [--invite CODE]
+//!                [--session-hours H] [--lease-seconds S]
 //! mlrl-rater web --run-dir RUN [--bind ADDR] [--invite CODE]
+//!                [--session-hours H] [--lease-seconds S]
 //! mlrl-rater simulated (--segments FILE [...] | --run-dir RUN) [--rater FILE] [--seed S] [--follow]
 //! mlrl-rater export DIR_OR_DB --format csv|jsonl [--out FILE]
 //! ```
@@ -86,6 +88,12 @@ struct WebArgs {
     /// The code people type to sign in (generated and printed when binding beyond loopback).
     #[arg(long, value_name = "CODE")]
     invite: Option<String>,
+    /// How long a sign-in lasts, in hours (signing out ends it sooner).
+    #[arg(long, default_value_t = 720.0, value_name = "HOURS")]
+    session_hours: f64,
+    /// How long a clip stays with the person shown it before others may get it, in seconds.
+    #[arg(long, default_value_t = 180, value_name = "SECONDS")]
+    lease_seconds: u64,
 }
 
 #[derive(Args)]
@@ -177,6 +185,16 @@ fn options(args: &SourceArgs, bind: SocketAddr) -> anyhow::Result<Options> {
 fn run_web(args: WebArgs) -> anyhow::Result<()> {
     let mut opts = options(&args.source, args.bind)?;
     opts.invite = args.invite;
+    if !(args.session_hours.is_finite() && args.session_hours > 0.0 && args.session_hours <= 87_600.0)
+    {
+        return Err(mlrl_shared::input_error!(
+            "--session-hours {}: expected a number of hours above 0, at most 87600",
+            args.session_hours
+        )
+        .into());
+    }
+    opts.session_ttl = std::time::Duration::from_secs_f64(args.session_hours * 3600.0);
+    opts.lease = std::time::Duration::from_secs(args.lease_seconds.clamp(1, 86_400));
     let state_dir = opts.state_dir.clone();
     let running = web::start(opts)?;
     let mut out = std::io::stdout().lock();
