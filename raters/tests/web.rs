@@ -1333,3 +1333,32 @@ fn in_a_browser_a_rating_survives_a_restart_of_the_server() {
     assert_eq!(rows.len(), 1, "{csv}");
     assert!(rows[0].starts_with("cp-0,cartpole-balance,Bea,2,"), "{csv}");
 }
+
+#[test]
+fn in_a_browser_unsent_ratings_stay_with_the_person_who_made_them() {
+    let (dir, file) = scratch("browser-switch", 2);
+    let s = Server::start(&[
+        "--segments",
+        file.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ]);
+    let mut seen = Vec::new();
+    let mut after_other = None;
+    run_browser(
+        &format!("http://{}/", s.addr),
+        &[("MLRL_NAME", "Ada"), ("MLRL_SWITCH", "Bob")],
+        |line| {
+            if line == "OTHER" {
+                after_other = Some(s.get("/api/stats", None).json()["ratings"].clone());
+            }
+            seen.push(line.to_string());
+        },
+    );
+    assert_eq!(seen, ["OTHER", "SENT"]);
+    assert_eq!(after_other, Some(json!(0)), "Bob sent none of Ada's ratings");
+    let csv = export_csv(&dir.join("segments.jsonl.rater"));
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 1, "{csv}");
+    assert!(rows[0].starts_with("cp-0,cartpole-balance,Ada,2,"), "{csv}");
+}

@@ -9,11 +9,16 @@
 // MLRL_SCREENSHOT (save the page, video playing, as PNG there),
 // MLRL_RESTART=1 (after the key press, wait until the page reports the
 // server unreachable with the rating kept, print OFFLINE, and wait for it to
-// be sent once the server is back), PLAYWRIGHT_CORE (the module's path;
+// be sent once the server is back), MLRL_SWITCH=OTHER (instead of rating:
+// sign out, leave an unsent rating of cp-0 by NAME in the page's outbox, sign
+// in as OTHER, print OTHER once it is clear OTHER sent nothing, sign out, sign
+// in as NAME again with the personal code the page showed, and wait until
+// the rating is sent), PLAYWRIGHT_CORE (the module's path;
 // default .deps/node/node_modules/playwright-core), CHROMIUM (the browser;
 // default /usr/bin/chromium).
 //
-// Prints PRESSED, OFFLINE (with MLRL_RESTART) and SENT as it goes; exits 0
+// Prints PRESSED, OFFLINE (with MLRL_RESTART), OTHER (with MLRL_SWITCH) and
+// SENT as it goes; exits 0
 // on success, 1 with the reason on stderr otherwise.
 
 import { pathToFileURL } from "node:url";
@@ -25,6 +30,7 @@ if (!url) {
 }
 const name = process.env.MLRL_NAME || "Ada";
 const restart = process.env.MLRL_RESTART === "1";
+const other = process.env.MLRL_SWITCH || "";
 const pwPath = process.env.PLAYWRIGHT_CORE
   ? pathToFileURL(process.env.PLAYWRIGHT_CORE).href
   : new URL("../../.deps/node/node_modules/playwright-core/index.mjs", import.meta.url).href;
@@ -44,9 +50,42 @@ try {
   page.on("console", (m) => console.error("page:", m.type(), m.text()));
   page.on("pageerror", (e) => console.error("page error:", e.message));
 
+  const signIn = async (who, code) => {
+    await page.waitForSelector("#signin:not([hidden])", { timeout: 20000 });
+    await page.fill("#name", who);
+    await page.fill("#code", code || "");
+    await page.click("#signin button[type=submit]");
+    await page.waitForSelector("#rate:not([hidden]), #empty:not([hidden])", { timeout: 20000 });
+  };
   await page.goto(url);
-  await page.fill("#name", name);
-  await page.click("#signin button[type=submit]");
+  await signIn(name);
+  // A new name gets its personal code, shown once.
+  await page.waitForSelector("#code-note:not([hidden])", { timeout: 5000 });
+  const code = (await page.textContent("#code-value")).trim();
+  if (!/^[a-z0-9]{4}-[a-z0-9]{4}-[a-z0-9]{4}$/.test(code)) throw new Error("no personal code: " + code);
+  if (other) {
+    await page.click("#signout");
+    // What a page left behind when the server could not be reached: NAME's
+    // rating of cp-0, and an item from before items named their rater.
+    await page.waitForSelector("#signin:not([hidden])", { timeout: 20000 });
+    await page.evaluate((who) => localStorage.setItem("mlrl-rater-outbox", JSON.stringify([
+      { kind: "rate", segment: "cp-0", class: 2, rater: who },
+      { kind: "rate", segment: "cp-1", class: 1 },
+    ])), name);
+    await page.reload();
+    await signIn(other);
+    await page.waitForTimeout(4000);
+    const seen = await page.evaluate(() => [document.body.dataset.sent || "0", document.body.dataset.outbox]);
+    if (seen[0] !== "0" || seen[1] !== "0") throw new Error(other + " sent or saw " + name + "'s outbox: " + seen);
+    console.log("OTHER");
+    await page.click("#signout");
+    await signIn(name, code.toUpperCase().replace(/-/g, " "));
+    await page.waitForFunction(() => Number(document.body.dataset.sent || 0) >= 1, null,
+      { timeout: 20000, polling: 100 });
+    console.log("SENT");
+    await browser.close();
+    process.exit(0);
+  }
   await page.waitForSelector("#rate:not([hidden])", { timeout: 20000 });
 
   // The video plays: it has data for the current frame and its clock advances.
