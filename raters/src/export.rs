@@ -139,7 +139,7 @@ pub fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
     if needs {
         format!("\"{}\"", s.replace('"', "\"\"")).into()
     } else {
-        s.into()
+        s
     }
 }
 

@@ -632,21 +632,44 @@ fn a_name_is_claimed_with_a_personal_code() {
     assert_eq!(code.matches('-').count(), 2, "{code}");
     // Taken: no code, a wrong code → refused; the first session goes on.
     assert_eq!(store.sign_in_with_code("Ada", None).unwrap(), None);
-    assert_eq!(store.sign_in_with_code("Ada", Some("aaaa-bbbb-cccc")).unwrap(), None);
-    assert_eq!(store.rater_by_token(&ada.token).unwrap(), Some(ada.rater.clone()));
+    assert_eq!(
+        store
+            .sign_in_with_code("Ada", Some("aaaa-bbbb-cccc"))
+            .unwrap(),
+        None
+    );
+    assert_eq!(
+        store.rater_by_token(&ada.token).unwrap(),
+        Some(ada.rater.clone())
+    );
     // The right code, in any case and without dashes: a second device.
     let typed = code.to_uppercase().replace('-', " ");
-    let again = store.sign_in_with_code("Ada", Some(&typed)).unwrap().unwrap();
-    assert_eq!((again.rater.clone(), again.code.clone()), (ada.rater.clone(), None));
+    let again = store
+        .sign_in_with_code("Ada", Some(&typed))
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        (again.rater.clone(), again.code.clone()),
+        (ada.rater.clone(), None)
+    );
     assert_ne!(again.token, ada.token);
-    assert_eq!(store.rater_by_token(&ada.token).unwrap(), Some(ada.rater.clone()));
+    assert_eq!(
+        store.rater_by_token(&ada.token).unwrap(),
+        Some(ada.rater.clone())
+    );
     // Another name's code does not open this one.
     let bob = store.sign_in_with_code("Bob", None).unwrap().unwrap();
-    assert_eq!(store.sign_in_with_code("Ada", bob.code.as_deref()).unwrap(), None);
+    assert_eq!(
+        store.sign_in_with_code("Ada", bob.code.as_deref()).unwrap(),
+        None
+    );
     // A name made locally (the simulated rater) has no code: the web cannot take it.
     store.sign_in("simulated").unwrap();
     assert_eq!(store.sign_in_with_code("simulated", None).unwrap(), None);
-    assert_eq!(store.sign_in_with_code("simulated", Some("")).unwrap(), None);
+    assert_eq!(
+        store.sign_in_with_code("simulated", Some("")).unwrap(),
+        None
+    );
     // The file keeps no code.
     drop(store);
     let bytes = std::fs::read(dir.db()).unwrap();
@@ -689,7 +712,11 @@ fn leases_give_concurrent_raters_different_segments() {
     let next = |r: i64| store.lease_next(r, &[], lease).unwrap().map(|s| s.id);
     // "a" needs 2 ratings: two people at most; then "b"; then nothing.
     assert_eq!(next(ids[0]).as_deref(), Some("a"));
-    assert_eq!(next(ids[0]).as_deref(), Some("a"), "asking again renews, same clip");
+    assert_eq!(
+        next(ids[0]).as_deref(),
+        Some("a"),
+        "asking again renews, same clip"
+    );
     assert_eq!(next(ids[1]).as_deref(), Some("a"));
     assert_eq!(next(ids[2]).as_deref(), Some("b"));
     assert_eq!(next(ids[3]).as_deref(), Some("b"));
@@ -707,9 +734,7 @@ fn leases_give_concurrent_raters_different_segments() {
     assert_eq!(next(ids[0]).as_deref(), Some("b"));
     // A rater's other leases end when they move on, except those they exclude.
     assert_eq!(
-        store
-            .lease_next(ids[1], &["b".to_string()], lease)
-            .unwrap(),
+        store.lease_next(ids[1], &["b".to_string()], lease).unwrap(),
         None
     );
 }
@@ -739,7 +764,11 @@ fn leases_hold_under_concurrent_requests() {
     let mut ids: Vec<String> = got.into_iter().map(Option::unwrap).collect();
     ids.sort();
     ids.dedup();
-    assert_eq!(ids.len(), 8, "eight raters, eight different segments: {ids:?}");
+    assert_eq!(
+        ids.len(),
+        8,
+        "eight raters, eight different segments: {ids:?}"
+    );
 }
 
 #[cfg(unix)]
@@ -750,7 +779,10 @@ fn the_database_is_private_to_its_owner() {
     let store = open(&dir.db());
     store.sign_in("alice").unwrap();
     for name in ["ratings.sqlite", "ratings.sqlite-wal", "ratings.sqlite-shm"] {
-        let mode = std::fs::metadata(dir.0.join(name)).unwrap().permissions().mode();
+        let mode = std::fs::metadata(dir.0.join(name))
+            .unwrap()
+            .permissions()
+            .mode();
         assert_eq!(mode & 0o077, 0, "{name}: {mode:o}");
     }
     // A file made readable by others is made private again when opened.
@@ -790,7 +822,8 @@ const SCHEMA_V1: &str = "
 fn a_version_1_file_keeps_its_raters_ratings_and_sign_ins() {
     let dir = TempDir::new("v1");
     let token = "ab".repeat(32);
-    let hash = mlrl_raters::store::sha256::hex(&mlrl_raters::store::sha256::sha256(token.as_bytes()));
+    let hash =
+        mlrl_raters::store::sha256::hex(&mlrl_raters::store::sha256::sha256(token.as_bytes()));
     {
         let conn = rusqlite::Connection::open(dir.db()).unwrap();
         conn.execute_batch(SCHEMA_V1).unwrap();
@@ -802,7 +835,10 @@ fn a_version_1_file_keeps_its_raters_ratings_and_sign_ins() {
         .unwrap();
     }
     let store = open(&dir.db());
-    let alice = store.rater_by_token(&token).unwrap().expect("the v1 sign-in still works");
+    let alice = store
+        .rater_by_token(&token)
+        .unwrap()
+        .expect("the v1 sign-in still works");
     assert_eq!((alice.id, alice.name.as_str()), (7, "alice"));
     assert_eq!(store.rating_of(7, "s1").unwrap(), Some(2));
     assert_eq!(store.per_rater().unwrap(), vec![("alice".to_string(), 1)]);

@@ -926,7 +926,12 @@ fn command_line_errors_exit_2_naming_the_problem() {
 
 fn loopback_server(name: &str, n: usize, extra: &[&str]) -> (PathBuf, Server) {
     let (dir, file) = scratch(name, n);
-    let mut args = vec!["--segments", file.to_str().unwrap(), "--bind", "127.0.0.1:0"];
+    let mut args = vec![
+        "--segments",
+        file.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ];
     args.extend_from_slice(extra);
     let s = Server::start(&args);
     (dir, s)
@@ -1020,7 +1025,10 @@ fn connections_holding_half_sent_requests_do_not_stop_others() {
     let r = s.get("/api/session", Some(&ada.cookie));
     let took = started.elapsed();
     assert_eq!(r.status, 200);
-    assert!(took < Duration::from_secs(1), "the ninth request took {took:?}");
+    assert!(
+        took < Duration::from_secs(1),
+        "the ninth request took {took:?}"
+    );
     let next = s.get("/api/next", Some(&ada.cookie));
     assert_eq!(next.json()["state"], "segment");
     drop(holders);
@@ -1062,7 +1070,10 @@ fn sessions_expire_after_their_lifetime() {
 fn a_taken_name_needs_its_personal_code() {
     let (_dir, s) = loopback_server("taken", 2, &[]);
     let ada = s.sign_in("Ada");
-    let code = ada.code.clone().expect("the first sign-in shows a personal code");
+    let code = ada
+        .code
+        .clone()
+        .expect("the first sign-in shows a personal code");
     // Someone else types "Ada": refused, and Ada stays signed in.
     let r = s.sign_in_raw(&json!({"name": "Ada"}));
     assert_eq!(r.status, 403, "{}", r.text());
@@ -1159,10 +1170,16 @@ fn raters_asking_at_once_get_different_clips() {
     assert_eq!(distinct, ["cp-0", "cp-1", "cp-2"], "{got:?}");
     // Asking again shows each the clip they hold; a fourth rater gets none.
     for (sess, want) in sessions.iter().zip(&got) {
-        assert_eq!(&s.get("/api/next", Some(&sess.cookie)).json()["segment"], want);
+        assert_eq!(
+            &s.get("/api/next", Some(&sess.cookie)).json()["segment"],
+            want
+        );
     }
     let dan = s.sign_in("Dan");
-    assert_eq!(s.get("/api/next", Some(&dan.cookie)).json()["state"], "empty");
+    assert_eq!(
+        s.get("/api/next", Some(&dan.cookie)).json()["state"],
+        "empty"
+    );
 }
 
 #[test]
@@ -1216,7 +1233,11 @@ fn videos_are_only_those_of_known_segments_as_plain_files() {
     assert_eq!((r.status, r.error()), (404, "no such clip".to_string()));
     let r = s.get("/video/cp-1.webm", Some(&ada.cookie));
     assert_eq!(r.status, 500);
-    assert!(r.error().contains("could not be made into a video"), "{}", r.text());
+    assert!(
+        r.error().contains("could not be made into a video"),
+        "{}",
+        r.text()
+    );
     for leak in ["/home", "ffmpeg", "Permission"] {
         assert!(!r.text().contains(leak), "{leak} in {}", r.text());
     }
@@ -1226,6 +1247,80 @@ fn videos_are_only_those_of_known_segments_as_plain_files() {
         assert_eq!(r.status, 404, "a link is not followed: {}", r.text());
         assert!(!r.text().contains("cartpole"), "{}", r.text());
     }
+}
+
+/// The load figures of the web rater's notes (not run by default: about 20
+/// s of loopback traffic). `cargo test -p mlrl-raters --test web --
+/// --ignored --nocapture load_figures`.
+#[test]
+#[ignore]
+fn load_figures() {
+    let (_dir, s) = loopback_server("load", 200, &[]);
+    let sessions: Vec<Session> = (0..20).map(|i| s.sign_in(&format!("rater {i}"))).collect();
+    let secs = 5.0;
+    let deadline = Instant::now() + Duration::from_secs_f64(secs);
+    let (ok, other): (usize, usize) = std::thread::scope(|scope| {
+        let hs: Vec<_> = sessions
+            .iter()
+            .map(|sess| {
+                let s = &s;
+                scope.spawn(move || {
+                    let (mut ok, mut other) = (0, 0);
+                    while Instant::now() < deadline {
+                        let r = s.get("/api/next", Some(&sess.cookie));
+                        if r.status == 200 {
+                            ok += 1
+                        } else {
+                            other += 1
+                        }
+                    }
+                    (ok, other)
+                })
+            })
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().unwrap())
+            .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+    });
+    println!(
+        "LOAD 20 clients, GET /api/next (lease write), one connection each: {:.0} requests/s ({ok} ok, {other} not)",
+        ok as f64 / secs
+    );
+    let idle: Vec<TcpStream> = (0..100)
+        .map(|i| {
+            let mut c = TcpStream::connect(&s.addr).unwrap();
+            if i % 2 == 1 {
+                c.write_all(b"GET / HTTP/1.1\r\nHost: x").unwrap();
+            }
+            c
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(200));
+    let mut times: Vec<Duration> = (0..20)
+        .map(|_| {
+            let t = Instant::now();
+            assert_eq!(s.get("/", None).status, 200);
+            t.elapsed()
+        })
+        .collect();
+    times.sort();
+    println!(
+        "IDLE 100 idle or half-header connections open: GET / median {:?}, max {:?}",
+        times[10], times[19]
+    );
+    std::thread::sleep(Duration::from_secs(11));
+    let closed = idle
+        .into_iter()
+        .filter(|c| {
+            let mut c = c;
+            c.set_read_timeout(Some(Duration::from_millis(100)))
+                .unwrap();
+            let mut b = [0u8; 512];
+            // Closed by the server: end of stream (or its 408, then the end).
+            c.read(&mut b).is_ok()
+        })
+        .count();
+    println!("IDLE after 11 s, {closed} of 100 idle connections were closed by the server");
 }
 
 // --- in a browser -----------------------------------------------------------
@@ -1356,7 +1451,11 @@ fn in_a_browser_unsent_ratings_stay_with_the_person_who_made_them() {
         },
     );
     assert_eq!(seen, ["OTHER", "SENT"]);
-    assert_eq!(after_other, Some(json!(0)), "Bob sent none of Ada's ratings");
+    assert_eq!(
+        after_other,
+        Some(json!(0)),
+        "Bob sent none of Ada's ratings"
+    );
     let csv = export_csv(&dir.join("segments.jsonl.rater"));
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 1, "{csv}");

@@ -185,7 +185,9 @@ fn options(args: &SourceArgs, bind: SocketAddr) -> anyhow::Result<Options> {
 fn run_web(args: WebArgs) -> anyhow::Result<()> {
     let mut opts = options(&args.source, args.bind)?;
     opts.invite = args.invite;
-    if !(args.session_hours.is_finite() && args.session_hours > 0.0 && args.session_hours <= 87_600.0)
+    if !(args.session_hours.is_finite()
+        && args.session_hours > 0.0
+        && args.session_hours <= 87_600.0)
     {
         return Err(mlrl_shared::input_error!(
             "--session-hours {}: expected a number of hours above 0, at most 87600",

@@ -1,7 +1,9 @@
 //! The web rater: a page where people rate segments, served by
 //! `mlrl-rater web`.
 //!
-//! A person signs in with their name, watches the segment as a looping video
+//! A person signs in with a name (the first sign-in under a name claims it
+//! and shows a personal code, which that name needs from then on, on any
+//! device), watches the segment as a looping video
 //! (rendered once per segment by [`crate::video::VideoCache`]) and presses one
 //! of n buttons (keys 1..n), or skips it. A rating is held on the page for
 //! a few seconds so it can be undone, then sent; a page that cannot reach
@@ -16,6 +18,29 @@
 //! shared state), [`source`] (where segments come from and where aggregates
 //! go: the ends a live training will plug into), [`stats`] (the progress page
 //! and `rater_metrics.csv`), [`tasks`] (what "good" means for each task).
+//!
+//! # Holding up under hostile clients
+//!
+//! - HTTP: hyper 1 on tokio ([`server`]), chosen over axum because the
+//!   routing is already ours ([`routes`]) and hyper's own builder exposes the
+//!   header-read timer that also bounds idle keep-alive connections (axum's
+//!   `serve` does not). Bodies are limited and timed, declared lengths above
+//!   the limit are refused unread, connections are counted and aged out, a
+//!   handler panic answers 500. On loopback, debug build, 2 shared cores:
+//!   about 1,500 `GET /api/next` per second from 20 concurrent clients
+//!   (a new connection each, every request a lease write); with 100 idle or
+//!   half-header connections open the page answers in well under 10 ms, and
+//!   the server closes those connections after its 10 s header timeout
+//!   (`load_figures` in `raters/tests/web.rs`).
+//! - Sessions ([`crate::store`]): several per person, expiring
+//!   (`--session-hours`), revoked by sign-out; a taken name needs its
+//!   personal code; wrong invite or personal codes are rate-limited per
+//!   client and per name ([`access::Limiter`]); `--invite` has a minimum
+//!   strength.
+//! - Work: `/api/next` leases the clip to the person for `--lease-seconds`,
+//!   so a clip that asks for k ratings is shown to at most k people at once.
+//! - Videos are served only for segments in the store, only as plain files
+//!   (no links); a failed render's reason goes to the log, not the client.
 //!
 //! Two ways to start it:
 //!
@@ -265,8 +290,8 @@ pub fn start(opts: Options) -> anyhow::Result<Running> {
     let store = store.with_session_ttl(opts.session_ttl);
     let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
     let secret = access::load_or_make_secret(&opts.state_dir)?;
-    let listener = server::bind(opts.bind)
-        .map_err(|e| input_error!("cannot listen on {}: {e}", opts.bind))?;
+    let listener =
+        server::bind(opts.bind).map_err(|e| input_error!("cannot listen on {}: {e}", opts.bind))?;
     let addr = listener.local_addr()?;
     let settings = Settings {
         classes: opts.rating.classes,

@@ -267,13 +267,12 @@ fn sign_in(app: &App, req: &Incoming) -> Result<Reply, Reply> {
         }
         limits.fail(&peer_key);
         limits.fail(&name_key);
-        return Err(ApiError::new(
-            403,
-            format!("that is not the personal code of {name:?}"),
-        )
-        .into());
+        return Err(
+            ApiError::new(403, format!("that is not the personal code of {name:?}")).into(),
+        );
     };
-    let mut reply = json!({"name": session.rater.name, "csrf": app.access.csrf_for(&session.token)});
+    let mut reply =
+        json!({"name": session.rater.name, "csrf": app.access.csrf_for(&session.token)});
     if let Some(code) = &session.code {
         reply["code"] = json!(code);
     }
