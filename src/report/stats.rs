@@ -1,10 +1,9 @@
-//! Summary statistics and Welch's t-test for `mlrl report`, by hand in f64.
+//! Summary statistics and Welch's t-test for `mlrl report`, in f64.
 //!
 //! For: mean, sample standard deviation and standard error of one cell's
 //! per-seed final returns; Welch's unequal-variance t-test between two cells
 //! (from the samples or from printed mean ± SE, as in the paper's Table 2);
-//! Student's t distribution through the regularised incomplete beta function
-//! (Lentz's continued fraction, as in Numerical Recipes) and ln Γ (Lanczos).
+//! Student's t distribution from `statrs`.
 //! Not for: anything that needs other distributions, or streaming moments
 //! (`mlrl_learner::stats` has those).
 //!
@@ -12,6 +11,8 @@
 //! has no mean, fewer than two values have no standard deviation, a t-test
 //! needs two values per group. The one degenerate case that still has an
 //! answer — both groups with zero variance — is documented at [`welch`].
+
+use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// Arithmetic mean; `None` for an empty slice.
 pub fn mean(xs: &[f64]) -> Option<f64> {
@@ -108,8 +109,9 @@ pub fn welch_samples(a: &[f64], b: &[f64]) -> Option<Welch> {
 }
 
 /// Two-sided p-value `P(|T| ≥ |t|)` of Student's t with `df` degrees of
-/// freedom: `I_x(df/2, 1/2)` with `x = df / (df + t²)`. `t = ±∞` gives 0.
-/// `None` for NaN `t` or `df` not finite and positive.
+/// freedom, `2 F(−|t|)` (statrs' [`StudentsT`]; the lower tail keeps the
+/// digits of tiny p). `t = ±∞` gives 0. `None` for NaN `t` or `df` not
+/// finite and positive.
 pub fn t_two_sided_p(t: f64, df: f64) -> Option<f64> {
     if t.is_nan() || !(df.is_finite() && df > 0.0) {
         return None;
@@ -117,10 +119,8 @@ pub fn t_two_sided_p(t: f64, df: f64) -> Option<f64> {
     if t.is_infinite() {
         return Some(0.0);
     }
-    let t2 = t * t;
-    // x and 1 − x computed separately, so that small |t| loses no digits.
-    let (x, y) = (df / (df + t2), t2 / (df + t2));
-    Some(inc_beta(df / 2.0, 0.5, x, y).clamp(0.0, 1.0))
+    let dist = StudentsT::new(0.0, 1.0, df).ok()?;
+    Some((2.0 * dist.cdf(-t.abs())).clamp(0.0, 1.0))
 }
 
 /// Student's t CDF `P(T ≤ t)`; `None` as for [`t_two_sided_p`].
@@ -128,85 +128,6 @@ pub fn t_two_sided_p(t: f64, df: f64) -> Option<f64> {
 pub fn t_cdf(t: f64, df: f64) -> Option<f64> {
     let tail = t_two_sided_p(t, df)? / 2.0;
     Some(if t > 0.0 { 1.0 - tail } else { tail })
-}
-
-/// ln Γ(x) for x > 0 (Lanczos, g = 7, nine coefficients; relative error
-/// ~1e-15). Arguments below 1/2 go through `Γ(x) = Γ(x + 1) / x`.
-pub fn ln_gamma(x: f64) -> f64 {
-    const G: f64 = 7.0;
-    const C: [f64; 9] = [
-        0.999_999_999_999_809_9,
-        676.520_368_121_885_1,
-        -1_259.139_216_722_402_8,
-        771.323_428_777_653_1,
-        -176.615_029_162_140_6,
-        12.507_343_278_686_905,
-        -0.138_571_095_265_720_12,
-        9.984_369_578_019_572e-6,
-        1.505_632_735_149_311_6e-7,
-    ];
-    debug_assert!(x > 0.0, "ln_gamma needs x > 0, got {x}");
-    if x < 0.5 {
-        return ln_gamma(x + 1.0) - x.ln();
-    }
-    let z = x - 1.0;
-    let mut a = C[0];
-    for (i, c) in C.iter().enumerate().skip(1) {
-        a += c / (z + i as f64);
-    }
-    let t = z + G + 0.5;
-    0.5 * (2.0 * std::f64::consts::PI).ln() + (z + 0.5) * t.ln() - t + a.ln()
-}
-
-/// Regularised incomplete beta `I_x(a, b)` for a, b > 0 and x in [0, 1],
-/// with `y = 1 − x` given separately (so that x near 1 keeps its digits).
-/// Numerical Recipes' `betai`: the continued fraction converges fast for
-/// `x < (a + 1)/(a + b + 2)`; otherwise `I_x(a, b) = 1 − I_y(b, a)`.
-pub fn inc_beta(a: f64, b: f64, x: f64, y: f64) -> f64 {
-    if x <= 0.0 {
-        return 0.0;
-    }
-    if y <= 0.0 {
-        return 1.0;
-    }
-    let ln_front = ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * y.ln();
-    if x < (a + 1.0) / (a + b + 2.0) {
-        ln_front.exp() * beta_cf(a, b, x) / a
-    } else {
-        1.0 - ln_front.exp() * beta_cf(b, a, y) / b
-    }
-}
-
-/// The continued fraction of `I_x(a, b)` by the modified Lentz method
-/// (Numerical Recipes' `betacf`), to a relative step below 1e-15.
-fn beta_cf(a: f64, b: f64, x: f64) -> f64 {
-    const MAX_ITER: usize = 10_000;
-    const EPS: f64 = 1e-15;
-    const TINY: f64 = 1e-300;
-    let guard = |v: f64| if v.abs() < TINY { TINY } else { v };
-    let (qab, qap, qam) = (a + b, a + 1.0, a - 1.0);
-    let mut c = 1.0;
-    let mut d = 1.0 / guard(1.0 - qab * x / qap);
-    let mut h = d;
-    for m in 1..=MAX_ITER {
-        let m = m as f64;
-        let m2 = 2.0 * m;
-        // Even step: d_{2m}.
-        let aa = m * (b - m) * x / ((qam + m2) * (a + m2));
-        d = 1.0 / guard(1.0 + aa * d);
-        c = guard(1.0 + aa / c);
-        h *= d * c;
-        // Odd step: d_{2m+1}.
-        let aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2));
-        d = 1.0 / guard(1.0 + aa * d);
-        c = guard(1.0 + aa / c);
-        let step = d * c;
-        h *= step;
-        if (step - 1.0).abs() < EPS {
-            break;
-        }
-    }
-    h
 }
 
 #[cfg(test)]
@@ -348,39 +269,5 @@ mod tests {
         for df in [0.0, -1.0, f64::NAN, f64::INFINITY] {
             assert_eq!(t_two_sided_p(1.0, df), None, "df {df}");
         }
-    }
-
-    #[test]
-    fn ln_gamma_matches_scipy() {
-        // scipy.special.gammaln(x).
-        let cases = [
-            (0.01, 4.599479878042022),
-            (0.5, 0.5723649429247),
-            (1.0, 0.0),
-            (1.5, -0.12078223763524526),
-            (2.5, 0.2846828704729192),
-            (4.75, 2.808571418575737),
-            (10.0, 12.801827480081469), // ln 9!
-            (100.3, 360.5147057290581),
-        ];
-        for (x, want) in cases {
-            close(ln_gamma(x), want, 1e-13 * want.abs().max(1.0));
-        }
-    }
-
-    #[test]
-    fn inc_beta_matches_scipy() {
-        // scipy.special.betainc(a, b, x); I_0.4(2, 3) = 0.5248 exactly.
-        let cases = [
-            (2.0, 3.0, 0.4, 0.5248),
-            (0.5, 5.0, 0.2, 0.8550723945959195),
-            (5.0, 0.5, 0.99, 0.7571581091015623),
-            (30.0, 0.5, 0.7, 4.077210994660554e-06),
-        ];
-        for (a, b, x, want) in cases {
-            close(inc_beta(a, b, x, 1.0 - x), want, 1e-13);
-        }
-        assert_eq!(inc_beta(2.0, 3.0, 0.0, 1.0), 0.0);
-        assert_eq!(inc_beta(2.0, 3.0, 1.0, 0.0), 1.0);
     }
 }
