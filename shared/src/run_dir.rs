@@ -78,7 +78,8 @@ fn one() -> u32 {
 
 /// One row of `eval.csv`: the mean and standard error of the true return
 /// over `episodes` evaluation episodes after `env_steps` training steps.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Its fields are `eval.csv`'s columns, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
     pub env_steps: u64,
     pub episodes: usize,
@@ -204,20 +205,17 @@ impl RunDir {
     }
 
     /// Appends one row to `eval.csv` (creating it with its header if needed)
-    /// and syncs it to disk.
+    /// and syncs it to disk. Numbers are written in their shortest text that
+    /// reads back to the same value.
     pub fn append_eval(&self, row: &EvalRow) -> std::io::Result<()> {
         let path = self.file(EVAL);
         if !path.exists() {
             self.reset_eval()?;
         }
-        let mut f = fs::OpenOptions::new().append(true).open(&path)?;
-        // `{:?}` prints the shortest text that reads back to the same f64.
-        writeln!(
-            f,
-            "{},{},{:?},{:?}",
-            row.env_steps, row.episodes, row.return_mean, row.return_se
-        )?;
-        f.sync_data()
+        let f = fs::OpenOptions::new().append(true).open(&path)?;
+        let mut w = csv::WriterBuilder::new().has_headers(false).from_writer(f);
+        w.serialize(row)?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_data()
     }
 
     /// Every row of `eval.csv` (empty if the file does not exist yet). A row
@@ -233,60 +231,79 @@ impl RunDir {
     }
 }
 
-/// Parses the text of an `eval.csv`; `path` names it in errors.
+/// Parses the text of an `eval.csv`; `path` names it in errors. Fields
+/// may have spaces around them; blank lines are skipped.
 pub fn parse_eval(text: &str, path: &Path) -> Result<Vec<EvalRow>, InputError> {
-    let mut lines = text.lines().enumerate();
-    match lines.next() {
-        Some((_, header)) if header.trim() == EVAL_HEADER => {}
-        Some((_, header)) => {
-            return Err(input_error!(
-                "{}: line 1 is {header:?}: expected the header {EVAL_HEADER:?}",
-                path.display()
-            ))
-        }
+    let columns: Vec<&str> = EVAL_HEADER.split(',').collect();
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let mut records = reader.records();
+    let header = match records.next() {
         None => return Ok(Vec::new()),
+        Some(r) => r.map_err(|e| input_error!("{}: {e}", path.display()))?,
+    };
+    if !header.iter().eq(columns.iter().copied()) {
+        let line = line_of(text, &header);
+        return Err(input_error!(
+            "{}: line {line} is {:?}: expected the header {EVAL_HEADER:?}",
+            path.display(),
+            header.iter().collect::<Vec<_>>().join(",")
+        ));
     }
     let mut rows = Vec::new();
-    for (i, line) in lines {
-        if line.trim().is_empty() {
+    for record in records {
+        let record = record.map_err(|e| input_error!("{}: {e}", path.display()))?;
+        if record.iter().all(str::is_empty) {
             continue;
         }
+        let line = line_of(text, &record);
         let bad = |what: &str| {
             input_error!(
-                "{}: line {} ({line:?}): {what}; expected {EVAL_HEADER}",
+                "{}: line {line} ({:?}): {what}; expected {EVAL_HEADER}",
                 path.display(),
-                i + 1
+                record.iter().collect::<Vec<_>>().join(",")
             )
         };
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != 4 {
-            return Err(bad(&format!("{} fields", fields.len())));
+        if record.len() != columns.len() {
+            return Err(bad(&format!("{} fields", record.len())));
         }
-        let env_steps = fields[0]
-            .parse()
-            .map_err(|_| bad("env_steps is not an integer"))?;
-        let episodes = fields[1]
-            .parse()
-            .map_err(|_| bad("episodes is not an integer"))?;
-        let return_mean: f64 = fields[2]
-            .parse()
-            .map_err(|_| bad("return_mean is not a number"))?;
-        let return_se: f64 = fields[3]
-            .parse()
-            .map_err(|_| bad("return_se is not a number"))?;
-        if !(return_mean.is_finite() && return_se.is_finite() && return_se >= 0.0) {
+        let row: EvalRow = record.deserialize(None).map_err(|e| {
+            let field = match e.kind() {
+                csv::ErrorKind::Deserialize { err, .. } => err.field(),
+                _ => None,
+            };
+            match field {
+                Some(i @ 0..=1) => bad(&format!("{} is not an integer", columns[i as usize])),
+                Some(i) => bad(&format!("{} is not a number", columns[i as usize])),
+                None => bad(&e.to_string()),
+            }
+        })?;
+        if !(row.return_mean.is_finite() && row.return_se.is_finite() && row.return_se >= 0.0) {
             return Err(bad(
                 "return_mean must be finite and return_se finite and ≥ 0",
             ));
         }
-        rows.push(EvalRow {
-            env_steps,
-            episodes,
-            return_mean,
-            return_se,
-        });
+        rows.push(row);
     }
     Ok(rows)
+}
+
+/// The 1-based line of `text` where `record` starts, from its byte offset
+/// (the csv crate's own line count misses some of the blank lines it skips).
+fn line_of(text: &str, record: &csv::StringRecord) -> usize {
+    let start = record.position().map_or(0, |p| p.byte() as usize);
+    let skipped = text.as_bytes()[start..]
+        .iter()
+        .take_while(|b| matches!(b, b'\n' | b'\r'))
+        .count();
+    text.as_bytes()[..start + skipped]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// Writes `bytes` to `path` so that readers see the old or the new content,
@@ -378,5 +395,16 @@ mod tests {
         assert!(err.contains("line 3") && err.contains("episodes"), "{err}");
         let text = format!("{EVAL_HEADER}\n0,10,NaN,0.1\n");
         assert!(parse_eval(&text, p).unwrap_err().0.contains("finite"));
+        let text = format!("{EVAL_HEADER}\n\n 5 , 10,1.5 ,0.25\n\n7,10,2.5\n");
+        let err = parse_eval(&text, p).unwrap_err().0;
+        assert!(err.contains("line 5") && err.contains("3 fields"), "{err}");
+        let text = format!("{EVAL_HEADER}\n\n 5 , 10,1.5 ,0.25\n");
+        let want = EvalRow {
+            env_steps: 5,
+            episodes: 10,
+            return_mean: 1.5,
+            return_se: 0.25,
+        };
+        assert_eq!(parse_eval(&text, p).unwrap(), [want]);
     }
 }

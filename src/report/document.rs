@@ -7,7 +7,7 @@
 
 use super::gather::{Gathered, Run, Source};
 use super::paper::PaperTable;
-use super::render::{self, csv_field, esc};
+use super::render::{self, csv_text, esc};
 use super::tables::Tables;
 use std::fmt::Write;
 
@@ -57,20 +57,23 @@ fn key_fields(run: &Run) -> [String; 4] {
 /// The runs that do not count as CSV: `dir,task,algorithm,n,seed,state,reason`
 /// (n empty for a baseline; key fields empty for an unplaced run).
 pub fn missing_runs_csv(runs: &[&Run]) -> String {
-    let mut out = String::from("dir,task,algorithm,n,seed,state,reason\n");
-    for run in runs {
-        let [task, algorithm, n, seed] = key_fields(run);
-        let why = one_line(&run.outcome.why_missing().unwrap_or_default());
-        let _ = writeln!(
-            out,
-            "{},{},{algorithm},{n},{seed},{},{}",
-            csv_field(&run.dir),
-            csv_field(&task),
-            run.outcome.state(),
-            csv_field(&why)
-        );
-    }
-    out
+    let header = ["dir", "task", "algorithm", "n", "seed", "state", "reason"];
+    csv_text(
+        header,
+        runs.iter().map(|run| {
+            let [task, algorithm, n, seed] = key_fields(run);
+            let why = one_line(&run.outcome.why_missing().unwrap_or_default());
+            [
+                run.dir.clone(),
+                task,
+                algorithm,
+                n,
+                seed,
+                run.outcome.state().to_string(),
+                why,
+            ]
+        }),
+    )
 }
 
 /// A note on the rows of our Table 3 where the paper's printed Table 3 is

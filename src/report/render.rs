@@ -131,13 +131,21 @@ pub fn markdown_short_cells(t: &Tables) -> String {
     out
 }
 
-/// One CSV field, quoted (RFC 4180) if it holds a comma, quote or newline.
-pub(super) fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
+/// CSV text: the header, then the rows, written by the `csv` crate (a field
+/// is quoted, RFC 4180, where it holds a comma, quote or line break; lines
+/// end in `\n`). Numbers come in already formatted, so that their text is
+/// ours (see the module docs), not the crate's.
+pub(super) fn csv_text<const N: usize>(
+    header: [&str; N],
+    rows: impl IntoIterator<Item = [String; N]>,
+) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(header).expect("writing CSV to memory");
+    for row in rows {
+        w.write_record(&row).expect("writing CSV to memory");
     }
+    let bytes = w.into_inner().expect("flushing CSV to memory");
+    String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8")
 }
 
 fn num(x: Option<f64>) -> String {
@@ -150,65 +158,83 @@ fn num_e(x: Option<f64>) -> String {
 
 /// Table 2 as CSV, one row per task × algorithm × n.
 pub fn table2_csv(t: &Tables) -> String {
-    let mut out = String::from("task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z\n");
-    for r in &t.table2 {
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{}",
-            csv_field(&r.task),
-            r.algorithm.name(),
-            n_text(r.n, ""),
-            r.seeds,
-            num(r.ours.map(|s| s.mean)),
-            num(r.ours.map(|s| s.se)),
-            num(r.paper.map(|s| s.mean)),
-            num(r.paper.map(|s| s.se)),
-            num(r.diff()),
-            num(r.z()),
-        );
-    }
-    out
+    let header = [
+        "task",
+        "algorithm",
+        "n",
+        "seeds",
+        "mean",
+        "se",
+        "paper_mean",
+        "paper_se",
+        "diff",
+        "z",
+    ];
+    csv_text(
+        header,
+        t.table2.iter().map(|r| {
+            [
+                r.task.clone(),
+                r.algorithm.name().to_string(),
+                n_text(r.n, ""),
+                r.seeds.to_string(),
+                num(r.ours.map(|s| s.mean)),
+                num(r.ours.map(|s| s.se)),
+                num(r.paper.map(|s| s.mean)),
+                num(r.paper.map(|s| s.se)),
+                num(r.diff()),
+                num(r.z()),
+            ]
+        }),
+    )
 }
 
 /// Table 3 as CSV, one row per task × n.
 pub fn table3_csv(t: &Tables) -> String {
-    let mut out = String::from(
-        "task,n,improvement_pct,welch_t,welch_df,welch_p,paper_improvement_pct,diff_pp,paper_welch_p\n",
-    );
-    for r in &t.table3 {
-        let w = r.ours_welch;
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{}",
-            csv_field(&r.task),
-            r.n,
-            num(r.ours_pct),
-            num(w.map(|w| w.t)),
-            num(w.map(|w| w.df)),
-            num_e(w.map(|w| w.p)),
-            num(r.paper_pct),
-            num(r.diff_pp()),
-            num_e(r.paper_welch.map(|w| w.p)),
-        );
-    }
-    out
+    let header = [
+        "task",
+        "n",
+        "improvement_pct",
+        "welch_t",
+        "welch_df",
+        "welch_p",
+        "paper_improvement_pct",
+        "diff_pp",
+        "paper_welch_p",
+    ];
+    csv_text(
+        header,
+        t.table3.iter().map(|r| {
+            let w = r.ours_welch;
+            [
+                r.task.clone(),
+                r.n.to_string(),
+                num(r.ours_pct),
+                num(w.map(|w| w.t)),
+                num(w.map(|w| w.df)),
+                num_e(w.map(|w| w.p)),
+                num(r.paper_pct),
+                num(r.diff_pp()),
+                num_e(r.paper_welch.map(|w| w.p)),
+            ]
+        }),
+    )
 }
 
 /// The cells short of seeds as CSV (n empty for a baseline).
 pub fn missing_csv(t: &Tables) -> String {
-    let mut out = String::from("task,algorithm,n,seeds,reason\n");
-    for m in &t.missing {
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{}",
-            csv_field(&m.task),
-            m.algorithm.name(),
-            n_text(m.n, ""),
-            m.seeds,
-            csv_field(&m.reason)
-        );
-    }
-    out
+    csv_text(
+        ["task", "algorithm", "n", "seeds", "reason"],
+        t.missing.iter().map(|m| {
+            [
+                m.task.clone(),
+                m.algorithm.name().to_string(),
+                n_text(m.n, ""),
+                m.seeds.to_string(),
+                m.reason.clone(),
+            ]
+        }),
+    )
 }
 
 /// Escapes LaTeX's special characters in text.

@@ -193,9 +193,16 @@ fn escaping() {
         latex_escape(r"a&b%c$d#e{f}g~h^i\j"),
         r"a\&b\%c\$d\#e\{f\}g\textasciitilde{}h\textasciicircum{}i\textbackslash{}j"
     );
-    assert_eq!(csv_field("plain"), "plain");
-    assert_eq!(csv_field("a,b"), "\"a,b\"");
-    assert_eq!(csv_field("say \"hi\""), "\"say \"\"hi\"\"\"");
+    assert_eq!(
+        csv_text(
+            ["a", "b"],
+            [
+                ["plain".to_string(), "a,b".to_string()],
+                ["say \"hi\"".to_string(), "two\nlines".to_string()],
+            ]
+        ),
+        "a,b\nplain,\"a,b\"\n\"say \"\"hi\"\"\",\"two\nlines\"\n"
+    );
     let t = build(
         &[cell("odd|task,x", Rbrl, 3, &[1.0, 3.0])],
         &Grid::paper(),
