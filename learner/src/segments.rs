@@ -479,6 +479,8 @@ mod tests {
         assert!(Segmenter::new(4, 0, 4).unwrap_err().0.contains("capacity"));
         let stride = Segmenter::new(4, 10, 3).unwrap_err().0;
         assert!(stride.contains("stride: got 3"), "{stride}");
-        assert_eq!(DEFAULT_LENGTH, 50);
+        // The learner's default is the config's: a change to one alone fails.
+        let config = mlrl_shared::config::Config::default();
+        assert_eq!(DEFAULT_LENGTH, config.rating.segment_steps);
     }
 }

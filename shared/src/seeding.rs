@@ -73,12 +73,49 @@ mod tests {
     }
 
     #[test]
-    fn stream_ids_are_fixed() {
-        // Changing one would change every earlier run's draws for that purpose.
-        assert_eq!(Purpose::EnvInit(5).stream(), (1 << 32) | 5);
-        assert_eq!(Purpose::Actions(5).stream(), (2 << 32) | 5);
-        assert_eq!(Purpose::Rater(5).stream(), (3 << 32) | 5);
-        assert_eq!(Purpose::EvalInit(5).stream(), (4 << 32) | 5);
-        assert_eq!(Purpose::EvalActions(5).stream(), (5 << 32) | 5);
+    fn first_draws_are_fixed() {
+        // The first u64 of each purpose's generator for seeds 0 and 7,
+        // computed once (rand_chacha 0.3's ChaCha8) and written down: a change
+        // of the seeding rule, a stream id or the generator changes every
+        // earlier run's draws, and fails here.
+        let golden = [
+            (
+                Purpose::EnvInit(5),
+                1459037631373208169,
+                7660329830006440348,
+            ),
+            (
+                Purpose::Actions(5),
+                1320215740528404883,
+                8816859567092501244,
+            ),
+            (Purpose::Rater(5), 8902039599714039974, 7754061376780622791),
+            (
+                Purpose::EvalInit(5),
+                12582044326506953107,
+                16132474388551853441,
+            ),
+            (
+                Purpose::EvalActions(5),
+                7537403566681687286,
+                13549375674926383936,
+            ),
+            (
+                Purpose::Minibatches,
+                8985926664785029038,
+                9324831512725875733,
+            ),
+            (Purpose::Torch, 17015177628446847883, 12258181630949273770),
+            (
+                Purpose::RewardModel(5),
+                4239329541884028114,
+                15845053298512879699,
+            ),
+            (Purpose::Queries, 5955032456197333358, 622503618820216557),
+        ];
+        for (purpose, seed0, seed7) in golden {
+            assert_eq!(rng(0, purpose).gen::<u64>(), seed0, "{purpose:?} seed 0");
+            assert_eq!(rng(7, purpose).gen::<u64>(), seed7, "{purpose:?} seed 7");
+        }
     }
 }

@@ -43,30 +43,18 @@ fn walker() -> Config {
 }
 
 #[test]
-fn defaults_are_the_papers_and_the_prior_implementations() {
-    let c = Config::default();
-    assert_eq!((c.run.seed, c.run.total_steps), (0, 4_000_000));
-    assert_eq!((c.actors.processes, c.actors.envs_per_process), (2, 16));
-    let p = &c.ppo;
-    assert_eq!((p.steps_per_env, p.epochs, p.minibatch), (500, 20, 128));
-    assert_eq!((p.gamma, p.gae_lambda), (0.99, 0.95));
-    assert_eq!((p.clip_range, p.clip_schedule), (0.4, Schedule::Linear));
-    assert_eq!((p.learning_rate, p.lr_schedule), (5e-5, Schedule::Linear));
-    assert_eq!(
-        (p.entropy_coef, p.value_coef, p.max_grad_norm),
-        (0.0, 0.5, 0.5)
-    );
-    assert_eq!(p.policy_hidden, vec![256, 256, 256]);
-    assert_eq!(p.value_hidden, vec![256, 256, 256]);
-    assert_eq!(p.activation, Activation::Tanh);
-    assert!(p.normalize_obs);
-    assert_eq!(
-        (p.log_std_init, p.gsde, p.gsde_sample_freq),
-        (0.0, false, 4)
-    );
-    assert_eq!((c.eval.every_steps, c.eval.episodes), (100_000, 10));
-    assert!(c.eval.deterministic);
+fn base_toml_is_the_defaults() {
+    // configs/base.toml writes every default out with its source; a value
+    // changed in the file or in the code alone fails here.
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/base.toml");
+    let c = Config::load(&base, &sets(&["run.task=walker-walk"])).unwrap();
+    let mut expected = walker();
+    expected.run.name = Some("walker-walk-seed0".into());
+    assert_eq!(c, expected);
     walker().validate().unwrap();
+    // Without a task it does not load: base.toml leaves run.task out on purpose.
+    let e = Config::load(&base, &[]).unwrap_err().0;
+    assert!(e.contains("run.task"), "{e}");
 }
 
 #[test]
@@ -186,10 +174,10 @@ fn unknown_fields_and_wrong_types_name_file_key_and_line() {
     ] {
         assert!(e.contains(needle), "{e:?} lacks {needle:?}");
     }
-    let e = load_text("section", &format!("{WALKER}[learner]\nx = 1\n"), &[])
+    let e = load_text("section", &format!("{WALKER}[critic]\nx = 1\n"), &[])
         .unwrap_err()
         .0;
-    assert!(e.contains("unknown field `learner`"), "{e}");
+    assert!(e.contains("unknown field `critic`"), "{e}");
     let e = load_text("type", &format!("{WALKER}[ppo]\nepochs = \"ten\"\n"), &[])
         .unwrap_err()
         .0;
@@ -270,7 +258,7 @@ fn bad_overrides_name_the_argument() {
             "ppo.clip_rang=0.2",
             &["ppo.clip_rang=0.2", "unknown field `clip_rang`"],
         ),
-        ("learner.lr=1", &["learner.lr=1", "unknown field `learner`"]),
+        ("critic.lr=1", &["critic.lr=1", "unknown field `critic`"]),
         ("base=other.toml", &["unknown field `base`"]),
         (
             "ppo.epochs=ten",
