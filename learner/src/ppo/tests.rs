@@ -56,6 +56,7 @@ fn random_batch(ppo: &Ppo, rows: usize, seed: u64) -> Batch {
         advantages,
         returns: returns.clone(),
         rewards: returns,
+        ..Default::default()
     }
 }
 
@@ -608,6 +609,7 @@ fn ppo_learns_a_one_step_bandit() {
             advantages: rewards.iter().map(|r| r - baseline).collect(),
             returns: rewards.clone(),
             rewards,
+            ..Default::default()
         };
         ppo.update(&batch, 1.0, &mut shuffle);
     }
