@@ -15,9 +15,8 @@
 //!   receives ([`aggregate`]) and its exactly-once delivery; [`alpha`]:
 //!   Krippendorff's α; [`export`]: every rating as CSV or JSON Lines.
 //!
-//! Not here yet: the transport that carries queries from a live training and
-//! ratings back (iceoryx2, which cannot be built on this project's machines);
-//! [`web::source`] has the two ends it will implement.
+//! [`live`]: the link to a live training (its rating services over
+//! iceoryx2) as the [`web::source`] ends both raters attach through.
 //!
 //! # The simulated rater
 //!
@@ -59,6 +58,7 @@ pub mod alpha;
 pub mod bins;
 pub mod config;
 pub mod export;
+pub mod live;
 pub mod noise;
 pub mod rater;
 pub mod simulated;

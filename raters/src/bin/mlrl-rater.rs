@@ -8,22 +8,28 @@
 //!                [--session-hours H] [--lease-seconds S]
 //! mlrl-rater web --run-dir RUN [--bind ADDR] [--invite CODE]
 //!                [--session-hours H] [--lease-seconds S]
-//! mlrl-rater simulated (--segments FILE [...] | --run-dir RUN) [--rater FILE] [--seed S] [--follow]
+//! mlrl-rater simulated (--segments FILE [...] | --run-dir RUN [--wait-secs S]) [--rater FILE] [--seed S] [--follow]
 //! mlrl-rater export DIR_OR_DB --format csv|jsonl [--out FILE]
 //! ```
 //!
 //! `web` prints `listening on http://ADDR/` as its first line of standard
 //! output (port 0 picks a free one), then `invite code: CODE` when signing
 //! in needs one. Bad input exits with status 2 and a message naming it.
+//!
+//! With `--run-dir` of a live training both raters attach to it
+//! (`mlrl_raters::live`): `web` while it is live, `simulated` rates its
+//! queries until the run's status leaves `running` (waiting up to
+//! `--wait-secs` for it to start), else the run's `segments.jsonl`.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use mlrl_raters::export::{export, ExportFormat};
-use mlrl_raters::simulated::{self, Identity};
+use mlrl_raters::live;
+use mlrl_raters::simulated::{self, Identity, LiveEnd};
 use mlrl_raters::store::Store;
 use mlrl_raters::web::{self, Options, Rating};
 use mlrl_raters::RaterConfig;
 use mlrl_shared::config::{Aggregate, Config};
-use mlrl_shared::run_dir::{CONFIG, RATINGS_DB};
+use mlrl_shared::run_dir::{RunDir, CONFIG, RATINGS_DB, SEGMENTS, STATUS};
 use mlrl_shared::{input_error, InputError};
 use std::io::Write;
 use std::net::SocketAddr;
@@ -116,6 +122,9 @@ struct SimArgs {
     /// Keep rating segments appended to the file instead of exiting when done.
     #[arg(long)]
     follow: bool,
+    /// With --run-dir: how long to wait for its training to be live.
+    #[arg(long, default_value_t = 60.0, value_name = "S")]
+    wait_secs: f64,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -177,6 +186,10 @@ fn options(args: &SourceArgs, bind: SocketAddr) -> anyhow::Result<Options> {
                 bind,
             ))
         }
+        // A started run may have no segments file: its training feeds the rater.
+        (None, Some(run)) if run.join(STATUS).is_file() && !run.join(SEGMENTS).is_file() => {
+            Ok(live::run_options(run, bind)?)
+        }
         (None, Some(run)) => Ok(Options::for_run_dir(run, bind)?),
         _ => unreachable!("clap requires exactly one of --segments and --run-dir"),
     }
@@ -219,7 +232,10 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
 
 fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
     let unused: SocketAddr = ([127, 0, 0, 1], 0).into();
-    let mut opts = options(&args.source, unused)?;
+    let mut opts = match &args.source.run_dir {
+        Some(run) => live::run_options(run, unused)?,
+        None => options(&args.source, unused)?,
+    };
     opts.follow = args.follow;
     let config = match &args.rater {
         Some(path) => {
@@ -241,6 +257,52 @@ fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
         seed,
         id: args.id,
     };
+    if let Some(run) = &args.source.run_dir {
+        if !(args.wait_secs.is_finite() && args.wait_secs >= 0.0) {
+            return Err(
+                input_error!("--wait-secs {}: expected seconds ≥ 0", args.wait_secs).into(),
+            );
+        }
+        let stop = simulated::stop_on_signals()?;
+        let wait = Duration::from_secs_f64(args.wait_secs);
+        let every = Duration::from_millis(50);
+        let (tally, end) = simulated::run_live(&opts, config.clone(), &who, wait, every, &stop)?;
+        match end {
+            LiveEnd::NotLive if run.join(SEGMENTS).is_file() => {
+                eprintln!(
+                    "mlrl-rater: no live training of {}: rating its {SEGMENTS}",
+                    run.display()
+                );
+                opts = Options::for_run_dir(run, unused)?;
+                opts.follow = args.follow;
+            }
+            LiveEnd::NotLive => {
+                let state = match RunDir::new(run).status()? {
+                    Some(s) => format!("its status is {:?}", s.state).to_lowercase(),
+                    None => "it has no status.json".into(),
+                };
+                return Err(anyhow::anyhow!(
+                    "no live training of {} within {} s ({state}) and no {SEGMENTS}: nothing to rate",
+                    run.display(),
+                    args.wait_secs
+                ));
+            }
+            LiveEnd::RunEnded(_) | LiveEnd::Stopped => {
+                println!(
+                    "{}: rated {} segments, skipped {}; ratings in {} ({})",
+                    who.name,
+                    tally.rated,
+                    tally.skipped,
+                    opts.state_dir.join(RATINGS_DB).display(),
+                    match end {
+                        LiveEnd::Stopped => "stopped by a signal",
+                        _ => "the run ended",
+                    }
+                );
+                return Ok(());
+            }
+        }
+    }
     let tally = simulated::run(&opts, config, &who, Duration::from_secs(1))?;
     println!(
         "{}: rated {} segments, skipped {}; ratings in {}",

@@ -9,12 +9,13 @@
 //!   (`Store::ack`). [`NoLearner`] takes none: without a training the
 //!   aggregates stay in the store for `mlrl-rater export`.
 //!
-//! Not yet: the live training's ends. The learner will send its rating
-//! queries and receive the aggregates over iceoryx2, which this project
-//! cannot build yet; that transport becomes one more `QuerySource` and
-//! `RatingSink`, and [`pump`] stays as it is.
+//! - The live training's ends, [`crate::live::LiveQueries`] and
+//!   [`crate::live::LiveSink`]: [`pump_forever`] of a run directory's store
+//!   attaches to them while the run's training is live (and keeps reading
+//!   the segments file beside them).
 
 use super::app::App;
+use crate::live::{Link, RunState};
 use crate::store::Aggregated;
 use mlrl_shared::segments_file::{self, SegmentRecord};
 use mlrl_shared::InputError;
@@ -55,7 +56,12 @@ impl SegmentsFile {
         path: &Path,
         follow: bool,
     ) -> Result<(SegmentsFile, Vec<SegmentRecord>), InputError> {
-        let segments = segments_file::read(path)?;
+        // A followed file may come later (a live training feeds the rater).
+        let segments = if follow && !path.exists() {
+            Vec::new()
+        } else {
+            segments_file::read(path)?
+        };
         let read_len = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
         let seen = segments.iter().map(|s| s.id.clone()).collect();
         let source = SegmentsFile {
@@ -138,17 +144,62 @@ pub fn pump(
     Ok(())
 }
 
+/// Two sources as one.
+struct Both<'a>(&'a mut dyn QuerySource, &'a mut dyn QuerySource);
+
+impl QuerySource for Both<'_> {
+    fn poll(&mut self) -> Result<Vec<SegmentRecord>, InputError> {
+        // One source's error must not drop what the other yielded.
+        match (self.0.poll(), self.1.poll()) {
+            (Ok(mut a), Ok(b)) => {
+                a.extend(b);
+                Ok(a)
+            }
+            (Ok(a), Err(e)) | (Err(e), Ok(a)) => {
+                eprintln!("mlrl-rater: {e}");
+                Ok(a)
+            }
+            (Err(e), Err(f)) => Err(InputError(format!("{e}; {f}"))),
+        }
+    }
+}
+
 /// Runs [`pump`] every `every` until the process ends; errors are printed
-/// and the loop goes on.
+/// and the loop goes on. When the store is a run directory's, it attaches
+/// to the run's live training ([`crate::live::Link`], the queries without
+/// rewards) whenever there is one: its queries join `source`'s and the
+/// aggregates go to its learner instead of `sink`.
 pub fn pump_forever(
     app: &App,
     mut source: Box<dyn QuerySource>,
     mut sink: Box<dyn RatingSink>,
     every: Duration,
 ) -> ! {
+    let mut link = crate::live::run_dir_of_store(app.store().path())
+        .map(|run| Link::new(&run, false, "mlrl-rater-web").with_classes(app.settings.classes));
     loop {
-        if let Err(e) = pump(app, source.as_mut(), sink.as_mut()) {
+        let state = match link.as_mut().map(Link::update) {
+            Some(Err(e)) => {
+                eprintln!("mlrl-rater: {e:#}");
+                None
+            }
+            Some(Ok(s)) => Some(s),
+            None => None,
+        };
+        let live = link.as_mut().and_then(Link::ends);
+        let pumped = match live {
+            Some((queries, live_sink)) => {
+                let mut both = Both(queries, source.as_mut());
+                pump(app, &mut both, live_sink)
+            }
+            None => pump(app, source.as_mut(), sink.as_mut()),
+        };
+        if let Err(e) = pumped {
             eprintln!("mlrl-rater: {e:#}");
+        }
+        if let (Some(RunState::Ended(_)), Some(l)) = (state, link.as_mut()) {
+            // After a last delivery: the training is over.
+            l.detach();
         }
         std::thread::sleep(every);
     }
