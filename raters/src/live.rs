@@ -296,15 +296,14 @@ pub fn run_options(run: &Path, bind: SocketAddr) -> Result<Options, InputError> 
         r.ratings_per_segment,
         r.aggregate,
     )?;
-    Ok(Options {
-        segments: run.join(SEGMENTS),
-        follow: true,
-        state_dir: run.to_path_buf(),
+    let mut opts = Options::for_segments(
+        &run.join(SEGMENTS),
+        Some(run.to_path_buf()),
         rating,
         bind,
-        invite: None,
-        workers: 4,
-    })
+    );
+    opts.follow = true;
+    Ok(opts)
 }
 
 /// What a [`Link`] found at its last check.
