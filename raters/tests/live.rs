@@ -27,7 +27,10 @@ fn run_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("mlrl-live-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    let base = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/cartpole-balance.toml");
+    let base = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/cartpole-balance.toml"
+    );
     let config = Config::load(base, &[format!("rating.classes={CLASSES}")]).unwrap();
     std::fs::write(d.join("config.toml"), config.to_toml_string()).unwrap();
     set_state(&d, State::Running);
@@ -50,7 +53,6 @@ fn set_state(run: &Path, state: State) {
 /// until rated; ratings by seq.
 struct Learner {
     end: QueryEnd,
-    names: ServiceNames,
     queries: BTreeMap<String, f64>,
     rated: BTreeMap<String, u64>,
     /// seq → (id, class), and every arrival in order.
@@ -64,7 +66,6 @@ impl Learner {
         let end = QueryEnd::create(&names, STEPS * (STATE + ACTION + 1)).unwrap();
         Learner {
             end,
-            names,
             queries: BTreeMap::new(),
             rated: BTreeMap::new(),
             by_seq: BTreeMap::new(),
@@ -219,13 +220,19 @@ fn simulated_rater_rates_every_query_exactly_once_across_a_kill() {
     }
     assert_eq!(firsts, vec![1, 2, 3, 4]);
     for (seq, (id, class)) in &learner.by_seq {
-        assert_eq!(*class, expected_class(learner.queries[id]), "seq {seq} {id}");
+        assert_eq!(
+            *class,
+            expected_class(learner.queries[id]),
+            "seq {seq} {id}"
+        );
     }
 
     // Ack two, then kill the rater before it hears of the rest.
     learner.ack(source, 2, None);
     let st = store(&run);
-    learner.until("the store to record the ack", |_| st.acked_seq().unwrap() == 2);
+    learner.until("the store to record the ack", |_| {
+        st.acked_seq().unwrap() == 2
+    });
     let mut rater = rater;
     rater.child.kill().unwrap();
     rater.child.wait().unwrap();
@@ -247,14 +254,27 @@ fn simulated_rater_rates_every_query_exactly_once_across_a_kill() {
     ids.dedup();
     assert_eq!(ids.len(), 6);
     for (seq, (id, class)) in &learner.by_seq {
-        assert_eq!(*class, expected_class(learner.queries[id]), "seq {seq} {id}");
+        assert_eq!(
+            *class,
+            expected_class(learner.queries[id]),
+            "seq {seq} {id}"
+        );
     }
-    assert!(learner.arrivals.iter().all(|r| r.seq > 2), "acked seqs came again");
+    assert!(
+        learner.arrivals.iter().all(|r| r.seq > 2),
+        "acked seqs came again"
+    );
 
     // Refuse 5 (acked with the reason): told once, never sent again; 6,
     // still unacked, is resent meanwhile.
-    learner.ack(source, 5, Some((5, "segment q4 is unknown to this learner")));
-    learner.until("the store to record the refusal", |_| st.acked_seq().unwrap() == 5);
+    learner.ack(
+        source,
+        5,
+        Some((5, "segment q4 is unknown to this learner")),
+    );
+    learner.until("the store to record the refusal", |_| {
+        st.acked_seq().unwrap() == 5
+    });
     learner.step(); // what it sent before the ack
     learner.arrivals.clear();
     let quiet = Instant::now();
@@ -268,7 +288,10 @@ fn simulated_rater_rates_every_query_exactly_once_across_a_kill() {
     learner.until("the store to record 6", |_| st.acked_seq().unwrap() == 6);
     assert!(st.undelivered(10).unwrap().is_empty());
     let c = st.counts().unwrap();
-    assert_eq!((c.segments, c.ratings, c.aggregated, c.delivered), (6, 6, 6, 6));
+    assert_eq!(
+        (c.segments, c.ratings, c.aggregated, c.delivered),
+        (6, 6, 6, 6)
+    );
 
     // The run ends: the rater exits 0.
     set_state(&run, State::Done);
@@ -279,15 +302,19 @@ fn simulated_rater_rates_every_query_exactly_once_across_a_kill() {
     assert_eq!(err.matches(told).count(), 1, "{err}");
     drop(learner);
     let names = ServiceNames::for_run(&run).unwrap();
-    assert!(names.leftover_files().is_empty(), "{:?}", names.leftover_files());
+    assert!(
+        names.leftover_files().is_empty(),
+        "{:?}",
+        names.leftover_files()
+    );
 }
 
 #[test]
 fn simulated_rater_waits_for_the_training_and_stops_on_sigterm() {
     let run = run_dir("wait");
-    let rater = start_rater(&run, "w", &["--wait-secs", "20"]);
+    let mut rater = start_rater(&run, "w", &["--wait-secs", "20"]);
     std::thread::sleep(Duration::from_millis(800));
-    assert!(rater_alive(&rater), "{}", rater.err());
+    assert!(rater_alive(&mut rater), "{}", rater.err());
     let mut learner = Learner::create(&run);
     learner.query("late", 26.0);
     learner.until("the late query rated", |l| l.rated.len() == 1);
@@ -300,15 +327,15 @@ fn simulated_rater_waits_for_the_training_and_stops_on_sigterm() {
     assert_eq!(store(&run).undelivered(10).unwrap().len(), 1);
     drop(learner);
     let names = ServiceNames::for_run(&run).unwrap();
-    assert!(names.leftover_files().is_empty(), "{:?}", names.leftover_files());
+    assert!(
+        names.leftover_files().is_empty(),
+        "{:?}",
+        names.leftover_files()
+    );
 }
 
-fn rater_alive(r: &Rater) -> bool {
-    // SAFETY: signal 0 only checks that the process exists.
-    unsafe { libc::kill(r.child.id() as i32, 0) == 0 }
-        && std::fs::read_to_string(format!("/proc/{}/stat", r.child.id()))
-            .map(|s| !s.contains(") Z "))
-            .unwrap_or(false)
+fn rater_alive(r: &mut Rater) -> bool {
+    r.child.try_wait().unwrap().is_none()
 }
 
 #[test]
@@ -317,7 +344,10 @@ fn simulated_rater_without_a_training_gives_up_after_the_wait() {
     let (code, _, err) = start_rater(&run, "n", &["--wait-secs", "0.6"]).wait();
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("no live training of"), "{err}");
-    assert!(ServiceNames::for_run(&run).unwrap().leftover_files().is_empty());
+    assert!(ServiceNames::for_run(&run)
+        .unwrap()
+        .leftover_files()
+        .is_empty());
 }
 
 fn agg(seq: u64, id: &str, class: u32) -> Aggregated {
@@ -363,7 +393,10 @@ fn live_ends_yield_each_query_once_and_take_acks() {
         std::thread::sleep(Duration::from_millis(20));
     }
     let b = sim.iter().find(|s| s.id == "b").unwrap();
-    assert_eq!((b.state_size, b.states.len(), b.true_return()), (STATE, STATE * STEPS, 50.0));
+    assert_eq!(
+        (b.state_size, b.states.len(), b.true_return()),
+        (STATE, STATE * STEPS, 50.0)
+    );
     assert_eq!(poll_until(&mut q, &mut learner, 1), vec!["b"]);
     learner.step();
     std::thread::sleep(Duration::from_millis(50));
@@ -378,7 +411,10 @@ fn live_ends_yield_each_query_once_and_take_acks() {
         }
         std::thread::sleep(Duration::from_millis(20));
     };
-    assert_eq!((c.id.as_str(), c.true_return(), c.rewards.len()), ("c", 0.0, STEPS));
+    assert_eq!(
+        (c.id.as_str(), c.true_return(), c.rewards.len()),
+        ("c", 0.0, STEPS)
+    );
     // A query of other classes is refused by a source that knows the run's.
     let mut q = q.with_classes(CLASSES);
     learner.publish("d", 1.0, 7);
@@ -415,5 +451,9 @@ fn live_ends_yield_each_query_once_and_take_acks() {
     drop((q, sink, qs, _sim_sink));
     drop(learner);
     let names = ServiceNames::for_run(&run).unwrap();
-    assert!(names.leftover_files().is_empty(), "{:?}", names.leftover_files());
+    assert!(
+        names.leftover_files().is_empty(),
+        "{:?}",
+        names.leftover_files()
+    );
 }
