@@ -14,9 +14,8 @@
 //!   query, rater and rating, aggregation into the one rating the learner
 //!   receives ([`aggregate`]) and its exactly-once delivery; [`alpha`]:
 //!   Krippendorff's α; [`export`]: every rating as CSV or JSON Lines.
-//!
-//! [`live`]: the link to a live training (its rating services over
-//! iceoryx2) as the [`web::source`] ends both raters attach through.
+//! - [`live`]: the link to a live training (its rating services over
+//!   iceoryx2) as the [`web::source`] ends both raters attach through.
 //!
 //! # The simulated rater
 //!

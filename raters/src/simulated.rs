@@ -123,10 +123,13 @@ pub fn run(
 /// How long a stopping live rater waits for the acks of its last delivery.
 const LAST_ACKS: Duration = Duration::from_secs(1);
 
-/// A flag that SIGINT and SIGTERM set.
+/// A flag that SIGINT and SIGTERM set. A signal that finds it set already
+/// (a second Ctrl-C; or set by the caller to give the signals back, e.g.
+/// before a loop that never looks at it) exits the process with status 1.
 pub fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop))?;
         signal_hook::flag::register(sig, Arc::clone(&stop))?;
     }
     Ok(stop)

@@ -275,6 +275,8 @@ fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
                 );
                 opts = Options::for_run_dir(run, unused)?;
                 opts.follow = args.follow;
+                // The file loop does not look at the flag: signals end it at once.
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
             }
             LiveEnd::NotLive => {
                 let state = match RunDir::new(run).status()? {
