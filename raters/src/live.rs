@@ -296,12 +296,8 @@ pub fn run_options(run: &Path, bind: SocketAddr) -> Result<Options, InputError> 
         r.ratings_per_segment,
         r.aggregate,
     )?;
-    let mut opts = Options::for_segments(
-        &run.join(SEGMENTS),
-        Some(run.to_path_buf()),
-        rating,
-        bind,
-    );
+    let mut opts =
+        Options::for_segments(&run.join(SEGMENTS), Some(run.to_path_buf()), rating, bind);
     opts.follow = true;
     Ok(opts)
 }
