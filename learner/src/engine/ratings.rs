@@ -12,8 +12,9 @@
 //! a round's ratings enter the rated set in query order, not arrival order);
 //! otherwise ratings are taken as they come, at each iteration.
 //!
-//! Exactly once (`mlrl_shared::rating_wire`): per source, only ratings with
-//! a seq above the last applied one count; each is appended to
+//! Exactly once (`mlrl_shared::rating_wire`): per source, ratings are taken
+//! in seq order without gaps (the next is `last + 1`; a later one waits for
+//! the rater to send the missing one again); each is appended to
 //! `ratings.jsonl` and fsynced, then applied, then acknowledged. A rating
 //! for a segment that was never queried (or was already rated) or with a
 //! class outside 0..n is refused with the reason in its ack, and the run
@@ -265,6 +266,9 @@ impl Ratings {
             if m.seq <= *last {
                 acks.insert(m.source, AckMsg::new(m.source, *last, None));
                 continue; // sent again before our ack arrived
+            }
+            if m.seq > *last + 1 {
+                continue; // one before it is missing (a full queue): it comes again
             }
             let id = m.id();
             let verdict = if m.class >= self.classes {
