@@ -79,7 +79,10 @@ fn two_actor_processes_deliver_the_in_process_chunks() {
                 Ok(x) => break x,
                 Err(TransportError::Timeout) => {
                     pool.check().unwrap();
-                    assert!(started.elapsed() < Duration::from_secs(60), "no chunks in 60 s");
+                    assert!(
+                        started.elapsed() < Duration::from_secs(60),
+                        "no chunks in 60 s"
+                    );
                 }
                 Err(e) => panic!("{e}"),
             }
@@ -88,7 +91,10 @@ fn two_actor_processes_deliver_the_in_process_chunks() {
         chunks.sort_by_key(|(h, _)| h.actor);
         let want = &expected[(version - 5) as usize];
         for k in 0..2 {
-            assert_eq!(chunks[k].0, want[k].0, "header of actor {k}, version {version}");
+            assert_eq!(
+                chunks[k].0, want[k].0,
+                "header of actor {k}, version {version}"
+            );
             assert!(
                 chunks[k].1 == want[k].1,
                 "payload of actor {k}, version {version} differs"

@@ -32,7 +32,13 @@ const TINY_PPO: &[&str] = &[
 ];
 
 fn args<'a>(runs: &'a str, sets: &'a [&'a str], extra: &'a [&'a str]) -> Vec<&'a str> {
-    let mut a = vec!["train", "--config", "configs/cartpole-balance.toml", "--runs", runs];
+    let mut a = vec![
+        "train",
+        "--config",
+        "configs/cartpole-balance.toml",
+        "--runs",
+        runs,
+    ];
     for s in sets.iter().chain(extra) {
         a.push("--set");
         a.push(s);
@@ -55,13 +61,17 @@ fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
         .filter(|(_, c)| !mlrl_learner::engine::metrics::TIME_COLUMNS.contains(c))
         .map(|(i, _)| i)
         .collect();
-    std::iter::once(header.iter().map(|s| s.to_string()).collect::<Vec<_>>())
-        .chain(lines.map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| cells[i].to_string()).collect()
-        }))
-        .map(|row: Vec<String>| row)
-        .collect()
+    std::iter::once(
+        keep.iter()
+            .map(|&i| header[i].to_string())
+            .collect::<Vec<_>>(),
+    )
+    .chain(lines.map(|l| {
+        let cells: Vec<&str> = l.split(',').collect();
+        keep.iter().map(|&i| cells[i].to_string()).collect()
+    }))
+    .map(|row: Vec<String>| row)
+    .collect()
 }
 
 #[test]
@@ -79,14 +89,21 @@ fn same_seed_same_metrics_another_seed_differs_and_the_policy_rolls_out() {
     assert_eq!(ma.len(), 1 + 5, "a header and 5 iterations: {ma:?}");
     assert_eq!(ma, metrics_without_time(&run_b.file("metrics.csv")));
     assert_eq!(run_a.eval_rows().unwrap(), run_b.eval_rows().unwrap());
-    let steps: Vec<u64> = run_a.eval_rows().unwrap().iter().map(|r| r.env_steps).collect();
+    let steps: Vec<u64> = run_a
+        .eval_rows()
+        .unwrap()
+        .iter()
+        .map(|r| r.env_steps)
+        .collect();
     assert_eq!(steps, [0, 1200, 2000]);
     // The losses are real numbers, and the policy changed what it does.
     let header = &ma[0];
     let col = |name: &str| header.iter().position(|c| c == name).unwrap();
     for row in &ma[1..] {
         for name in ["policy_loss", "value_loss", "entropy", "approx_kl"] {
-            let v: f64 = row[col(name)].parse().unwrap_or_else(|_| panic!("{name}: {row:?}"));
+            let v: f64 = row[col(name)]
+                .parse()
+                .unwrap_or_else(|_| panic!("{name}: {row:?}"));
             assert!(v.is_finite(), "{name} = {v}");
         }
     }
@@ -138,7 +155,10 @@ fn interrupted_by(signal: libc::c_int, name: &str) {
         if let Some(status) = child.try_wait().unwrap() {
             panic!("mlrl train ended early: {status}");
         }
-        assert!(started.elapsed() < Duration::from_secs(120), "no metrics row in 120 s");
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "no metrics row in 120 s"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     let names = mlrl_transport::ServiceNames::for_run(&run.path).unwrap();
@@ -153,13 +173,20 @@ fn interrupted_by(signal: libc::c_int, name: &str) {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(Instant::now() < deadline, "mlrl train did not stop within 60 s");
+        assert!(
+            Instant::now() < deadline,
+            "mlrl train did not stop within 60 s"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert_eq!(status.code(), Some(3), "{err}");
-    assert_eq!(run.status().unwrap().unwrap().state, State::Interrupted, "{err}");
+    assert_eq!(
+        run.status().unwrap().unwrap().state,
+        State::Interrupted,
+        "{err}"
+    );
     let left = names.leftover_files();
     assert!(left.is_empty(), "left behind: {left:?}");
 }
@@ -219,7 +246,9 @@ fn cartpole_balance_learns_on_the_true_reward() {
     ];
     let out = mlrl(&args(runs, &sets, &[]));
     assert!(out.status.success(), "{}", stderr(&out));
-    let rows = RunDir::new(dir.join("cartpole-balance-seed0")).eval_rows().unwrap();
+    let rows = RunDir::new(dir.join("cartpole-balance-seed0"))
+        .eval_rows()
+        .unwrap();
     let (first, last) = (rows[0], rows[rows.len() - 1]);
     assert_eq!(last.env_steps, 200_000);
     assert!(

@@ -165,9 +165,7 @@ zero_copy_send!(
 /// `text` NUL-padded into N bytes; an error if it does not fit.
 pub fn to_fixed<const N: usize>(text: &str) -> Result<[u8; N], String> {
     if text.len() > N || text.as_bytes().contains(&0) {
-        return Err(format!(
-            "{text:?} does not fit {N} bytes of NUL-free UTF-8"
-        ));
+        return Err(format!("{text:?} does not fit {N} bytes of NUL-free UTF-8"));
     }
     let mut out = [0u8; N];
     out[..text.len()].copy_from_slice(text.as_bytes());
@@ -186,11 +184,17 @@ mod tests {
 
     #[test]
     fn layouts_are_fixed_and_texts_round_trip() {
-        assert_eq!(std::mem::size_of::<QueryHeader>(), 4 * 6 + 8 + ID_BYTES + TASK_BYTES);
+        assert_eq!(
+            std::mem::size_of::<QueryHeader>(),
+            4 * 6 + 8 + ID_BYTES + TASK_BYTES
+        );
         assert_eq!(std::mem::size_of::<RatingMsg>(), 8 + 16 + ID_BYTES);
         assert_eq!(std::mem::size_of::<AckMsg>(), 8 + 24 + REASON_BYTES);
         let m = RatingMsg::new(7, 3, "a0-e3-s12050", 2).unwrap();
-        assert_eq!((m.id(), m.class, m.seq, m.source), ("a0-e3-s12050".into(), 2, 3, 7));
+        assert_eq!(
+            (m.id(), m.class, m.seq, m.source),
+            ("a0-e3-s12050".into(), 2, 3, 7)
+        );
         assert!(RatingMsg::new(7, 3, &"x".repeat(ID_BYTES + 1), 2).is_err());
         let a = AckMsg::new(7, 9, Some((9, &"é".repeat(100))));
         assert_eq!(a.reason().chars().count(), REASON_BYTES / 2);

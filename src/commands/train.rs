@@ -137,7 +137,14 @@ fn learner(run: &RunDir) -> anyhow::Result<()> {
         for signal in signals.forever() {
             // SAFETY: kill(2) on our own child's pid.
             unsafe {
-                libc::kill(pid, if signal == signal_hook::consts::SIGINT { libc::SIGINT } else { libc::SIGTERM });
+                libc::kill(
+                    pid,
+                    if signal == signal_hook::consts::SIGINT {
+                        libc::SIGINT
+                    } else {
+                        libc::SIGTERM
+                    },
+                );
             }
         }
     });
@@ -152,7 +159,10 @@ fn learner(run: &RunDir) -> anyhow::Result<()> {
         ))
         .into()),
         Some(EXIT_INTERRUPTED) => {
-            eprintln!("mlrl train: {} interrupted; train it again to rerun it", run.path.display());
+            eprintln!(
+                "mlrl train: {} interrupted; train it again to rerun it",
+                run.path.display()
+            );
             std::process::exit(EXIT_INTERRUPTED);
         }
         _ => {
@@ -161,7 +171,9 @@ fn learner(run: &RunDir) -> anyhow::Result<()> {
                     let failed = Status {
                         state: State::Failed,
                         finished_unix: Some(now_unix()),
-                        error: Some(format!("mlrl-learner ended ({exit}) without ending the run")),
+                        error: Some(format!(
+                            "mlrl-learner ended ({exit}) without ending the run"
+                        )),
                         ..s
                     };
                     run.write_status(&failed)?;

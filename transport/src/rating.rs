@@ -219,7 +219,9 @@ impl RaterEnd {
             .publish_subscribe::<[f64]>()
             .user_header::<QueryHeader>()
             .open()
-            .map_err(|e| service_error("opening the queries service (is the training running?)", e))?;
+            .map_err(|e| {
+                service_error("opening the queries service (is the training running?)", e)
+            })?;
         let ratings = node
             .get()
             .service_builder(&service_name(&names.ratings())?)

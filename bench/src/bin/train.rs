@@ -113,7 +113,10 @@ fn main() {
             }),
         );
     }
-    println!("{}", serde_json::json!({"bench": "train", "figures": figures}));
+    println!(
+        "{}",
+        serde_json::json!({"bench": "train", "figures": figures})
+    );
 }
 
 /// Steps/s over the rows after the first, evaluation time excluded, and the
@@ -126,12 +129,17 @@ fn steady_sps(metrics: &Path) -> (f64, f64) {
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(',').map(|c| c.parse().unwrap_or(0.0)).collect())
         .collect();
-    assert!(rows.len() >= 2, "need two iterations or more: {}", metrics.display());
+    assert!(
+        rows.len() >= 2,
+        "need two iterations or more: {}",
+        metrics.display()
+    );
     let (first, last) = (&rows[0], &rows[rows.len() - 1]);
     let eval: f64 = rows[1..].iter().map(|r| r[col("eval_s")]).sum();
     let steps = last[col("env_steps")] - first[col("env_steps")];
     let secs = last[col("wall_s")] - first[col("wall_s")] - eval;
-    let update = rows[1..].iter().map(|r| r[col("update_s")]).sum::<f64>() / (rows.len() - 1) as f64;
+    let update =
+        rows[1..].iter().map(|r| r[col("update_s")]).sum::<f64>() / (rows.len() - 1) as f64;
     (steps / secs, update)
 }
 
@@ -140,16 +148,27 @@ fn peer_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> Option<(f
     let started = Instant::now();
     let out = Command::new(root.join("bench/peer/run.sh"))
         .args(["--task", task, "--envs", "32", "--epochs", "10"])
-        .args(["--iterations", &iterations.to_string(), "--threads", &threads.to_string()])
+        .args([
+            "--iterations",
+            &iterations.to_string(),
+            "--threads",
+            &threads.to_string(),
+        ])
         .output()
         .ok()?;
     if !out.status.success() {
         eprintln!("peer failed: {}", String::from_utf8_lossy(&out.stderr));
         return None;
     }
-    let last = String::from_utf8_lossy(&out.stdout).lines().last()?.to_string();
+    let last = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .last()?
+        .to_string();
     let v: serde_json::Value = serde_json::from_str(&last).ok()?;
-    eprintln!("peer {task} {threads}t: {:.0} s", started.elapsed().as_secs_f64());
+    eprintln!(
+        "peer {task} {threads}t: {:.0} s",
+        started.elapsed().as_secs_f64()
+    );
     Some((v["steps_per_s"].as_f64()?, threads))
 }
 
@@ -167,7 +186,11 @@ fn tree_rss_kb(pid: u32) -> u64 {
                 .unwrap_or(0);
         }
         if let Ok(children) = std::fs::read_to_string(format!("/proc/{p}/task/{p}/children")) {
-            stack.extend(children.split_whitespace().filter_map(|c| c.parse::<u32>().ok()));
+            stack.extend(
+                children
+                    .split_whitespace()
+                    .filter_map(|c| c.parse::<u32>().ok()),
+            );
         }
     }
     total

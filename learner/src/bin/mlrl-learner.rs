@@ -22,7 +22,11 @@ use std::sync::Arc;
 pub const EXIT_INTERRUPTED: u8 = 3;
 
 #[derive(Parser)]
-#[command(name = "mlrl-learner", version, about = "The learner process of an mlrl run")]
+#[command(
+    name = "mlrl-learner",
+    version,
+    about = "The learner process of an mlrl run"
+)]
 struct Args {
     /// The run directory, prepared by `mlrl train` (config.toml, status.json).
     #[arg(long)]

@@ -22,7 +22,8 @@ pub struct Evaluator {
 impl Evaluator {
     pub fn new(config: &Config) -> anyhow::Result<Evaluator> {
         let env = Env::new(&config.run.task)?;
-        let policy = GaussianPolicy::for_env(&env, &config.ppo.policy_hidden, config.ppo.activation, 1);
+        let policy =
+            GaussianPolicy::for_env(&env, &config.ppo.policy_hidden, config.ppo.activation, 1);
         Ok(Evaluator {
             env,
             policy,

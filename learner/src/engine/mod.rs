@@ -26,11 +26,11 @@ pub mod pool;
 pub mod ratings;
 
 use crate::batch::{advantages, gather, Batch};
+use crate::gae::Discount;
 use crate::kl::{KlPush, PolicyBatch};
 use crate::ppo::MinibatchCtx;
-use crate::reward::StateEntropy;
-use crate::gae::Discount;
 use crate::ppo::{Ppo, PpoStats};
+use crate::reward::StateEntropy;
 use crate::stats::running::RunningMeanVar;
 use anyhow::Context;
 use episodes::EpisodeReturns;
@@ -44,8 +44,8 @@ use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::wire::{ChunkHeader, ChunkLayout, WeightsHeader};
 use mlrl_transport::{ChunkSource, LearnerEnd, ServiceNames, TransportError, WeightsSink};
 use pool::ActorPool;
-use ratings::{RoundReport, Ratings};
 use rand::Rng as _;
+use ratings::{Ratings, RoundReport};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -63,7 +63,9 @@ pub fn device(choice: Device) -> anyhow::Result<tch::Device> {
     match choice {
         Device::Cpu => Ok(tch::Device::Cpu),
         Device::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
-        Device::Cuda => anyhow::bail!("learner.device = \"cuda\" but libtorch finds no CUDA device"),
+        Device::Cuda => {
+            anyhow::bail!("learner.device = \"cuda\" but libtorch finds no CUDA device")
+        }
         Device::Auto => Ok(tch::Device::cuda_if_available()),
     }
 }
@@ -107,12 +109,19 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         .context("creating the run's shared-memory services")?;
     let algorithm = config.run.algorithm;
     let mut ratings = if algorithm.uses_ratings() {
-        Some(Ratings::new(config, &names, &run.path, obs_dim, action_dim, layout.state_dim)?)
+        Some(Ratings::new(
+            config,
+            &names,
+            &run.path,
+            obs_dim,
+            action_dim,
+            layout.state_dim,
+        )?)
     } else {
         None
     };
-    let kl = (algorithm == Algorithm::RbrlKl)
-        .then(|| KlPush::new(&config.kl, config.rating.classes));
+    let kl =
+        (algorithm == Algorithm::RbrlKl).then(|| KlPush::new(&config.kl, config.rating.classes));
     let mut pretrain = (ratings.is_some() && config.reward.pretrain_entropy)
         .then(|| StateEntropy::new(config.reward.pretrain_knn));
     let mut actors = ActorPool::spawn(&pool::actor_binary()?, &run.path, k)?;
@@ -123,7 +132,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
 
     let mut extra_columns: Vec<String> = Vec::new();
     if ratings.is_some() {
-        extra_columns.extend(["ratings", "rounds", "reward_mean"].map(String::from));
+        extra_columns.extend(["ratings", "rounds", "reward_mean", "reward_corr"].map(String::from));
     }
     if let Some(push) = &kl {
         extra_columns.extend((0..push.weights.len()).map(|i| format!("kl_class_{i}")));
@@ -254,10 +263,14 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             (Some(r), _) => r.model.predict(&raw_obs, &batch.actions, batch.rows),
         };
         if ratings.is_some() {
+            let learned: Vec<f64> = rewards.iter().map(|&x| x as f64).collect();
+            let truth: Vec<f64> = batch.rewards.iter().map(|&x| x as f64).collect();
             rating_row.insert(
                 "reward_mean".into(),
-                rewards.iter().map(|&x| x as f64).sum::<f64>() / rewards.len() as f64,
+                learned.iter().sum::<f64>() / learned.len() as f64,
             );
+            // Diagnostics only: the true reward never reaches the update.
+            rating_row.insert("reward_corr".into(), ratings::pearson(&learned, &truth));
         }
         advantages(&mut batch, &rewards, discount);
 

@@ -47,7 +47,10 @@ impl ActorPool {
         };
         for index in 0..k {
             let mut cmd = Command::new(binary);
-            cmd.arg("--run-dir").arg(run_dir).arg("--index").arg(index.to_string());
+            cmd.arg("--run-dir")
+                .arg(run_dir)
+                .arg("--index")
+                .arg(index.to_string());
             // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
             unsafe {
                 cmd.pre_exec(|| {

@@ -301,7 +301,10 @@ impl Ratings {
                 }
                 Err(reason) => {
                     self.refused += 1;
-                    eprintln!("mlrl-learner: refused rating {} of source {:x}: {reason}", m.seq, m.source);
+                    eprintln!(
+                        "mlrl-learner: refused rating {} of source {:x}: {reason}",
+                        m.seq, m.source
+                    );
                     let ack = AckMsg::new(m.source, m.seq, Some((m.seq, &reason)));
                     self.end.publish_ack(&ack)?;
                     acks.remove(&m.source);
@@ -329,8 +332,11 @@ impl Ratings {
         for (_, s, class) in &staged {
             let obs: Vec<f32> = s.obs.iter().map(|&x| x as f32).collect();
             let act: Vec<f32> = s.actions.iter().map(|&x| x as f32).collect();
-            self.rated.push(&obs, &act, *class).map_err(anyhow::Error::msg)?;
-            self.class_stats.add_obs_actions(*class as usize, &s.obs, &s.actions)?;
+            self.rated
+                .push(&obs, &act, *class)
+                .map_err(anyhow::Error::msg)?;
+            self.class_stats
+                .add_obs_actions(*class as usize, &s.obs, &s.actions)?;
         }
         let started = Instant::now();
         let fit = self.model.fit(&self.rated, &mut self.fit_rng);
@@ -360,13 +366,21 @@ impl Ratings {
         let (pred, _) = self.model.segment_returns(&rows);
         let pred: Vec<f64> = pred.iter().map(|&x| x as f64).collect();
         let truth: Vec<f64> = fresh.iter().map(|s| s.true_return()).collect();
-        Ok((pearson(&pred, &truth), pearson(&ranks(&pred), &ranks(&truth))))
+        Ok((
+            pearson(&pred, &truth),
+            pearson(&ranks(&pred), &ranks(&truth)),
+        ))
     }
 
     fn rows_of<'a>(&self, segs: impl Iterator<Item = &'a Segment>) -> anyhow::Result<SegmentRows> {
-        let mut rows = SegmentRows::new(self.rated.rows().obs_dim(), self.rated.rows().act_dim(), self.rated.rows().steps());
+        let mut rows = SegmentRows::new(
+            self.rated.rows().obs_dim(),
+            self.rated.rows().act_dim(),
+            self.rated.rows().steps(),
+        );
         for s in segs {
-            rows.push_f64(&s.obs, &s.actions).map_err(anyhow::Error::msg)?;
+            rows.push_f64(&s.obs, &s.actions)
+                .map_err(anyhow::Error::msg)?;
         }
         Ok(rows)
     }
@@ -459,7 +473,13 @@ impl RoundLog {
             .map(|i| r.class_counts.get(i).copied().unwrap_or(0).to_string())
             .collect();
         let total: usize = r.class_counts.iter().sum();
-        let num = |x: f64| if x.is_finite() { format!("{x}") } else { String::new() };
+        let num = |x: f64| {
+            if x.is_finite() {
+                format!("{x}")
+            } else {
+                String::new()
+            }
+        };
         writeln!(
             self.file,
             "{},{env_steps},{total},{},{},{},{},{},{},{},{},{},{}",

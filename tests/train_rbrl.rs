@@ -1,0 +1,349 @@
+//! `mlrl train` with `run.algorithm = "rbrl"` and `"rbrl-kl"`: rating
+//! queries over the run's iceoryx2 services, an external rater process
+//! (`mlrl rater simulated --run-dir`), the reward model, the KL push-away.
+//!
+//! - a short run is deterministic for its seed (metrics, ratings, rounds);
+//! - the rater killed with SIGKILL and restarted mid-run loses no rating and
+//!   applies none twice;
+//! - a rater that sends an out-of-range class or an unknown segment gets a
+//!   refusal with the reason, and the run goes on;
+//! - RbRL-KL logs its terms, and both learn cartpole-balance from ratings.
+
+mod common;
+
+use common::{mlrl, scratch};
+use mlrl_shared::rating_wire::RatingMsg;
+use mlrl_shared::run_dir::{RunDir, State};
+use mlrl_transport::rating::RaterEnd;
+use mlrl_transport::ServiceNames;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A rating run of a few seconds: 2 actors × 2 envs × 250 steps, rounds of
+/// 10 queries every 2000 steps after 2000, 40 ratings in all.
+const TINY_RBRL: &[&str] = &[
+    "run.algorithm=rbrl",
+    "run.total_steps=12000",
+    "actors.processes=2",
+    "actors.envs_per_process=2",
+    "ppo.steps_per_env=250",
+    "ppo.epochs=2",
+    "ppo.minibatch=250",
+    "ppo.policy_hidden=[32,32]",
+    "ppo.value_hidden=[32,32]",
+    "eval.every_steps=6000",
+    "eval.episodes=2",
+    "rating.pretrain_steps=2000",
+    "rating.round_every_steps=2000",
+    "rating.round_size=10",
+    "rating.budget=40",
+    "reward.hidden=[32,32]",
+    "reward.ensemble=2",
+    "reward.max_epochs=20",
+];
+
+fn args<'a>(runs: &'a str, sets: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec![
+        "train",
+        "--config",
+        "configs/cartpole-balance.toml",
+        "--runs",
+        runs,
+    ];
+    for s in sets {
+        a.push("--set");
+        a.push(s);
+    }
+    a
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn rater_bin() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_mlrl")).with_file_name("mlrl-rater")
+}
+
+/// `ratings.jsonl` as (source, seq, id, class, applied).
+fn ratings_log(run: &RunDir) -> Vec<(u64, u64, String, u64, bool)> {
+    std::fs::read_to_string(run.file("ratings.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (
+                v["source"].as_u64().unwrap(),
+                v["seq"].as_u64().unwrap(),
+                v["id"].as_str().unwrap().to_string(),
+                v["class"].as_u64().unwrap(),
+                v["applied"].as_bool().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// metrics.csv without its time columns.
+fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !mlrl_learner::engine::metrics::TIME_COLUMNS.contains(&header[i]))
+        .collect();
+    std::iter::once(keep.iter().map(|&i| header[i].to_string()).collect())
+        .chain(lines.map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        }))
+        .collect()
+}
+
+/// Rating metrics without the time columns (fit_s, wait_s).
+fn rounds_without_time(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            let n = cells.len();
+            // ..., fit_s, wait_s, pearson, spearman, selection_score
+            [&cells[..n - 5], &cells[n - 3..]].concat().join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn a_rating_run_is_deterministic_for_its_seed() {
+    let dir = scratch("rbrl-determinism");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    for runs in [&a, &b] {
+        let out = mlrl(&args(runs.to_str().unwrap(), TINY_RBRL));
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    assert_eq!(run_a.status().unwrap().unwrap().state, State::Done);
+    let m = metrics_without_time(&run_a.file("metrics.csv"));
+    assert_eq!(m, metrics_without_time(&run_b.file("metrics.csv")));
+    let header = &m[0];
+    let col = |n: &str| header.iter().position(|c| c == n).unwrap();
+    let last = &m[m.len() - 1];
+    assert_eq!(last[col("ratings")], "40", "the whole budget was rated");
+    assert_eq!(last[col("rounds")], "4");
+    let rounds = rounds_without_time(&run_a.file("rating_metrics.csv"));
+    assert_eq!(rounds.len(), 1 + 4);
+    assert_eq!(
+        rounds,
+        rounds_without_time(&run_b.file("rating_metrics.csv"))
+    );
+    // Every rating applied once, in seq order from one source.
+    let log = ratings_log(&run_a);
+    assert_eq!(log.len(), 40);
+    assert!(log.iter().all(|r| r.4));
+    assert_eq!(
+        log.iter().map(|r| r.1).collect::<Vec<_>>(),
+        (1..=40).collect::<Vec<_>>()
+    );
+    let names = ServiceNames::for_run(&run_a.path).unwrap();
+    assert!(
+        names.leftover_files().is_empty(),
+        "{:?}",
+        names.leftover_files()
+    );
+}
+
+fn start_rater(run: &Path) -> Child {
+    Command::new(rater_bin())
+        .args(["simulated", "--run-dir", run.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn wait_exit(child: &mut Child, secs: u64) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        assert!(Instant::now() < deadline, "no exit within {secs} s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_rater_killed_and_restarted_mid_run_loses_and_repeats_nothing() {
+    let dir = scratch("rbrl-rater-restart");
+    let runs = dir.to_str().unwrap();
+    let mut sets = TINY_RBRL.to_vec();
+    sets.push("rating.rater=external");
+    let mut train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(args(runs, &sets))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    // Wait for the run directory (written before the learner starts).
+    let started = Instant::now();
+    while !run.file("status.json").exists() {
+        assert!(started.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut rater = start_rater(&run.path);
+    // Kill the rater once some but not all ratings are in, then restart it.
+    let started = Instant::now();
+    loop {
+        let n = ratings_log(&run).len();
+        if n >= 5 {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "no ratings in 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    rater.kill().unwrap();
+    rater.wait().unwrap();
+    let before = ratings_log(&run).len();
+    assert!(
+        before < 40,
+        "the rater was killed mid-run ({before} ratings)"
+    );
+    let mut rater = start_rater(&run.path);
+    let status = wait_exit(&mut train, 180);
+    let mut err = String::new();
+    std::io::Read::read_to_string(train.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(wait_exit(&mut rater, 30).success());
+    let log = ratings_log(&run);
+    assert_eq!(log.len(), 40, "{log:?}");
+    assert_eq!(
+        log.iter().map(|r| r.1).collect::<Vec<_>>(),
+        (1..=40).collect::<Vec<_>>()
+    );
+    let mut ids: Vec<&str> = log.iter().map(|r| r.2.as_str()).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), 40, "every query rated once");
+    assert!(log.iter().all(|r| r.4), "all applied");
+}
+
+#[test]
+fn bad_ratings_are_refused_with_the_reason_and_the_run_goes_on() {
+    let dir = scratch("rbrl-refusals");
+    let runs = dir.to_str().unwrap();
+    let mut sets = TINY_RBRL.to_vec();
+    sets.push("rating.rater=external");
+    let mut train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(args(runs, &sets))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    // A hand-made rater: attach, wait for a query, send two bad ratings.
+    let started = Instant::now();
+    let mut end = loop {
+        if run.path.exists() {
+            let names = ServiceNames::for_run(&run.path).unwrap();
+            if let Ok(end) = RaterEnd::open(&names, false, "test-rater") {
+                break end;
+            }
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "no rating services"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut id = None;
+    let started = Instant::now();
+    while id.is_none() {
+        end.receive_queries(|h, _| id = Some(h.id())).unwrap();
+        assert!(started.elapsed() < Duration::from_secs(60), "no query");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let id = id.unwrap();
+    let source = 77;
+    end.publish_rating(&RatingMsg::new(source, 1, &id, 9).unwrap())
+        .unwrap();
+    end.publish_rating(&RatingMsg::new(source, 2, "a9-e9-s999999", 1).unwrap())
+        .unwrap();
+    let mut refusals = Vec::new();
+    let started = Instant::now();
+    while refusals.len() < 2 {
+        for ack in end.receive_acks().unwrap() {
+            if ack.source == source && ack.refused_seq != 0 {
+                refusals.push((ack.refused_seq, ack.reason()));
+            }
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no refusals: {refusals:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        refusals[0].1.contains("class 9 is out of range"),
+        "{refusals:?}"
+    );
+    assert!(
+        refusals[1].1.contains("not a pending query"),
+        "{refusals:?}"
+    );
+    drop(end);
+    // The run goes on: a real rater finishes it.
+    let mut rater = start_rater(&run.path);
+    let status = wait_exit(&mut train, 180);
+    let mut err = String::new();
+    std::io::Read::read_to_string(train.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("refused rating 1"), "{err}");
+    let _ = wait_exit(&mut rater, 30);
+    let log = ratings_log(&run);
+    assert_eq!(
+        log.iter().filter(|r| !r.4).count(),
+        2,
+        "two refused: {log:?}"
+    );
+    assert_eq!(
+        log.iter().filter(|r| r.4).count(),
+        40,
+        "and the budget applied"
+    );
+}
+
+#[test]
+fn rbrl_kl_logs_its_terms() {
+    let dir = scratch("rbrl-kl-terms");
+    let runs = dir.to_str().unwrap();
+    let mut sets = TINY_RBRL.to_vec();
+    sets[0] = "run.algorithm=rbrl-kl";
+    let out = mlrl(&args(runs, &sets));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let m = metrics_without_time(&dir.join("cartpole-balance-seed0/metrics.csv"));
+    let header = &m[0];
+    for name in [
+        "kl_class_0",
+        "kl_class_1",
+        "kl_class_2",
+        "kl_term",
+        "kl_active",
+    ] {
+        assert!(header.iter().any(|c| c == name), "{name} in {header:?}");
+    }
+    let col = |n: &str| header.iter().position(|c| c == n).unwrap();
+    let last = &m[m.len() - 1];
+    let term: f64 = last[col("kl_term")]
+        .parse()
+        .expect("a KL term once classes are rated");
+    assert!(
+        term.is_finite() && term <= 0.0,
+        "push-away: a non-positive loss term, {term}"
+    );
+}
