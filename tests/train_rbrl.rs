@@ -347,3 +347,56 @@ fn rbrl_kl_logs_its_terms() {
         "push-away: a non-positive loss term, {term}"
     );
 }
+
+/// RbRL and RbRL-KL learn cartpole-balance from the simulated rater's
+/// ratings alone (400 ratings in rounds of 40 every 10k steps after 10k of
+/// PEBBLE pre-training; fast PPO settings as in `train_ppo.rs`), 300k steps,
+/// about a minute each here. Seed 0 ends at 919 (RbRL) and 998 (RbRL-KL);
+/// the random policy scores ≈ 350.
+fn learns_from_ratings(algorithm: &str) {
+    let dir = scratch(&format!("{algorithm}-learns"));
+    let runs = dir.to_str().unwrap();
+    let alg = format!("run.algorithm={algorithm}");
+    let sets = [
+        alg.as_str(),
+        "run.total_steps=300000",
+        "actors.processes=2",
+        "actors.envs_per_process=8",
+        "ppo.steps_per_env=250",
+        "ppo.epochs=10",
+        "ppo.minibatch=250",
+        "ppo.learning_rate=3e-4",
+        "ppo.lr_schedule=constant",
+        "ppo.clip_range=0.2",
+        "ppo.clip_schedule=constant",
+        "ppo.policy_hidden=[64,64]",
+        "ppo.value_hidden=[64,64]",
+        "eval.every_steps=50000",
+        "eval.episodes=5",
+        "rating.pretrain_steps=10000",
+        "rating.round_every_steps=10000",
+        "rating.round_size=40",
+        "rating.budget=400",
+        "reward.hidden=[64,64]",
+    ];
+    let out = mlrl(&args(runs, &sets));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = RunDir::new(dir.join("cartpole-balance-seed0")).eval_rows().unwrap();
+    let last = rows[rows.len() - 1];
+    assert_eq!(last.env_steps, 300_000);
+    assert!(
+        last.return_mean >= 600.0,
+        "{algorithm}: eval returns {:?}",
+        rows.iter().map(|r| r.return_mean).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn rbrl_learns_cartpole_balance_from_ratings() {
+    learns_from_ratings("rbrl");
+}
+
+#[test]
+fn rbrl_kl_learns_cartpole_balance_from_ratings() {
+    learns_from_ratings("rbrl-kl");
+}

@@ -527,7 +527,7 @@ impl Default for KlConfig {
     fn default() -> Self {
         KlConfig {
             weights: None,
-            coef: 1.0,
+            coef: 0.01,
             bound: KlBound::Hinge,
             target: 10.0,
             direction: KlDirection::Push,
