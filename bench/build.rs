@@ -1,8 +1,11 @@
-//! Sets an rpath to .deps/mujoco/lib so `target/*/mlrl` and the tests find
-//! libmujoco.so without LD_LIBRARY_PATH (the actors crate links it).
+//! rpaths to .deps/mujoco/lib (the actors crate links libmujoco) and to
+//! libtorch's lib/ (the ipc bench links the learner crate), so the bench
+//! binaries start without LD_LIBRARY_PATH.
 fn main() {
-    if let Ok(dir) = std::env::var("MLRL_MUJOCO_DIR") {
-        println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}/lib");
+    for var in ["MLRL_MUJOCO_DIR", "LIBTORCH"] {
+        if let Ok(dir) = std::env::var(var) {
+            println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}/lib");
+        }
+        println!("cargo:rerun-if-env-changed={var}");
     }
-    println!("cargo:rerun-if-env-changed=MLRL_MUJOCO_DIR");
 }

@@ -381,7 +381,9 @@ fn learns_from_ratings(algorithm: &str) {
     ];
     let out = mlrl(&args(runs, &sets));
     assert!(out.status.success(), "{}", stderr(&out));
-    let rows = RunDir::new(dir.join("cartpole-balance-seed0")).eval_rows().unwrap();
+    let rows = RunDir::new(dir.join("cartpole-balance-seed0"))
+        .eval_rows()
+        .unwrap();
     let last = rows[rows.len() - 1];
     assert_eq!(last.env_steps, 300_000);
     assert!(

@@ -1,8 +1,9 @@
 //! What mlrl's benchmark binaries share: flags, medians, random action tables.
 
 use mlrl_actors::Env;
-use mlrl_shared::seeding::Rng;
+use mlrl_shared::seeding::{rng, Purpose, Rng};
 use rand::Rng as _;
+use std::time::{Duration, Instant};
 
 /// The value after `--name` on the command line, if any.
 pub fn arg(name: &str) -> Option<String> {
@@ -36,4 +37,34 @@ pub fn random_actions(env: &Env, n: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
                 .collect()
         })
         .collect()
+}
+
+/// `Env::step` with random actions on `threads` threads at once: steps/s in all.
+pub fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|i| {
+                s.spawn(move || {
+                    let mut env = Env::new(task).expect("task");
+                    let mut init = rng(0, Purpose::EnvInit(i as u32));
+                    let mut act = rng(0, Purpose::Actions(i as u32));
+                    let actions = random_actions(&env, 1024, &mut act);
+                    let mut obs = vec![0.0; env.obs_dim()];
+                    env.reset(&mut init, &mut obs);
+                    let (start, mut n) = (Instant::now(), 0usize);
+                    while start.elapsed() < budget {
+                        if env.step(&actions[n % actions.len()], &mut obs).last {
+                            env.reset(&mut init, &mut obs);
+                        }
+                        n += 1;
+                    }
+                    n as f64 / start.elapsed().as_secs_f64()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("floor thread"))
+            .sum()
+    })
 }

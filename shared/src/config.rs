@@ -499,7 +499,7 @@ impl Default for LearnerConfig {
     fn default() -> Self {
         LearnerConfig {
             device: Device::Cpu,
-            threads: 1,
+            threads: 0,
         }
     }
 }

@@ -12,8 +12,8 @@
 
 use mlrl_actors::actor::{Actor, ActorSpec};
 use mlrl_actors::policy::Activation;
-use mlrl_actors::{Env, TASK_NAMES};
-use mlrl_bench::{arg, median, random_actions};
+use mlrl_actors::TASK_NAMES;
+use mlrl_bench::{arg, env_floor, median};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::wire::ChunkHeader;
 use rand::Rng;
@@ -78,36 +78,6 @@ fn main() {
         "tasks": figures,
     });
     println!("{summary}");
-}
-
-/// `Env::step` with random actions on `threads` threads at once: steps/s in all.
-fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
-    std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|i| {
-                s.spawn(move || {
-                    let mut env = Env::new(task).expect("task");
-                    let mut init = rng(0, Purpose::EnvInit(i as u32));
-                    let mut act = rng(0, Purpose::Actions(i as u32));
-                    let actions = random_actions(&env, 1024, &mut act);
-                    let mut obs = vec![0.0; env.obs_dim()];
-                    env.reset(&mut init, &mut obs);
-                    let (start, mut n) = (Instant::now(), 0usize);
-                    while start.elapsed() < budget {
-                        if env.step(&actions[n % actions.len()], &mut obs).last {
-                            env.reset(&mut init, &mut obs);
-                        }
-                        n += 1;
-                    }
-                    n as f64 / start.elapsed().as_secs_f64()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("floor thread"))
-            .sum()
-    })
 }
 
 /// K actor threads with E environments each: steps/s in all.

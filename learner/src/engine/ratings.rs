@@ -426,23 +426,6 @@ pub fn ranks(x: &[f64]) -> Vec<f64> {
     r
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn correlations_of_hand_made_data() {
-        assert!((pearson(&[1.0, 2.0, 3.0], &[2.0, 4.0, 6.0]) - 1.0).abs() < 1e-12);
-        assert!((pearson(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
-        assert_eq!(ranks(&[10.0, 30.0, 20.0, 20.0]), [1.0, 4.0, 2.5, 2.5]);
-        // Monotone but not linear: Spearman 1, Pearson below 1.
-        let x = [1.0, 2.0, 3.0, 4.0];
-        let y = [1.0, 4.0, 9.0, 100.0];
-        assert!((pearson(&ranks(&x), &ranks(&y)) - 1.0).abs() < 1e-12);
-        assert!(pearson(&x, &y) < 0.9);
-    }
-}
-
 /// `rating_metrics.csv`: one row per finished rating round.
 pub const ROUND_METRICS: &str = "rating_metrics.csv";
 
@@ -496,5 +479,22 @@ impl RoundLog {
             num(r.selection_score),
         )?;
         self.file.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn correlations_of_hand_made_data() {
+        assert!((pearson(&[1.0, 2.0, 3.0], &[2.0, 4.0, 6.0]) - 1.0).abs() < 1e-12);
+        assert!((pearson(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        assert_eq!(ranks(&[10.0, 30.0, 20.0, 20.0]), [1.0, 4.0, 2.5, 2.5]);
+        // Monotone but not linear: Spearman 1, Pearson below 1.
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let y = [1.0, 4.0, 9.0, 100.0];
+        assert!((pearson(&ranks(&x), &ranks(&y)) - 1.0).abs() < 1e-12);
+        assert!(pearson(&x, &y) < 0.9);
     }
 }
