@@ -243,6 +243,8 @@ fn cartpole_balance_learns_on_the_true_reward() {
         "ppo.value_hidden=[64,64]",
         "eval.every_steps=40000",
         "eval.episodes=5",
+        // Measured with one libtorch thread (another count rounds otherwise).
+        "learner.threads=1",
     ];
     let out = mlrl(&args(runs, &sets, &[]));
     assert!(out.status.success(), "{}", stderr(&out));

@@ -378,6 +378,9 @@ fn learns_from_ratings(algorithm: &str) {
         "rating.round_size=40",
         "rating.budget=400",
         "reward.hidden=[64,64]",
+        // The figures above were measured with one libtorch thread; another
+        // count gives other rounding and so another (as valid) trajectory.
+        "learner.threads=1",
     ];
     let out = mlrl(&args(runs, &sets));
     assert!(out.status.success(), "{}", stderr(&out));
