@@ -1,7 +1,7 @@
 //! The rating protocol's messages between a learner and its raters, over the
 //! run's iceoryx2 services (`mlrl_transport::rating`). Plain `#[repr(C)]`
 //! data with fixed sizes, so that a rater in any language can read and write
-//! them (the Python example in `examples/` mirrors these layouts).
+//! them by mirroring these layouts (a Python example is issue 14's).
 //!
 //! | service | direction | message |
 //! |---|---|---|
@@ -30,8 +30,8 @@ pub const REASON_BYTES: usize = 112;
 
 /// One segment to rate. Its payload holds `steps × state_dim` MuJoCo states
 /// (`mjSTATE_INTEGRATION` before each step), `steps × action_dim` actions
-/// (as the env received them, clipped), then `steps` rewards (zero on the
-/// public service).
+/// (as the policy sampled them, before clipping to the action bounds), then
+/// `steps` rewards (zero on the public service).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct QueryHeader {
