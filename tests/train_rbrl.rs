@@ -405,3 +405,29 @@ fn rbrl_learns_cartpole_balance_from_ratings() {
 fn rbrl_kl_learns_cartpole_balance_from_ratings() {
     learns_from_ratings("rbrl-kl");
 }
+
+/// A new attempt of a rating run (a rerun after an interruption, or
+/// `--force`) starts from zero, so the previous attempt's ratings are set
+/// aside, not delivered again: the second attempt gets its whole budget with
+/// seqs from 1, and the first attempt's files stay beside it.
+#[test]
+fn a_new_attempt_sets_the_previous_ratings_aside() {
+    let dir = scratch("rbrl-attempts");
+    let runs = dir.to_str().unwrap();
+    let out = mlrl(&args(runs, TINY_RBRL));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let mut again = args(runs, TINY_RBRL);
+    again.push("--force");
+    let out = mlrl(&again);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let status = run.status().unwrap().unwrap();
+    assert_eq!((status.state, status.attempt), (State::Done, 2));
+    let log = ratings_log(&run);
+    assert_eq!(
+        log.iter().map(|r| r.1).collect::<Vec<_>>(),
+        (1..=40).collect::<Vec<_>>()
+    );
+    assert!(run.file("ratings.jsonl.attempt1").exists());
+    assert!(run.file("ratings.sqlite.attempt1").exists());
+}

@@ -88,6 +88,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         run.path.display()
     );
     if config.run.algorithm != Algorithm::Random {
+        if attempt > 1 {
+            set_aside_ratings(&run, attempt - 1)?;
+        }
         return learner(&run);
     }
     let result = random_baseline(&run, &config);
@@ -102,6 +105,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     run.write_status(&status)
         .with_context(|| format!("writing {}", run.file(run_dir::STATUS).display()))?;
     result
+}
+
+/// A new attempt trains from the start (no checkpoints yet), so the ratings
+/// of the previous one — its queries' segments are gone — are set aside as
+/// `<file>.attempt<N>` rather than delivered to the new learner, whose
+/// sequence numbers start again at 1.
+fn set_aside_ratings(run: &RunDir, previous: u32) -> anyhow::Result<()> {
+    for name in [
+        run_dir::RATINGS_DB,
+        "ratings.sqlite-wal",
+        "ratings.sqlite-shm",
+        "ratings.jsonl",
+        "rating_metrics.csv",
+    ] {
+        let from = run.file(name);
+        if from.exists() {
+            let to = run.file(&format!("{name}.attempt{previous}"));
+            std::fs::rename(&from, &to)
+                .with_context(|| format!("moving {} to {}", from.display(), to.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Exit status of `mlrl-learner` (and so of `mlrl train`) for an interrupted run.
