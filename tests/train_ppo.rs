@@ -10,9 +10,8 @@
 
 mod common;
 
-use common::{mlrl, scratch};
+use common::{metrics_without_time, mlrl, scratch};
 use mlrl_shared::run_dir::{RunDir, State};
-use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -48,30 +47,6 @@ fn args<'a>(runs: &'a str, sets: &'a [&'a str], extra: &'a [&'a str]) -> Vec<&'a
 
 fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-/// metrics.csv without its time columns.
-fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let keep: Vec<usize> = header
-        .iter()
-        .enumerate()
-        .filter(|(_, c)| !mlrl_learner::engine::metrics::TIME_COLUMNS.contains(c))
-        .map(|(i, _)| i)
-        .collect();
-    std::iter::once(
-        keep.iter()
-            .map(|&i| header[i].to_string())
-            .collect::<Vec<_>>(),
-    )
-    .chain(lines.map(|l| {
-        let cells: Vec<&str> = l.split(',').collect();
-        keep.iter().map(|&i| cells[i].to_string()).collect()
-    }))
-    .map(|row: Vec<String>| row)
-    .collect()
 }
 
 #[test]

@@ -11,7 +11,7 @@
 
 mod common;
 
-use common::{mlrl, scratch};
+use common::{metrics_without_time, mlrl, scratch};
 use mlrl_shared::rating_wire::RatingMsg;
 use mlrl_shared::run_dir::{RunDir, State};
 use mlrl_transport::rating::RaterEnd;
@@ -81,22 +81,6 @@ fn ratings_log(run: &RunDir) -> Vec<(u64, u64, String, u64, bool)> {
                 v["applied"].as_bool().unwrap(),
             )
         })
-        .collect()
-}
-
-/// metrics.csv without its time columns.
-fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let keep: Vec<usize> = (0..header.len())
-        .filter(|&i| !mlrl_learner::engine::metrics::TIME_COLUMNS.contains(&header[i]))
-        .collect();
-    std::iter::once(keep.iter().map(|&i| header[i].to_string()).collect())
-        .chain(lines.map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| cells[i].to_string()).collect()
-        }))
         .collect()
 }
 

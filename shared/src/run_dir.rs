@@ -87,6 +87,21 @@ pub struct EvalRow {
     pub return_se: f64,
 }
 
+/// Mean and standard error (sample SD / √n; 0 for one value, NaN for none):
+/// an [`EvalRow`]'s `return_mean` and `return_se`.
+pub fn mean_se(xs: &[f64]) -> (f64, f64) {
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
 /// A run directory.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RunDir {

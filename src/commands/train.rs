@@ -29,7 +29,7 @@
 use super::make_env;
 use anyhow::Context;
 use mlrl_shared::config::{Algorithm, Config};
-use mlrl_shared::run_dir::{self, now_unix, EvalRow, RunDir, State, Status};
+use mlrl_shared::run_dir::{self, mean_se, now_unix, EvalRow, RunDir, State, Status};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::{input_error, InputError};
 use rand::Rng;
@@ -297,17 +297,6 @@ fn random_baseline(run: &RunDir, config: &Config) -> anyhow::Result<()> {
         eprintln!("mlrl train: {env_steps} steps: return {mean:.2} ± {se:.2}");
     }
     Ok(())
-}
-
-/// Mean and standard error (sample SD / √n; 0 for one value).
-fn mean_se(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    if xs.len() < 2 {
-        return (mean, 0.0);
-    }
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-    (mean, (var / n).sqrt())
 }
 
 #[cfg(test)]

@@ -77,3 +77,20 @@ pub fn interrupted_status() -> mlrl_shared::run_dir::Status {
         attempt: 1,
     }
 }
+
+/// A run's metrics.csv without its time columns (`TIME_COLUMNS`): header
+/// then rows, what two runs of one config and seed must share.
+pub fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !mlrl_learner::engine::metrics::TIME_COLUMNS.contains(&header[i]))
+        .collect();
+    std::iter::once(keep.iter().map(|&i| header[i].to_string()).collect())
+        .chain(lines.map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        }))
+        .collect()
+}

@@ -9,6 +9,8 @@ use mlrl_actors::Env;
 use mlrl_shared::config::Config;
 use mlrl_shared::seeding::{rng, Purpose, Rng};
 
+pub use mlrl_shared::run_dir::mean_se;
+
 /// Runs the evaluation episodes of a run.
 pub struct Evaluator {
     env: Env,
@@ -66,18 +68,4 @@ impl Evaluator {
         }
         Ok(returns)
     }
-}
-
-/// Mean and standard error (sample SD / √n; 0 for one value).
-pub fn mean_se(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    if xs.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = xs.iter().sum::<f64>() / n;
-    if xs.len() < 2 {
-        return (mean, 0.0);
-    }
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-    (mean, (var / n).sqrt())
 }
