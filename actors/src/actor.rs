@@ -15,7 +15,7 @@
 //! reset — and is counted in [`Actor::unstable_episodes`] for the metrics.
 
 use crate::policy::{Activation, GaussianPolicy, Mlp, Scratch};
-use crate::tasks::{Env, EnvError};
+use crate::tasks::{Env, EnvError, EnvSnapshot};
 use mlrl_shared::seeding::{rng, Purpose, Rng};
 use mlrl_shared::wire::{ChunkHeader, ChunkLayout, ChunkViewMut, EpisodeEnd, CHUNK_VERSION};
 #[cfg(test)]
@@ -34,6 +34,33 @@ pub struct ActorSpec {
     pub policy_hidden: Vec<usize>,
     pub value_hidden: Vec<usize>,
     pub activation: Activation,
+}
+
+/// An actor between two chunks ([`Actor::snapshot`]): what a checkpoint
+/// keeps of it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ActorSnapshot {
+    pub task: String,
+    pub index: u32,
+    /// The weights' version it last loaded.
+    pub policy_version: u64,
+    /// The sequence number of its next chunk.
+    pub sequence: u64,
+    pub envs: Vec<EnvSnapshot>,
+    pub init_rngs: Vec<Rng>,
+    pub action_rng: Rng,
+    pub obs: Vec<f64>,
+    pub returns: Vec<f64>,
+    pub unstable_episodes: u64,
+}
+
+impl ActorSnapshot {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        bincode::serialize(self).expect("an actor snapshot serialises")
+    }
+    pub fn from_bytes(bytes: &[u8]) -> Result<ActorSnapshot, String> {
+        bincode::deserialize(bytes).map_err(|e| format!("an actor snapshot: {e}"))
+    }
 }
 
 pub struct Actor {
@@ -168,6 +195,62 @@ impl Actor {
     /// Episodes ended early because MuJoCo flagged the simulation unstable.
     pub fn unstable_episodes(&self) -> u64 {
         self.unstable_episodes
+    }
+
+    /// Everything that decides this actor's next chunks apart from the
+    /// weights: each environment's place in its episode, its reset
+    /// generator, the current observations and episode returns, the action
+    /// generator, the chunk sequence. Taken between chunks.
+    pub fn snapshot(&self) -> ActorSnapshot {
+        ActorSnapshot {
+            task: self.spec.task.clone(),
+            index: self.spec.index,
+            policy_version: self.policy_version,
+            sequence: self.sequence,
+            envs: self.envs.iter().map(Env::snapshot).collect(),
+            init_rngs: self.init_rngs.clone(),
+            action_rng: self.action_rng.clone(),
+            obs: self.obs.clone(),
+            returns: self.returns.clone(),
+            unstable_episodes: self.unstable_episodes,
+        }
+    }
+
+    /// Puts the actor where [`Actor::snapshot`] found it (an actor built from
+    /// the same spec). The next [`Actor::collect`] writes the chunk the
+    /// snapshotted actor would have written next.
+    pub fn restore(&mut self, snap: &ActorSnapshot) -> Result<(), String> {
+        let e = self.spec.envs;
+        if snap.task != self.spec.task
+            || snap.index != self.spec.index
+            || snap.envs.len() != e
+            || snap.init_rngs.len() != e
+            || snap.obs.len() != self.obs.len()
+            || snap.returns.len() != e
+        {
+            return Err(format!(
+                "a snapshot of actor {} of {} with {} environments, but this is actor {} of {} with {e}",
+                snap.index,
+                snap.task,
+                snap.envs.len(),
+                self.spec.index,
+                self.spec.task
+            ));
+        }
+        let o = self.layout.obs_dim;
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            env.restore(&snap.envs[i], &mut self.obs[i * o..(i + 1) * o])?;
+        }
+        // The observation recomputed from the state is the one stored; keep
+        // the stored one all the same (it is what the chunk records).
+        self.obs.copy_from_slice(&snap.obs);
+        self.init_rngs = snap.init_rngs.clone();
+        self.action_rng = snap.action_rng.clone();
+        self.returns = snap.returns.clone();
+        self.policy_version = snap.policy_version;
+        self.sequence = snap.sequence;
+        self.unstable_episodes = snap.unstable_episodes;
+        Ok(())
     }
 
     /// V(s) for the first `n` rows of `self.obs` → `self.values`.
@@ -381,6 +464,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// An actor restored from a snapshot in a fresh process (here: a fresh
+    /// actor) writes exactly the chunks the original writes next, on every
+    /// task, from the middle of an episode.
+    #[test]
+    fn a_restored_actor_goes_on_bit_for_bit() {
+        for task in crate::TASK_NAMES {
+            let mut a = Actor::new(spec(task, 2, 30, 5)).unwrap();
+            random_weights(&mut a, 4);
+            let l = a.layout();
+            let mut h = ChunkHeader::default();
+            let mut p = vec![0.0; l.len()];
+            a.collect(&mut h, &mut p);
+            let snap = ActorSnapshot::from_bytes(&a.snapshot().to_bytes()).unwrap();
+            let mut b = Actor::new(spec(task, 2, 30, 99)).unwrap();
+            random_weights(&mut b, 4);
+            b.restore(&snap).unwrap();
+            for round in 0..3 {
+                let (mut ha, mut hb) = (ChunkHeader::default(), ChunkHeader::default());
+                let (mut pa, mut pb) = (vec![0.0; l.len()], vec![0.0; l.len()]);
+                a.collect(&mut ha, &mut pa);
+                b.collect(&mut hb, &mut pb);
+                assert_eq!(ha, hb, "{task}: header of chunk {round}");
+                let same = pa.iter().zip(&pb).all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(same, "{task}: chunk {round} differs after the restore");
+            }
+        }
+        let a = Actor::new(spec("walker-walk", 2, 30, 5)).unwrap();
+        let mut other = Actor::new(spec("walker-walk", 3, 30, 5)).unwrap();
+        let err = other.restore(&a.snapshot()).unwrap_err();
+        assert!(err.contains("2 environments"), "{err}");
     }
 
     #[test]

@@ -16,10 +16,14 @@
 //!   the closed-form Gaussian KL, and the observation normaliser's running
 //!   mean and variance.
 //!
-//! To come (issues 3–5), once tch can be built: PPO, the rating reward model
-//! (trained with [`likelihood`]'s bounds), and the bounded KL push-away on the
-//! policy side (against [`stats`]' class Gaussians).
+//! - [`ppo`]: PPO in tch with Stable-Baselines3's semantics.
+//! - [`reward`]: the rating reward model (an ensemble trained with the RbRL
+//!   likelihood), query selection and PEBBLE's pre-training reward.
+//! - [`kl`]: RbRL-KL's class statistics and the bounded push-away term.
+//! - [`engine`]: the learner process's loop (actors, ratings, updates,
+//!   evaluation, checkpoints), which calls all of the above.
 
+mod adam;
 pub mod batch;
 pub mod engine;
 pub mod gae;

@@ -29,6 +29,7 @@ use mlrl_shared::wire::{
     ChunkHeader, ChunkLayout, CHUNK_VERSION, END_CONTINUE, END_TERMINATED, END_TRUNCATED,
 };
 use mlrl_shared::{input_error, InputError};
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 
 /// RbRL's segment length in agent steps.
@@ -38,7 +39,9 @@ pub const DEFAULT_LENGTH: usize = 50;
 /// environment's global step (steps since the run began, `sequence × steps +
 /// t` of the chunk where the segment starts) of its first step. Stable across
 /// runs with the same seed and unique within a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize,
+)]
 pub struct SegmentId {
     pub actor: u32,
     pub env: u32,
@@ -55,7 +58,7 @@ impl std::fmt::Display for SegmentId {
 /// L consecutive steps of one environment, row-major: `obs` L×O, `actions`
 /// L×A, `rewards` L (the task's true reward), `states` L×S (MuJoCo state
 /// before each step, for raters that render or replay).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Segment {
     pub id: SegmentId,
     pub obs: Vec<f64>,
@@ -77,14 +80,15 @@ impl Segment {
 
 /// Per (actor, env): the window being filled and the steps to skip before the
 /// next window starts.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Serialize, Deserialize)]
 struct Carry {
     partial: Option<Segment>,
     skip: usize,
 }
 
 /// Cuts chunks into segments and keeps the newest `capacity` of them.
-#[derive(Debug)]
+/// Serialisable whole: a checkpoint holds the partial windows and the pool.
+#[derive(Debug, Serialize, Deserialize)]
 pub struct Segmenter {
     length: usize,
     stride: usize,

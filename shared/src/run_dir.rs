@@ -329,12 +329,114 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    {
+    let written = (|| {
         let mut f = fs::File::create(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    if written.is_err() {
+        // A full disk: the old file stays as it was, and no half-written copy.
+        let _ = fs::remove_file(&tmp);
+        return written;
     }
-    fs::rename(&tmp, path)
+    sync_dir(path.parent().unwrap_or(Path::new(".")))
+}
+
+/// fsync of a directory, so that a rename or a new entry in it survives a crash.
+pub fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    fs::File::open(dir)?.sync_all()
+}
+
+/// The run's checkpoints (`learner/src/engine/checkpoint.rs`).
+pub const CHECKPOINTS: &str = "checkpoints";
+
+impl RunDir {
+    /// Whether the run has a complete checkpoint to resume from (a
+    /// `checkpoints/ckpt-<version>` folder; the learner checks its contents).
+    pub fn has_checkpoint(&self) -> bool {
+        fs::read_dir(self.path.join(CHECKPOINTS))
+            .map(|entries| {
+                entries.flatten().any(|e| {
+                    let name = e.file_name();
+                    let name = name.to_string_lossy();
+                    name.strip_prefix("ckpt-")
+                        .is_some_and(|v| v.parse::<u64>().is_ok())
+                })
+            })
+            .unwrap_or(false)
+    }
+
+    /// Removes the run's checkpoints (a start from zero).
+    pub fn clear_checkpoints(&self) -> std::io::Result<()> {
+        match fs::remove_dir_all(self.path.join(CHECKPOINTS)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+            _ => Ok(()),
+        }
+    }
+
+    /// Where actor `index` keeps its latest snapshot, taken as each rollout
+    /// starts; a checkpoint copies it.
+    pub fn actor_snapshot(&self, index: usize) -> PathBuf {
+        self.path
+            .join(CHECKPOINTS)
+            .join("actors")
+            .join(format!("actor-{index}.bin"))
+    }
+}
+
+/// Rewrites the CSV file at `path` (atomically) keeping its header and the
+/// rows whose `column` is at most `max`: what a resumed run keeps of the rows
+/// an interrupted attempt wrote past its checkpoint. A missing file is left
+/// missing. A row whose `column` does not parse as a number is an error.
+pub fn keep_rows_upto(path: &Path, column: &str, max: f64) -> Result<(), InputError> {
+    let text = match fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(input_error!("cannot read {}: {e}", path.display())),
+    };
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return Ok(());
+    };
+    let at = header
+        .split(',')
+        .position(|c| c.trim() == column)
+        .ok_or_else(|| input_error!("{}: no column {column:?} in {header:?}", path.display()))?;
+    let mut out = String::with_capacity(text.len());
+    out.push_str(header);
+    out.push('\n');
+    let rows: Vec<&str> = lines.collect();
+    // A last row without its newline was cut short (a crash, a full disk).
+    let whole = if text.ends_with('\n') {
+        rows.len()
+    } else {
+        rows.len().saturating_sub(1)
+    };
+    for (i, line) in rows[..whole].iter().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let field = line.split(',').nth(at).unwrap_or("").trim();
+        let value: f64 = field.parse().map_err(|_| {
+            input_error!(
+                "{}: line {}: {column} is {field:?}, not a number",
+                path.display(),
+                i + 2
+            )
+        })?;
+        if value <= max {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    write_atomic(path, out.as_bytes())
+        .map_err(|e| input_error!("cannot rewrite {}: {e}", path.display()))
 }
 
 #[cfg(test)]
@@ -346,6 +448,31 @@ mod tests {
         let _ = fs::remove_dir_all(&d);
         fs::create_dir_all(&d).unwrap();
         RunDir::new(d)
+    }
+
+    #[test]
+    fn keep_rows_upto_drops_the_rows_past_a_checkpoint() {
+        let d = dir("keep-rows");
+        let path = d.file("m.csv");
+        fs::write(&path, "iteration,env_steps\n1,100\n2,200\n3,300\n").unwrap();
+        keep_rows_upto(&path, "iteration", 2.0).unwrap();
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "iteration,env_steps\n1,100\n2,200\n"
+        );
+        let err = keep_rows_upto(&path, "steps", 2.0).unwrap_err();
+        assert!(err.to_string().contains("no column \"steps\""), "{err}");
+        fs::write(&path, "iteration,env_steps\n1,100\n2,200\n1").unwrap();
+        keep_rows_upto(&path, "iteration", 5.0).unwrap();
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "iteration,env_steps\n1,100\n2,200\n",
+            "a row cut short is dropped"
+        );
+        fs::write(&path, "iteration\nx\n").unwrap();
+        assert!(keep_rows_upto(&path, "iteration", 2.0).is_err());
+        keep_rows_upto(&d.file("absent.csv"), "iteration", 1.0).unwrap();
+        assert!(!d.file("absent.csv").exists());
     }
 
     #[test]

@@ -28,6 +28,10 @@ pub enum Purpose {
     RewardModel(u32),
     /// Query selection: which candidate segments are sent for rating.
     Queries,
+    /// libtorch's generator for the update of iteration i (the KL term's
+    /// reparameterised actions), seeded afresh each iteration: tch cannot read
+    /// libtorch's generator state, so a checkpoint could not hold it.
+    TorchUpdate(u32),
 }
 
 impl Purpose {
@@ -42,6 +46,7 @@ impl Purpose {
             Purpose::Torch => 7 << 32,
             Purpose::RewardModel(i) => (8 << 32) | i as u64,
             Purpose::Queries => 9 << 32,
+            Purpose::TorchUpdate(i) => (10 << 32) | i as u64,
         }
     }
 }

@@ -198,7 +198,7 @@ impl EpisodeEnd {
 }
 
 /// Offsets of the regions in a chunk's `f64` payload.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ChunkLayout {
     pub envs: usize,
     pub steps: usize,

@@ -11,9 +11,13 @@
 //! refused, so two runs never share one. With `--run-dir` alone, the config is
 //! the directory's `config.toml` (how `mlrl sweep` starts its runs). A run
 //! whose status is `done` is not run again (`--force` reruns it). Each attempt
-//! marks the status `running`, starts `eval.csv` afresh and ends `done` or
-//! `failed`; a run killed mid-way stays `running` and reruns from the start
-//! (checkpoints are a later issue).
+//! marks the status `running` and ends `done`, `interrupted` or `failed`. A
+//! learned run that has a checkpoint (`checkpoints/`, taken at every
+//! evaluation and on SIGINT/SIGTERM) resumes from it: its files keep the
+//! rows up to the checkpoint and go on, and the synchronous engine writes
+//! the same rows as a run never interrupted. Without one (or with `--force`)
+//! an attempt starts from zero: `eval.csv` afresh and the previous
+//! attempt's ratings set aside.
 //!
 //! What runs depends on `run.algorithm`:
 //! - `random`: the lower reference. Nothing is trained: at every evaluation
@@ -50,7 +54,8 @@ pub struct Args {
     /// the run whose config.toml to train.
     #[arg(long)]
     run_dir: Option<PathBuf>,
-    /// Run again even if the status says done.
+    /// Train from the start even if the status says done or a checkpoint
+    /// could resume the run.
     #[arg(long)]
     force: bool,
 }
@@ -68,6 +73,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(s) => s.attempt + 1,
         None => 1,
     };
+    if args.force {
+        run.clear_checkpoints()
+            .with_context(|| format!("removing the checkpoints of {}", run.path.display()))?;
+    }
+    let resume = config.run.algorithm != Algorithm::Random && run.has_checkpoint();
     let mut status = Status {
         state: State::Running,
         started_unix: now_unix(),
@@ -77,18 +87,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     run.write_status(&status)
         .with_context(|| format!("writing {}", run.file(run_dir::STATUS).display()))?;
-    run.reset_eval()
-        .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
+    if !resume {
+        run.reset_eval()
+            .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
+    }
     eprintln!(
-        "mlrl train: {} ({} on {}, seed {}, attempt {attempt}) in {}",
+        "mlrl train: {} ({} on {}, seed {}, attempt {attempt}{}) in {}",
         config.run.name.as_deref().unwrap_or(""),
         config.run.algorithm,
         config.run.task,
         config.run.seed,
+        if resume { ", resuming" } else { "" },
         run.path.display()
     );
     if config.run.algorithm != Algorithm::Random {
-        if attempt > 1 {
+        if attempt > 1 && !resume {
             set_aside_ratings(&run, attempt - 1)?;
         }
         return learner(&run);
@@ -107,7 +120,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     result
 }
 
-/// A new attempt trains from the start (no checkpoints yet), so the ratings
+/// A new attempt without a checkpoint trains from the start, so the ratings
 /// of the previous one — its queries' segments are gone — are set aside as
 /// `<file>.attempt<N>` rather than delivered to the new learner, whose
 /// sequence numbers start again at 1.

@@ -76,6 +76,13 @@ pub struct Step {
     pub unstable: bool,
 }
 
+/// An environment's place in its episode (see [`Env::snapshot`]).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvSnapshot {
+    pub state: Vec<f64>,
+    pub step_count: usize,
+}
+
 /// A task with its physics: `control.Environment` for one task.
 pub struct Env {
     name: &'static str,
@@ -238,6 +245,36 @@ impl Env {
         self.physics.set_state(state);
         self.physics.after_reset();
         self.task.observe(&self.physics, obs);
+    }
+
+    /// Where the episode is, exactly: the `mjSTATE_INTEGRATION` state (which
+    /// holds the solver's warm start) and the episode clock. With
+    /// [`Env::restore`] an environment goes on bit for bit as if never stopped.
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            state: self.physics.state(),
+            step_count: self.step_count,
+        }
+    }
+
+    /// Puts the environment where [`Env::snapshot`] found it: sets the state,
+    /// recomputes the derived quantities that a step assumes current
+    /// (`mj_forward`, which leaves the integration state as it is), and
+    /// writes the observation into `obs`.
+    pub fn restore(&mut self, snap: &EnvSnapshot, obs: &mut [f64]) -> Result<(), String> {
+        if snap.state.len() != self.physics.state_size() {
+            return Err(format!(
+                "{}: a state of {} values, expected {}",
+                self.name,
+                snap.state.len(),
+                self.physics.state_size()
+            ));
+        }
+        self.step_count = snap.step_count;
+        self.physics.set_state(&snap.state);
+        self.physics.forward();
+        self.task.observe(&self.physics, obs);
+        Ok(())
     }
 
     /// `Environment.step(action)`: sets the controls, steps the physics

@@ -61,7 +61,10 @@ fn main() -> ExitCode {
         }
         Ok(Outcome::Interrupted) => {
             status.state = State::Interrupted;
-            eprintln!("mlrl-learner: interrupted; the run can be trained again");
+            eprintln!(
+                "mlrl-learner: interrupted; mlrl train --run-dir {} resumes it from its last checkpoint",
+                run.path.display()
+            );
             ExitCode::from(EXIT_INTERRUPTED)
         }
         Err(e) => {

@@ -5,7 +5,7 @@
 use mlrl_shared::wire::{ChunkHeader, ChunkLayout, END_CONTINUE};
 
 /// Per-environment running returns, in the batch's actor → env order.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeReturns {
     running: Vec<f64>,
     finished: Vec<f64>,

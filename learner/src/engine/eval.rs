@@ -36,6 +36,16 @@ impl Evaluator {
         })
     }
 
+    /// Its generators (initial states, actions), for a checkpoint.
+    pub fn rngs(&self) -> (Rng, Rng) {
+        (self.init_rng.clone(), self.action_rng.clone())
+    }
+    /// Takes back generators from [`Evaluator::rngs`].
+    pub fn set_rngs(&mut self, (init, action): (Rng, Rng)) {
+        self.init_rng = init;
+        self.action_rng = action;
+    }
+
     /// The returns of `eval.episodes` episodes of the policy `flat`
     /// (`GaussianPolicy::load_flat`'s layout).
     pub fn run(&mut self, flat: &[f32]) -> anyhow::Result<Vec<f64>> {

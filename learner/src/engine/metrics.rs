@@ -11,7 +11,7 @@ use std::path::Path;
 use std::time::Duration;
 
 /// The columns every run writes, in order.
-pub const BASE_COLUMNS: [&str; 18] = [
+pub const BASE_COLUMNS: [&str; 19] = [
     "iteration",
     "env_steps",
     "wall_s",
@@ -19,6 +19,7 @@ pub const BASE_COLUMNS: [&str; 18] = [
     "collect_s",
     "update_s",
     "eval_s",
+    "checkpoint_s",
     "train_return",
     "eval_return",
     "policy_loss",
@@ -33,7 +34,14 @@ pub const BASE_COLUMNS: [&str; 18] = [
 ];
 
 /// Columns that measure time, not the run's numbers.
-pub const TIME_COLUMNS: [&str; 5] = ["wall_s", "sps", "collect_s", "update_s", "eval_s"];
+pub const TIME_COLUMNS: [&str; 6] = [
+    "wall_s",
+    "sps",
+    "collect_s",
+    "update_s",
+    "eval_s",
+    "checkpoint_s",
+];
 
 /// Appends rows to `metrics.csv`.
 pub struct MetricsWriter {
@@ -55,6 +63,30 @@ impl MetricsWriter {
     }
 
     /// One row; a column without a value (or a NaN) is left empty.
+    /// Goes on with the `metrics.csv` of an interrupted attempt: keeps its
+    /// rows up to `iteration` (those of the checkpoint being resumed),
+    /// drops the later ones, and appends. The header must be the one
+    /// [`MetricsWriter::create`] would write.
+    pub fn resume(path: &Path, extra: &[String], iteration: u64) -> anyhow::Result<MetricsWriter> {
+        let columns: Vec<String> = BASE_COLUMNS
+            .iter()
+            .map(|s| s.to_string())
+            .chain(extra.iter().cloned())
+            .collect();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+        let header = text.lines().next().unwrap_or("");
+        anyhow::ensure!(
+            header == columns.join(","),
+            "{}: its header is {header:?}, expected {:?} (a run of another version or config)",
+            path.display(),
+            columns.join(",")
+        );
+        mlrl_shared::run_dir::keep_rows_upto(path, "iteration", iteration as f64)?;
+        let file = std::fs::OpenOptions::new().append(true).open(path)?;
+        Ok(MetricsWriter { file, columns })
+    }
+
     pub fn write(&mut self, row: &BTreeMap<String, f64>) -> std::io::Result<()> {
         let cells: Vec<String> = self
             .columns
@@ -111,9 +143,9 @@ mod tests {
         let cells: Vec<&str> = lines[1].split(',').collect();
         assert_eq!(cells.len(), BASE_COLUMNS.len() + 1);
         assert_eq!(cells[0], "3");
-        assert_eq!(cells[8], "", "NaN eval_return is empty");
-        assert_eq!(cells[9], "-0.25");
-        assert_eq!(cells[18], "1.5");
+        assert_eq!(cells[9], "", "NaN eval_return is empty");
+        assert_eq!(cells[10], "-0.25");
+        assert_eq!(cells[19], "1.5");
         assert_eq!(eta(Duration::from_secs(3725)), "1h02m");
         assert_eq!(eta(Duration::from_secs(185)), "3m05s");
     }

@@ -18,7 +18,13 @@
 //! on the CPU). The observation normaliser follows SB3's `VecNormalize` except
 //! that its statistics are updated once per rollout, after it, rather than per
 //! step: the actors and the update see the same fixed statistics.
+//!
+//! Checkpoints (`checkpoint.rs`) are taken at the top of the iteration after
+//! each evaluation, and on SIGINT/SIGTERM while the actors collect; a run
+//! with a checkpoint resumes from it and, synchronous, writes the same
+//! metrics as a run never interrupted.
 
+pub mod checkpoint;
 pub mod episodes;
 pub mod eval;
 pub mod metrics;
@@ -74,6 +80,12 @@ pub fn device(choice: Device) -> anyhow::Result<tch::Device> {
 pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
     let seed = config.run.seed;
+    let config_text = std::fs::read_to_string(run.file(run_dir::CONFIG))
+        .with_context(|| format!("reading {}", run.file(run_dir::CONFIG).display()))?;
+    let resume = checkpoint::latest(run, &config_text)?;
+    if resume.is_none() {
+        checkpoint::clear(run)?; // actor snapshots of an attempt that never checkpointed
+    }
     let dev = device(config.learner.device)?;
     if config.learner.threads > 0 {
         tch::set_num_threads(config.learner.threads as i32);
@@ -95,6 +107,12 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     let mut ppo = Ppo::new(obs_dim, action_dim, &config.ppo, dev);
     let mut normaliser = RunningMeanVar::new(obs_dim);
     let mut evaluator = Evaluator::new(config)?;
+    if let Some(found) = &resume {
+        ppo.load(found.ppo_file())?;
+        normaliser = found.state.normaliser.clone();
+        minibatch_rng = found.state.minibatch_rng.clone();
+        evaluator.set_rngs(found.state.eval_rngs.clone());
+    }
     let discount = Discount {
         gamma: config.ppo.gamma as f32,
         lambda: config.ppo.gae_lambda as f32,
@@ -108,23 +126,56 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     let mut transport = LearnerEnd::create(&names, k, layout.len(), policy_len + value_len)
         .context("creating the run's shared-memory services")?;
     let algorithm = config.run.algorithm;
-    let mut ratings = if algorithm.uses_ratings() {
-        Some(Ratings::new(
+    let resumed_ratings = resume.as_ref().and_then(|f| {
+        f.state
+            .ratings
+            .as_ref()
+            .map(|_| (f.reward_file(), bincode::serialize(&f.state.ratings)))
+    });
+    let mut ratings = match (algorithm.uses_ratings(), resume.as_ref()) {
+        (false, _) => None,
+        (true, None) => Some(Ratings::new(
             config,
             &names,
             &run.path,
             obs_dim,
             action_dim,
             layout.state_dim,
-        )?)
-    } else {
-        None
+        )?),
+        (true, Some(found)) => {
+            let (reward_file, bytes) =
+                resumed_ratings.context("a rating run's checkpoint without its rating state")?;
+            let state: Option<ratings::RatingsState> = bincode::deserialize(&bytes?)?;
+            let mut r = Ratings::resume(
+                config,
+                &names,
+                &run.path,
+                obs_dim,
+                action_dim,
+                layout.state_dim,
+                state.context("a rating run's checkpoint without its rating state")?,
+            )?;
+            r.model.load(&reward_file).map_err(anyhow::Error::msg)?;
+            eprintln!(
+                "mlrl-learner: resuming from {} ({} ratings stored after it to take again)",
+                found.dir.display(),
+                r.replay_left()
+            );
+            Some(r)
+        }
     };
     let kl =
         (algorithm == Algorithm::RbrlKl).then(|| KlPush::new(&config.kl, config.rating.classes));
     let mut pretrain = (ratings.is_some() && config.reward.pretrain_entropy)
         .then(|| StateEntropy::new(config.reward.pretrain_knn));
-    let mut actors = ActorPool::spawn(&pool::actor_binary()?, &run.path, k)?;
+    if let Some(found) = &resume {
+        if let (Some(p), Some(saved)) = (pretrain.as_mut(), &found.state.pretrain) {
+            *p = saved.clone();
+        }
+    }
+    let mut actors = ActorPool::spawn_from(&pool::actor_binary()?, &run.path, k, |i| {
+        resume.as_ref().map(|f| f.actor_file(i))
+    })?;
     let mut rater = match (&ratings, config.rating.rater) {
         (Some(_), RaterChoice::Simulated) => Some(pool::spawn_rater(&run.path)?),
         _ => None,
@@ -138,13 +189,33 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         extra_columns.extend((0..push.weights.len()).map(|i| format!("kl_class_{i}")));
         extra_columns.extend(["kl_term", "kl_active"].map(String::from));
     }
-    let mut metrics = MetricsWriter::create(&run.file(run_dir::METRICS), &extra_columns)?;
-    let mut round_log = match &ratings {
-        Some(_) => Some(ratings::RoundLog::create(
-            &run.file(ratings::ROUND_METRICS),
-            config.rating.classes as usize,
-        )?),
-        None => None,
+    let classes = config.rating.classes as usize;
+    let (mut metrics, mut round_log) = match &resume {
+        None => (
+            MetricsWriter::create(&run.file(run_dir::METRICS), &extra_columns)?,
+            match &ratings {
+                Some(_) => Some(ratings::RoundLog::create(
+                    &run.file(ratings::ROUND_METRICS),
+                    classes,
+                )?),
+                None => None,
+            },
+        ),
+        Some(found) => {
+            let s = &found.state;
+            run_dir::keep_rows_upto(&run.file(run_dir::EVAL), "env_steps", s.env_steps as f64)?;
+            (
+                MetricsWriter::resume(&run.file(run_dir::METRICS), &extra_columns, s.version)?,
+                match &ratings {
+                    Some(_) => Some(ratings::RoundLog::resume(
+                        &run.file(ratings::ROUND_METRICS),
+                        classes,
+                        s.env_steps,
+                    )?),
+                    None => None,
+                },
+            )
+        }
     };
     let total = config.run.total_steps;
     let rollout = config.rollout_steps() as u64;
@@ -153,12 +224,46 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     let mut version = 0u64;
     let mut returns = EpisodeReturns::default();
     let mut last_train_return = f64::NAN;
-
-    // Evaluation at 0 steps, as every baseline has one.
-    let (m, v) = obs_stats(&normaliser, config);
-    let flat = ppo.policy_flat(&m, &v);
-    let eval0 = evaluate(&mut evaluator, &flat, run, 0)?;
-    eprintln!("mlrl-learner: 0 steps: eval return {eval0:.1}");
+    let mut wall_before = 0.0;
+    if let Some(found) = &resume {
+        let s = &found.state;
+        (env_steps, version, wall_before) = (s.env_steps, s.version, s.wall_s);
+        returns = s.returns.clone();
+        last_train_return = s.last_train_return;
+        eprintln!(
+            "mlrl-learner: resuming at {env_steps} steps (iteration {version}) from {}",
+            found.dir.display()
+        );
+    } else {
+        // Evaluation at 0 steps, as every baseline has one.
+        let (m, v) = obs_stats(&normaliser, config);
+        let flat = ppo.policy_flat(&m, &v);
+        let eval0 = evaluate(&mut evaluator, &flat, run, 0)?;
+        eprintln!("mlrl-learner: 0 steps: eval return {eval0:.1}");
+    }
+    drop(resume);
+    let mut checkpoint_due = false;
+    let mut checkpoint_s = f64::NAN;
+    // The learner's state as a checkpoint holds it (consistent at the top of
+    // an iteration, before the weights of `version` go out).
+    macro_rules! learner_state {
+        () => {
+            checkpoint::LearnerState {
+                format: checkpoint::FORMAT,
+                config: config_text.clone(),
+                version,
+                env_steps,
+                wall_s: wall_before + started.elapsed().as_secs_f64(),
+                last_train_return,
+                normaliser: normaliser.clone(),
+                minibatch_rng: minibatch_rng.clone(),
+                eval_rngs: evaluator.rngs(),
+                returns: returns.clone(),
+                pretrain: pretrain.clone(),
+                ratings: ratings.as_ref().map(|r| r.snapshot()).transpose()?,
+            }
+        };
+    }
 
     let outcome = loop {
         // 1. Publish the policy of version `version`.
@@ -177,11 +282,28 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         if env_steps >= total {
             break Outcome::Done;
         }
+        let mut pending_checkpoint = if checkpoint_due {
+            checkpoint_due = false;
+            Some(checkpoint::Pending::new(&learner_state!())?)
+        } else {
+            None
+        };
 
         // 2. Receive the K chunks of this version, read in place.
         let collect_start = Instant::now();
         let received = loop {
             if stop.load(Ordering::Relaxed) {
+                // Nothing has changed since the weights went out: a
+                // checkpoint of this iteration, from the actors' snapshots.
+                let p = match pending_checkpoint.take() {
+                    Some(p) => p,
+                    None => checkpoint::Pending::new(&learner_state!())?,
+                };
+                let reward = ratings.as_ref().map(|r| &r.model);
+                match checkpoint::write(run, &p, &ppo, reward, k, Duration::from_secs(10)) {
+                    Ok(_) => eprintln!("mlrl-learner: stopped; checkpoint at {env_steps} steps"),
+                    Err(e) => eprintln!("mlrl-learner: stopped without a new checkpoint: {e:#}"),
+                }
                 break None;
             }
             match transport.receive_chunks(k, version, Duration::from_millis(200), |chunks| {
@@ -202,6 +324,17 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             break Outcome::Interrupted;
         };
         let collect_s = collect_start.elapsed().as_secs_f64();
+        if let Some(p) = pending_checkpoint.take() {
+            let t = Instant::now();
+            let reward = ratings.as_ref().map(|r| &r.model);
+            let size = checkpoint::write(run, &p, &ppo, reward, k, Duration::from_secs(60))?;
+            checkpoint_s = t.elapsed().as_secs_f64();
+            eprintln!(
+                "mlrl-learner: checkpoint at {} steps: {:.1} MB in {checkpoint_s:.2} s",
+                p.env_steps,
+                size as f64 / 1e6
+            );
+        }
         env_steps += rollout;
         let finished = returns.take_finished();
         if !finished.is_empty() {
@@ -235,6 +368,10 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                         std::thread::sleep(Duration::from_millis(20));
                     }
                     if stop.load(Ordering::Relaxed) {
+                        eprintln!(
+                            "mlrl-learner: stopped during rating round {}: a resume starts from the last checkpoint",
+                            r.rounds()
+                        );
                         break Outcome::Interrupted;
                     }
                 }
@@ -247,7 +384,9 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                     report.round, r.rated.len(), report.class_counts, report.fit_s, report.pearson
                 );
                 if let Some(log) = round_log.as_mut() {
-                    log.write(env_steps, &report)?;
+                    log.write(env_steps, &report).with_context(|| {
+                        format!("writing {}", run.file(ratings::ROUND_METRICS).display())
+                    })?;
                 }
             }
             rating_row.insert("ratings".into(), r.rated.len() as f64);
@@ -277,6 +416,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         // 5. PPO update (SB3's progress: after the rollout is counted), with
         //    RbRL-KL's push-away from the non-top classes' Gaussians.
         let update_start = Instant::now();
+        tch::manual_seed(rng(seed, Purpose::TorchUpdate(version as u32)).gen::<i64>());
         let progress = (1.0 - env_steps as f64 / total as f64).max(0.0);
         let stats = match (&kl, ratings.as_mut()) {
             (Some(push), Some(r)) => {
@@ -320,11 +460,12 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             let flat = ppo.policy_flat(&m, &v);
             eval_return = evaluate(&mut evaluator, &flat, run, env_steps)?;
             save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
+            checkpoint_due = env_steps < total;
         }
         let eval_s = eval_start.elapsed().as_secs_f64();
 
         // 7. Log.
-        let wall_s = started.elapsed().as_secs_f64();
+        let wall_s = wall_before + started.elapsed().as_secs_f64();
         let sps = env_steps as f64 / wall_s;
         let mut row = stats_row(&stats);
         row.extend(rating_row);
@@ -336,12 +477,18 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             ("collect_s", collect_s),
             ("update_s", update_s),
             ("eval_s", eval_s),
+            (
+                "checkpoint_s",
+                std::mem::replace(&mut checkpoint_s, f64::NAN),
+            ),
             ("train_return", last_train_return),
             ("eval_return", eval_return),
         ] {
             row.insert(name.to_string(), value);
         }
-        metrics.write(&row)?;
+        metrics
+            .write(&row)
+            .with_context(|| format!("writing {}", run.file(run_dir::METRICS).display()))?;
         let left = total.saturating_sub(env_steps) as f64 / sps.max(1e-9);
         eprintln!(
             "mlrl-learner: {env_steps}/{total} steps  {sps:.0} steps/s  train return {last_train_return:.1}{}  ETA {}",
@@ -367,6 +514,8 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     drop(transport);
     if outcome == Outcome::Done {
         save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
+        // A finished run needs no checkpoint (a grid's would fill a disk).
+        checkpoint::clear(run)?;
     }
     Ok(outcome)
 }

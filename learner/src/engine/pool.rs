@@ -42,6 +42,17 @@ pub fn actor_binary() -> anyhow::Result<PathBuf> {
 impl ActorPool {
     /// Starts actors 0..k of the run in `run_dir`.
     pub fn spawn(binary: &Path, run_dir: &Path, k: usize) -> anyhow::Result<ActorPool> {
+        ActorPool::spawn_from(binary, run_dir, k, |_| None)
+    }
+
+    /// Starts actors 0..k, actor i from the snapshot `restore(i)` if there is one
+    /// (a resumed run: `mlrl-actor --restore FILE`).
+    pub fn spawn_from(
+        binary: &Path,
+        run_dir: &Path,
+        k: usize,
+        restore: impl Fn(usize) -> Option<PathBuf>,
+    ) -> anyhow::Result<ActorPool> {
         let mut pool = ActorPool {
             children: Vec::with_capacity(k),
         };
@@ -51,6 +62,9 @@ impl ActorPool {
                 .arg(run_dir)
                 .arg("--index")
                 .arg(index.to_string());
+            if let Some(file) = restore(index) {
+                cmd.arg("--restore").arg(file);
+            }
             // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
             unsafe {
                 cmd.pre_exec(|| {

@@ -18,7 +18,15 @@
 //! `ratings.jsonl` and fsynced, then applied, then acknowledged. A rating
 //! for a segment that was never queried (or was already rated) or with a
 //! class outside 0..n is refused with the reason in its ack, and the run
-//! goes on.
+//! goes on. While no query is pending, ratings are left unread (not acked):
+//! after a resume, a rater resends those the learner had not stored, and
+//! they can only be judged once their round is asked again.
+//!
+//! Checkpoints ([`Ratings::snapshot`], [`Ratings::resume`]): the whole state
+//! but the log, which is never rewritten. A resumed run takes the ratings
+//! that `ratings.jsonl` stored after its checkpoint from the log as their
+//! segments are queried again (the same ids, the run being deterministic),
+//! without asking anyone: none is asked for twice, lost, or applied twice.
 
 use crate::kl::ClassStats;
 use crate::reward::{select, FitStats, RatedSet, RewardModel, SegmentRows};
@@ -30,6 +38,7 @@ use mlrl_shared::seeding::{rng, Purpose, Rng};
 use mlrl_shared::wire::ChunkHeader;
 use mlrl_transport::rating::QueryEnd;
 use mlrl_transport::ServiceNames;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::Path;
@@ -39,6 +48,7 @@ use std::time::{Duration, Instant};
 pub const RATINGS_LOG: &str = "ratings.jsonl";
 
 /// A query sent and not yet rated.
+#[derive(Serialize, Deserialize)]
 struct Pending {
     segment: Segment,
     /// Its place among all queries of the run (0, 1, …).
@@ -81,6 +91,11 @@ pub struct Ratings {
     staged: Vec<(usize, Segment, u32)>,
     last_applied: HashMap<u64, u64>,
     log: std::fs::File,
+    /// Lines in `ratings.jsonl`.
+    log_lines: u64,
+    /// Resumed runs: ratings stored after the checkpoint, by segment id,
+    /// taken when their segment is queried again.
+    replay: HashMap<String, u32>,
     last_publish: Instant,
     round_started: Instant,
     last_selection_score: f64,
@@ -99,6 +114,24 @@ impl Ratings {
         action_dim: usize,
         state_dim: usize,
     ) -> anyhow::Result<Ratings> {
+        Ratings::open(
+            config,
+            names,
+            run_dir,
+            (obs_dim, action_dim, state_dim),
+            false,
+        )
+    }
+
+    /// `append`: keep `ratings.jsonl` and write after it (a resume);
+    /// otherwise start it empty.
+    fn open(
+        config: &Config,
+        names: &ServiceNames,
+        run_dir: &Path,
+        (obs_dim, action_dim, state_dim): (usize, usize, usize),
+        append: bool,
+    ) -> anyhow::Result<Ratings> {
         let r = &config.rating;
         let seed = config.run.seed;
         let steps = r.segment_steps;
@@ -115,8 +148,16 @@ impl Ratings {
         )
         .map_err(anyhow::Error::msg)?;
         let log_path = run_dir.join(RATINGS_LOG);
-        let log = std::fs::File::create(&log_path)
-            .with_context(|| format!("creating {}", log_path.display()))?;
+        let log = if append {
+            std::fs::OpenOptions::new()
+                .append(true)
+                .create(true)
+                .open(&log_path)
+        } else {
+            std::fs::File::create(&log_path)
+        }
+        .with_context(|| format!("opening {}", log_path.display()))?;
+        mlrl_shared::run_dir::sync_dir(run_dir)?;
         Ok(Ratings {
             classes: r.classes,
             task: config.run.task.clone(),
@@ -136,6 +177,8 @@ impl Ratings {
             staged: Vec::new(),
             last_applied: HashMap::new(),
             log,
+            log_lines: 0,
+            replay: HashMap::new(),
             last_publish: Instant::now(),
             round_started: Instant::now(),
             last_selection_score: f64::NAN,
@@ -144,6 +187,113 @@ impl Ratings {
             model,
             refused: 0,
         })
+    }
+
+    /// The state a checkpoint keeps (everything but the services and the
+    /// log file itself).
+    pub fn snapshot(&self) -> anyhow::Result<RatingsState> {
+        Ok(RatingsState {
+            next_round_at: self.next_round_at,
+            round: self.round,
+            asked: self.asked,
+            queries_rng: self.queries_rng.clone(),
+            fit_rng: self.fit_rng.clone(),
+            pending: self
+                .pending
+                .iter()
+                .map(|(id, p)| {
+                    (
+                        id.clone(),
+                        Pending {
+                            segment: p.segment.clone(),
+                            order: p.order,
+                            round: p.round,
+                        },
+                    )
+                })
+                .collect(),
+            staged: self.staged.clone(),
+            segmenter: bincode::serialize(&self.segmenter).expect("the segmenter serialises"),
+            rated: self.rated.clone(),
+            class_stats: self.class_stats.to_bytes()?,
+            last_selection_score: self.last_selection_score,
+            refused: self.refused,
+            log_lines: self.log_lines,
+        })
+    }
+
+    /// The rating side of a run resumed from `state` (its reward model is
+    /// loaded separately): `ratings.jsonl` is kept and appended to; its lines
+    /// after the checkpoint's become the replay (their segments' ratings,
+    /// applied when the segments are queried again), and every source's
+    /// last sequence is the log's, so that raters go on where they were.
+    #[allow(clippy::too_many_arguments)]
+    pub fn resume(
+        config: &Config,
+        names: &ServiceNames,
+        run_dir: &Path,
+        obs_dim: usize,
+        action_dim: usize,
+        state_dim: usize,
+        state: RatingsState,
+    ) -> anyhow::Result<Ratings> {
+        let log_path = run_dir.join(RATINGS_LOG);
+        let lines = read_log(&log_path)?;
+        anyhow::ensure!(
+            lines.len() as u64 >= state.log_lines,
+            "{} has {} lines but the checkpoint counted {}: it was changed or cut",
+            log_path.display(),
+            lines.len(),
+            state.log_lines
+        );
+        let complete: usize = lines.iter().map(|l| l.text.len() + 1).sum();
+        if std::fs::metadata(&log_path)
+            .map(|m| m.len() as usize)
+            .unwrap_or(0)
+            > complete
+        {
+            // A last line cut short (never acked): cut it off before appending.
+            let f = std::fs::OpenOptions::new().write(true).open(&log_path)?;
+            f.set_len(complete as u64)?;
+            f.sync_all()?;
+        }
+        let mut r = Ratings::open(
+            config,
+            names,
+            run_dir,
+            (obs_dim, action_dim, state_dim),
+            true,
+        )?;
+        r.log_lines = lines.len() as u64;
+        for l in &lines {
+            let last = r.last_applied.entry(l.source).or_insert(0);
+            *last = (*last).max(l.seq);
+        }
+        r.replay = lines[state.log_lines as usize..]
+            .iter()
+            .filter(|l| l.applied)
+            .map(|l| (l.id.clone(), l.class))
+            .collect();
+        r.next_round_at = state.next_round_at;
+        r.round = state.round;
+        r.asked = state.asked;
+        r.queries_rng = state.queries_rng;
+        r.fit_rng = state.fit_rng;
+        r.pending = state.pending.into_iter().collect();
+        r.staged = state.staged;
+        r.segmenter = bincode::deserialize(&state.segmenter)
+            .map_err(|e| anyhow::anyhow!("the checkpoint's segment pool: {e}"))?;
+        r.rated = state.rated;
+        r.class_stats = ClassStats::from_bytes(&state.class_stats)?;
+        r.last_selection_score = state.last_selection_score;
+        r.refused = state.refused;
+        r.take_replayed();
+        Ok(r)
+    }
+
+    /// Ratings stored after the checkpoint and not yet taken again.
+    pub fn replay_left(&self) -> usize {
+        self.replay.len()
     }
 
     /// Cuts this iteration's chunks into candidate segments.
@@ -223,7 +373,27 @@ impl Ratings {
         }
         self.next_round_at = env_steps + self.every;
         self.round_started = Instant::now();
+        self.take_replayed();
         self.publish()
+    }
+
+    /// Stages the pending queries whose rating the log already holds (a
+    /// resumed run asking again what it asked before its interruption).
+    fn take_replayed(&mut self) {
+        if self.replay.is_empty() {
+            return;
+        }
+        let ids: Vec<String> = self
+            .pending
+            .keys()
+            .filter(|id| self.replay.contains_key(*id))
+            .cloned()
+            .collect();
+        for id in ids {
+            let class = self.replay.remove(&id).expect("filtered above");
+            let p = self.pending.remove(&id).expect("a pending id");
+            self.staged.push((p.order, p.segment, class));
+        }
     }
 
     /// (Re)publishes every pending query.
@@ -258,6 +428,9 @@ impl Ratings {
             self.publish()?;
         }
         let mut msgs = self.end.receive_ratings()?;
+        if self.pending.is_empty() {
+            return Ok(0); // nothing can be judged now: the raters send again
+        }
         msgs.sort_by_key(|m| (m.source, m.seq));
         let mut taken = 0;
         let mut acks: BTreeMap<u64, AckMsg> = BTreeMap::new();
@@ -289,8 +462,10 @@ impl Ratings {
                 "source": m.source, "seq": m.seq, "id": id, "class": m.class,
                 "applied": verdict.is_ok(), "reason": verdict.as_ref().err(),
             });
-            writeln!(self.log, "{line}")?;
-            self.log.sync_data()?;
+            writeln!(self.log, "{line}")
+                .and_then(|()| self.log.sync_data())
+                .with_context(|| format!("storing a rating in {RATINGS_LOG}"))?;
+            self.log_lines += 1;
             *last = m.seq;
             match verdict {
                 Ok(()) => {
@@ -386,6 +561,75 @@ impl Ratings {
     }
 }
 
+/// What a checkpoint keeps of [`Ratings`].
+#[derive(Serialize, Deserialize)]
+pub struct RatingsState {
+    next_round_at: u64,
+    round: u64,
+    asked: usize,
+    queries_rng: Rng,
+    fit_rng: Rng,
+    pending: Vec<(String, Pending)>,
+    staged: Vec<(usize, Segment, u32)>,
+    /// The [`Segmenter`], bincode.
+    segmenter: Vec<u8>,
+    rated: RatedSet,
+    /// [`ClassStats::to_bytes`].
+    class_stats: Vec<u8>,
+    last_selection_score: f64,
+    refused: u64,
+    /// Lines of `ratings.jsonl` that this state has taken in.
+    log_lines: u64,
+}
+
+/// One line of `ratings.jsonl`, with its text.
+struct LogLine {
+    /// The line's text (without its newline).
+    text: String,
+    source: u64,
+    seq: u64,
+    id: String,
+    class: u32,
+    applied: bool,
+}
+
+/// Every line of `ratings.jsonl`. A last line cut short (a crash while it
+/// was written, before its fsync and so before its ack) is dropped; any
+/// other line that does not parse is an error naming it.
+fn read_log(path: &Path) -> anyhow::Result<Vec<LogLine>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => anyhow::bail!("cannot read {}: {e}", path.display()),
+    };
+    let complete = text.ends_with('\n');
+    let all: Vec<&str> = text.lines().collect();
+    let mut out = Vec::with_capacity(all.len());
+    for (i, line) in all.iter().enumerate() {
+        let parsed = (|| -> Option<LogLine> {
+            let v: serde_json::Value = serde_json::from_str(line).ok()?;
+            Some(LogLine {
+                text: line.to_string(),
+                source: v.get("source")?.as_u64()?,
+                seq: v.get("seq")?.as_u64()?,
+                id: v.get("id")?.as_str()?.to_string(),
+                class: u32::try_from(v.get("class")?.as_u64()?).ok()?,
+                applied: v.get("applied")?.as_bool()?,
+            })
+        })();
+        match parsed {
+            Some(l) => out.push(l),
+            None if i + 1 == all.len() && !complete => break,
+            None => anyhow::bail!(
+                "{}: line {} is not a rating record: {line:?}",
+                path.display(),
+                i + 1
+            ),
+        }
+    }
+    Ok(out)
+}
+
 fn mean(xs: &[f64]) -> f64 {
     if xs.is_empty() {
         f64::NAN
@@ -444,6 +688,14 @@ impl RoundLog {
             "round,env_steps,ratings_total,ratings_round,{},fit_epochs,fit_loss,fit_accuracy,fit_s,wait_s,pearson,spearman,selection_score",
             counts.join(",")
         )?;
+        Ok(RoundLog { file, classes })
+    }
+
+    /// Goes on with the file of an interrupted attempt: keeps its rows up to
+    /// `env_steps` (the checkpoint's) and appends.
+    pub fn resume(path: &Path, classes: usize, env_steps: u64) -> anyhow::Result<RoundLog> {
+        mlrl_shared::run_dir::keep_rows_upto(path, "env_steps", env_steps as f64)?;
+        let file = std::fs::OpenOptions::new().append(true).open(path)?;
         Ok(RoundLog { file, classes })
     }
 

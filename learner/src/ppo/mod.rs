@@ -11,13 +11,12 @@
 //! `Purpose::Torch`); [`Ppo::update`] draws only the minibatch permutations,
 //! from the caller's generator (`Purpose::Minibatches`).
 
-mod adam;
 mod nets;
 #[cfg(test)]
 mod tests;
 
+use crate::adam::Adam;
 use crate::batch::Batch;
-use adam::Adam;
 use anyhow::{anyhow, bail, Context};
 use mlrl_shared::config::{PpoConfig, Schedule};
 use mlrl_shared::seeding::Rng;

@@ -6,7 +6,7 @@
 //! observations are `obs[i·steps·O .. (i+1)·steps·O]`.
 
 /// Segments of a fixed length and width, back to back.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SegmentRows {
     obs_dim: usize,
     act_dim: usize,
@@ -102,7 +102,7 @@ impl SegmentRows {
 }
 
 /// Every rated segment so far, with its class; append-only.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RatedSet {
     rows: SegmentRows,
     classes: Vec<u32>,

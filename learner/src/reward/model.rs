@@ -10,12 +10,13 @@
 
 use super::data::{RatedSet, SegmentRows};
 use super::loss::{rating_terms, to_f64};
+use crate::adam::Adam;
 use mlrl_shared::config::RewardConfig;
 use mlrl_shared::seeding::Rng;
 use rand::seq::SliceRandom;
 use rand::{Rng as _, SeedableRng};
 use std::path::Path;
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 /// Rows per forward pass outside training, bounding activation memory.
@@ -42,7 +43,10 @@ pub struct FitStats {
 struct Member {
     vs: nn::VarStore,
     layers: Vec<nn::Linear>,
-    opt: nn::Optimizer,
+    /// `torch.optim.Adam` (β 0.9/0.999, ε 1e-8) written out, so that a
+    /// checkpoint can hold its moments.
+    adam: Adam,
+    lr: f64,
 }
 
 impl Member {
@@ -73,10 +77,24 @@ impl Member {
                 layer
             })
             .collect();
-        let opt = nn::Adam::default()
-            .build(&vs, lr)
-            .expect("Adam over the member's variables");
-        Member { vs, layers, opt }
+        let params: Vec<Tensor> = Member::sorted_variables(&vs)
+            .into_iter()
+            .map(|(_, t)| t)
+            .collect();
+        let adam = Adam::new(&params, 0.9, 0.999, 1e-8);
+        Member {
+            vs,
+            layers,
+            adam,
+            lr,
+        }
+    }
+
+    /// The member's variables by name, in name order (the Adam state's order).
+    fn sorted_variables(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        named
     }
 
     /// Per-row reward `[rows]` of inputs `[rows, O + A]`.
@@ -202,7 +220,9 @@ impl RewardModel {
                         .view([chunk.len() as i64, steps])
                         .sum_dim_intlist(1i64, false, Kind::Float);
                     let terms = rating_terms(&returns, &labels, classes, k);
-                    member.opt.backward_step(&terms.loss);
+                    member.adam.zero_grad();
+                    terms.loss.backward();
+                    member.adam.step(member.lr);
                     loss += terms.loss.double_value(&[]) * chunk.len() as f64;
                     correct += terms.accuracy * chunk.len() as f64;
                 }
@@ -287,15 +307,19 @@ impl RewardModel {
             .unzip()
     }
 
-    /// Writes every member's weights to one file (libtorch's format; the Adam
-    /// moments are not saved, so a loaded model's optimiser starts afresh).
+    /// Writes every member's weights and Adam state to one file (libtorch's
+    /// named-tensor format): what a checkpoint keeps of the model.
     pub fn save(&self, path: &Path) -> Result<(), String> {
-        let named = self.named_variables();
+        let mut named = self.named_variables();
+        for (i, m) in self.members.iter().enumerate() {
+            named.extend(m.adam.named_state(&format!("adam{i}.")));
+        }
         Tensor::save_multi(&named, path).map_err(|e| format!("{}: {e}", path.display()))
     }
 
-    /// Reads weights written by [`RewardModel::save`] of a model of the same
-    /// shape into this one.
+    /// Reads a file written by [`RewardModel::save`] of a model of the same
+    /// shape into this one: weights and optimiser state. Checks every name
+    /// and shape before changing anything.
     pub fn load(&mut self, path: &Path) -> Result<(), String> {
         let at = |e: String| format!("{}: {e}", path.display());
         let stored: std::collections::HashMap<String, Tensor> = Tensor::load_multi(path)
@@ -303,13 +327,6 @@ impl RewardModel {
             .into_iter()
             .collect();
         let named = self.named_variables();
-        if stored.len() != named.len() {
-            return Err(at(format!(
-                "{} tensors, expected {}",
-                stored.len(),
-                named.len()
-            )));
-        }
         for (name, var) in &named {
             let src = stored
                 .get(name)
@@ -321,6 +338,11 @@ impl RewardModel {
                     var.size()
                 )));
             }
+        }
+        for (i, m) in self.members.iter_mut().enumerate() {
+            m.adam
+                .load_named_state(&stored, &format!("adam{i}."))
+                .map_err(at)?;
         }
         tch::no_grad(|| {
             for (name, var) in &named {

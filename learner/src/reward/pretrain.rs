@@ -29,7 +29,7 @@ use tch::{Kind, Tensor};
 const CHUNK: usize = 1024;
 
 /// The running moments of the rewards, as PEBBLE's `TorchRunningMeanStd`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StateEntropy {
     k: usize,
     mean: f64,

@@ -67,4 +67,57 @@ impl Adam {
             .to_kind(Kind::Int64)
             .to_device(Device::Cpu)
     }
+
+    /// The state under names `{prefix}m{i}`, `{prefix}v{i}` and
+    /// `{prefix}step`, on the CPU (libtorch's named-tensor format).
+    pub(crate) fn named_state(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = Vec::with_capacity(2 * self.m.len() + 1);
+        for (i, (m, v)) in self.m.iter().zip(&self.v).enumerate() {
+            out.push((format!("{prefix}m{i}"), m.to_device(Device::Cpu)));
+            out.push((format!("{prefix}v{i}"), v.to_device(Device::Cpu)));
+        }
+        out.push((format!("{prefix}step"), self.step_tensor()));
+        out
+    }
+
+    /// Takes back a state written by [`Adam::named_state`] with the same
+    /// prefix, checking every name and shape before changing anything.
+    pub(crate) fn load_named_state(
+        &mut self,
+        stored: &std::collections::HashMap<String, Tensor>,
+        prefix: &str,
+    ) -> Result<(), String> {
+        let get = |name: String, like: &Tensor| -> Result<&Tensor, String> {
+            let t = stored
+                .get(&name)
+                .ok_or_else(|| format!("no tensor {name}"))?;
+            if t.size() != like.size() {
+                return Err(format!(
+                    "{name} has shape {:?}, expected {:?}",
+                    t.size(),
+                    like.size()
+                ));
+            }
+            Ok(t)
+        };
+        for (i, (m, v)) in self.m.iter().zip(&self.v).enumerate() {
+            get(format!("{prefix}m{i}"), m)?;
+            get(format!("{prefix}v{i}"), v)?;
+        }
+        let step = stored
+            .get(&format!("{prefix}step"))
+            .ok_or_else(|| format!("no tensor {prefix}step"))?;
+        let step = i64::try_from(step).map_err(|e| format!("{prefix}step: {e}"))?;
+        tch::no_grad(|| -> Result<(), String> {
+            for i in 0..self.m.len() {
+                let m = get(format!("{prefix}m{i}"), &self.m[i])?.shallow_clone();
+                let v = get(format!("{prefix}v{i}"), &self.v[i])?.shallow_clone();
+                self.m[i].copy_(&m);
+                self.v[i].copy_(&v);
+            }
+            Ok(())
+        })?;
+        self.step = step;
+        Ok(())
+    }
 }
