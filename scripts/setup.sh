@@ -48,8 +48,8 @@ if [ ! -x "$deps/venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want
   [ -x "$deps/venv/bin/python" ] || python3 -m venv "$deps/venv"
   "$deps/venv/bin/pip" install -q --disable-pip-version-check -r "$req" 2>&1 \
     | grep -v "is ignored: it is neither a file nor a directory" >&2 || true
-  "$deps/venv/bin/python" -c "import mujoco, dm_control, torch" \
-    || { say "the venv does not import mujoco, dm_control and torch"; exit 1; }
+  "$deps/venv/bin/python" -c "import mujoco, dm_control, torch, iceoryx2" \
+    || { say "the venv does not import mujoco, dm_control, torch and iceoryx2"; exit 1; }
   echo "$want" > "$stamp"
 fi
 

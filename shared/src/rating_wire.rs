@@ -1,22 +1,59 @@
 //! The rating protocol's messages between a learner and its raters, over the
 //! run's iceoryx2 services (`mlrl_transport::rating`). Plain `#[repr(C)]`
 //! data with fixed sizes, so that a rater in any language can read and write
-//! them by mirroring these layouts (a Python example is issue 14's).
+//! them by mirroring these layouts: this doc is the one description for
+//! other languages (the Python rater, `examples/python_rater/rate.py`,
+//! mirrors it with ctypes and checks its sizes and offsets against the table
+//! below, which this module's test asserts for the Rust types).
 //!
-//! | service | direction | message |
+//! | service | direction | payload | user header |
+//! |---|---|---|---|
+//! | `queries` | learner → raters | `[f64]`: states (T×S), actions (T×A), zero rewards (T) | [`QueryHeader`] |
+//! | `queries_sim` | learner → simulated raters | the same with the true per-step rewards (T) | [`QueryHeader`] |
+//! | `ratings` | raters → learner | [`RatingMsg`] | none (`()`) |
+//! | `acks` | learner → raters | [`AckMsg`] | none (`()`) |
+//!
+//! **Finding the services.** Service names are `mlrl/<h>/<service>` and
+//! every iceoryx2 file of the run carries the prefix `mlrl_<h>_` (iceoryx2's
+//! `global.prefix`; other settings are iceoryx2's defaults), where `<h>` is
+//! 16 lower-case hex digits of the 64-bit FNV-1a hash (offset basis
+//! `0xcbf29ce484222325`, prime `0x100000001b3`) of the run directory's
+//! canonical path (absolute, symlinks resolved) as bytes
+//! (`mlrl_transport::ServiceNames`). The service type is iceoryx2's `ipc`
+//! (thread-safe flavour, what the Python bindings' `ServiceType.Ipc` is).
+//! Type names, which iceoryx2 checks on opening: the payload `[f64]` is
+//! `f64` (a dynamic slice), the headers and messages are named
+//! `mlrl::rating_wire::QueryHeader/1`, `…::RatingMsg/1`, `…::AckMsg/1`,
+//! and no header is `()` (size 0, alignment 1).
+//!
+//! **Layouts** (little-endian as the host; every type aligned to 8; texts
+//! are UTF-8, NUL-padded):
+//!
+//! | type | size | fields: byte offset |
 //! |---|---|---|
-//! | `queries` | learner → raters | [`QueryHeader`] + `f64` payload: states (T×S), actions (T×A), zero rewards |
-//! | `queries_sim` | learner → simulated raters | the same with the true per-step rewards (T) |
-//! | `ratings` | raters → learner | [`RatingMsg`] |
-//! | `acks` | learner → raters | [`AckMsg`] |
+//! | [`QueryHeader`] | 96 | version u32: 0, classes u32: 4, steps u32: 8, state_dim u32: 12, action_dim u32: 16, has_rewards u32: 20, round u64: 24, id \[u8; 40\]: 32, task \[u8; 24\]: 72 |
+//! | [`RatingMsg`] | 64 | version u32: 0, class u32: 4, source u64: 8, seq u64: 16, id \[u8; 40\]: 24 |
+//! | [`AckMsg`] | 144 | version u32: 0, _pad u32: 4, source u64: 8, upto u64: 16, refused_seq u64: 24, reason \[u8; 112\]: 32 |
 //!
-//! Exactly once: a rater's source (its store) numbers its ratings 1, 2, …
-//! (`seq`); the learner applies, per source, only seqs above the last it
-//! applied, stores each rating in the run directory before acknowledging it,
-//! and acknowledges cumulatively (`upto`). A rating it refuses (unknown
-//! segment, class out of range) is acknowledged with the reason, so the
-//! rater stops resending it. Queries are republished while unrated, so a
-//! rater may attach, detach and attach again at any time.
+//! `version` is [`RATING_WIRE_VERSION`] in every message. A query's payload
+//! has `steps × (state_dim + action_dim + 1)` values; the states are the
+//! MuJoCo `mjSTATE_INTEGRATION` state before each step (time first).
+//!
+//! **Exactly once.** A rater's source (its store) numbers its ratings 1, 2,
+//! … (`seq`); the learner applies, per source, only the seq after the last
+//! it applied (`last + 1`: a later one waits until the missing one comes
+//! again; an earlier one is answered with an ack of `last`), stores each
+//! rating in the run directory before acknowledging it, and acknowledges
+//! cumulatively (`upto`: every seq of that source up to it is settled). So
+//! an ack tells a source the last seq the learner holds of it. A rating it
+//! refuses (unknown segment, class out of range) is acknowledged with
+//! `refused_seq` and the reason, so the rater stops resending it. Unacked
+//! ratings are resent (the raters here every 0.5 s). Queries are
+//! republished while unrated (every 2 s), so a rater may attach, detach and
+//! attach again at any time. The learner's per-source state lives as long
+//! as its attempt of the run: a rater without a store of its own (the
+//! Python one) picks a fresh random source at each attach, so its seqs
+//! start at 1.
 
 /// Layout version of these messages; bump when one changes.
 pub const RATING_WIRE_VERSION: u32 = 1;
@@ -182,14 +219,51 @@ pub fn from_fixed(bytes: &[u8]) -> String {
 mod tests {
     use super::*;
 
+    /// The layout table of the module doc (which other languages mirror).
     #[test]
     fn layouts_are_fixed_and_texts_round_trip() {
+        use std::mem::{align_of, offset_of, size_of};
         assert_eq!(
-            std::mem::size_of::<QueryHeader>(),
-            4 * 6 + 8 + ID_BYTES + TASK_BYTES
+            (size_of::<QueryHeader>(), align_of::<QueryHeader>()),
+            (96, 8)
         );
-        assert_eq!(std::mem::size_of::<RatingMsg>(), 8 + 16 + ID_BYTES);
-        assert_eq!(std::mem::size_of::<AckMsg>(), 8 + 24 + REASON_BYTES);
+        assert_eq!(
+            [
+                offset_of!(QueryHeader, version),
+                offset_of!(QueryHeader, classes),
+                offset_of!(QueryHeader, steps),
+                offset_of!(QueryHeader, state_dim),
+                offset_of!(QueryHeader, action_dim),
+                offset_of!(QueryHeader, has_rewards),
+                offset_of!(QueryHeader, round),
+                offset_of!(QueryHeader, id),
+                offset_of!(QueryHeader, task),
+            ],
+            [0, 4, 8, 12, 16, 20, 24, 32, 72]
+        );
+        assert_eq!((size_of::<RatingMsg>(), align_of::<RatingMsg>()), (64, 8));
+        assert_eq!(
+            [
+                offset_of!(RatingMsg, version),
+                offset_of!(RatingMsg, class),
+                offset_of!(RatingMsg, source),
+                offset_of!(RatingMsg, seq),
+                offset_of!(RatingMsg, id),
+            ],
+            [0, 4, 8, 16, 24]
+        );
+        assert_eq!((size_of::<AckMsg>(), align_of::<AckMsg>()), (144, 8));
+        assert_eq!(
+            [
+                offset_of!(AckMsg, version),
+                offset_of!(AckMsg, _pad),
+                offset_of!(AckMsg, source),
+                offset_of!(AckMsg, upto),
+                offset_of!(AckMsg, refused_seq),
+                offset_of!(AckMsg, reason),
+            ],
+            [0, 4, 8, 16, 24, 32]
+        );
         let m = RatingMsg::new(7, 3, "a0-e3-s12050", 2).unwrap();
         assert_eq!(
             (m.id(), m.class, m.seq, m.source),

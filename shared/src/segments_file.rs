@@ -106,13 +106,10 @@ pub fn parse(text: &str, source: &str) -> Result<Vec<SegmentRecord>, InputError>
     let mut out = Vec::new();
     let mut seen = HashSet::new();
     for (i, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
         let at = format!("{source}: line {}", i + 1);
-        let seg: SegmentRecord =
-            serde_json::from_str(line).map_err(|e| input_error!("{at}: {e}"))?;
-        seg.validate().map_err(|e| input_error!("{at}: {e}"))?;
+        let Some(seg) = parse_line(line, &at)? else {
+            continue;
+        };
         if !seen.insert(seg.id.clone()) {
             return Err(input_error!(
                 "{at}: id = {:?} appears twice: expected unique ids",
@@ -127,6 +124,17 @@ pub fn parse(text: &str, source: &str) -> Result<Vec<SegmentRecord>, InputError>
         ));
     }
     Ok(out)
+}
+
+/// Parses and checks one line (`None`: a blank line); `at` names it in the
+/// error (`FILE: line N`). For readers that follow a file as it grows.
+pub fn parse_line(line: &str, at: &str) -> Result<Option<SegmentRecord>, InputError> {
+    if line.trim().is_empty() {
+        return Ok(None);
+    }
+    let seg: SegmentRecord = serde_json::from_str(line).map_err(|e| input_error!("{at}: {e}"))?;
+    seg.validate().map_err(|e| input_error!("{at}: {e}"))?;
+    Ok(Some(seg))
 }
 
 /// Reads and checks a segments file.

@@ -1,6 +1,12 @@
 //! The names of one run's services and files, derived from its run directory
 //! so that two trainings never share a service and any later process finds
 //! the run's services from `--run-dir` alone.
+//!
+//! The rule — `mlrl/<h>/<service>` and the file prefix `mlrl_<h>_`, `<h>`
+//! the 64-bit FNV-1a of the canonical run directory in 16 hex digits — is
+//! written out for other languages in `mlrl_shared::rating_wire`'s module
+//! doc; `examples/python_rater/rate.py` (`ServiceNames`) implements it
+//! again, and `tests/python_rater.rs` checks that the two agree.
 
 use std::io;
 use std::path::{Path, PathBuf};

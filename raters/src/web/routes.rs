@@ -68,14 +68,22 @@ fn route(app: &App, req: &Incoming) -> Result<Reply, Reply> {
         "/stats" => {
             method(req, "GET")?;
             stats_gate(app, req)?;
-            let (c, p, a) = stats_now(app)?;
-            Ok(Reply::html(stats::stats_html(&c, &p, a)))
+            let (c, p, a, run) = stats_now(app)?;
+            let run = run.as_ref().map(Option::as_ref);
+            Ok(Reply::html(stats::stats_html(
+                &c,
+                &p,
+                a,
+                run,
+                &app.settings.labels,
+            )))
         }
         "/api/stats" => {
             method(req, "GET")?;
             stats_gate(app, req)?;
-            let (c, p, a) = stats_now(app)?;
-            Ok(Reply::json(200, &stats::stats_json(&c, &p, a)))
+            let (c, p, a, run) = stats_now(app)?;
+            let run = run.as_ref().and_then(Option::as_ref);
+            Ok(Reply::json(200, &stats::stats_json(&c, &p, a, run)))
         }
         "/api/session" => {
             method(req, "GET")?;
@@ -280,16 +288,31 @@ fn sign_in(app: &App, req: &Incoming) -> Result<Reply, Reply> {
     Ok(Reply::json(200, &reply).with_header("Set-Cookie", cookie))
 }
 
-/// What the stats page and API show: counts, ratings per rater, α.
-type StatsNow = (Counts, Vec<(String, usize)>, Option<f64>);
+/// What the stats page and API show: counts, ratings per rater, α, and
+/// the training's progress when the store is a run directory's.
+type StatsNow = (
+    Counts,
+    Vec<(String, usize)>,
+    Option<f64>,
+    Option<Option<stats::RunProgress>>,
+);
 
-/// The store's counts, ratings per rater and α, for the stats page and API.
+/// The store's counts, ratings per rater and α, and the run's progress
+/// (`rating_metrics.csv`; one that does not read is shown as none yet, and
+/// said on stderr), for the stats page and API.
 fn stats_now(app: &App) -> Result<StatsNow, ApiError> {
     let s = app.store();
+    let run = crate::live::run_dir_of_store(s.path()).map(|dir| {
+        stats::run_progress(&dir).unwrap_or_else(|e| {
+            eprintln!("mlrl-rater: {e}");
+            None
+        })
+    });
     Ok((
         s.counts().map_err(db)?,
         s.per_rater().map_err(db)?,
         s.alpha().map_err(db)?,
+        run,
     ))
 }
 
