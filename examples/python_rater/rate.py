@@ -5,7 +5,8 @@ Attaches to the training running in --run-dir, takes the simulated raters'
 queries (the segments with their true per-step rewards), rates each segment
 from its true return and sends the ratings to the learner until it
 acknowledges them. It stops on SIGINT or SIGTERM, after --max ratings are
-acknowledged, or when the run's status leaves "running".
+acknowledged, or when the run's status leaves "running"; stopping, it waits
+up to a second for the acks of what it sent, then detaches.
 
 The rule: dm_control's rewards lie in [0, 1], so a segment of T steps has a
 return in [0, T]; with n classes, class = min(n - 1, floor(n * return / T))
@@ -240,14 +241,16 @@ class Ends:
                 return out
             h = QueryHeader()
             ctypes.memmove(ctypes.byref(h), sample.user_header_ptr, ctypes.sizeof(h))
-            payload = sample.payload()
-            n = payload.len()
+            # The element count is the sample header's; the Python binding's
+            # `payload().len()` of a slice counts bytes (0.10.0).
+            n = sample.header.number_of_elements
+            ptr = sample.payload_ptr
             t, s, a = h.steps, h.state_dim, h.action_dim
             if h.version != RATING_WIRE_VERSION or n != t * (s + a + 1) or t == 0 or s == 0:
                 raise RuntimeError(
                     f"query {from_fixed(h.id)}: wire version {h.version}, {n} values, "
                     f"expected version {RATING_WIRE_VERSION} and {t} x ({s} + {a} + 1)")
-            values = (ctypes.c_double * n).from_address(payload.as_ptr())
+            values = (ctypes.c_double * n).from_address(ptr)
             rewards = list(values[t * (s + a):])
             times = (values[0], values[(t - 1) * s])
             sample.delete()
@@ -348,6 +351,9 @@ class Rater:
             entry = self.unacked[seq]
             if entry[1] is None or now - entry[1] >= RESEND_AFTER:
                 self.ends.send(entry[0])
+                if entry[1] is None and self.log:
+                    self.log.write(json.dumps(entry[2]) + "\n")
+                    self.log.flush()
                 entry[1] = now
         for ack in self.ends.receive_acks():
             if ack.source != self.source:
@@ -366,12 +372,8 @@ class Rater:
                 self.renumber(ack.upto + 1)
                 continue
             for seq in [s for s in self.unacked if s <= ack.upto]:
-                rec = self.unacked.pop(seq)[2]
-                if "refused" not in rec:
+                if "refused" not in self.unacked.pop(seq)[2]:
                     self.applied += 1
-                if self.log:
-                    self.log.write(json.dumps(rec) + "\n")
-                    self.log.flush()
             self.acked = max(self.acked, ack.upto)
 
     def renumber(self, first):
@@ -434,8 +436,8 @@ def run(args):
                 if args.max is not None and applied + rater.applied >= args.max:
                     break
             time.sleep(POLL_EVERY)
-        if rater is not None and ended is not None:
-            # The run ended: a last look at the acks of what was sent.
+        if rater is not None and (ended is not None or stop):
+            # Detaching: a last look at the acks of what was sent.
             deadline = time.monotonic() + 1.0
             while rater.unacked and time.monotonic() < deadline:
                 rater.deliver()
@@ -455,7 +457,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--run-dir", help="the run directory of a running rbrl or rbrl-kl training")
     p.add_argument("--max", type=int, help="stop after this many ratings are applied")
-    p.add_argument("--log", help="append one JSON line per acknowledged rating")
+    p.add_argument("--log", help="append one JSON line per rating as it is first sent")
     p.add_argument("--wait-secs", type=float, default=60.0,
                    help="how long to wait for the training to go live (default 60)")
     p.add_argument("--layout", action="store_true",
