@@ -32,6 +32,7 @@ old learner never acknowledged, and attaches again.
 
 import argparse
 import ctypes
+import gc
 import json
 import math
 import os
@@ -177,6 +178,8 @@ def rate(rewards, classes):
     """Equal-width bins of the return over [0, T] (dm_control rewards lie in [0, 1])."""
     t = len(rewards)
     ret = math.fsum(rewards)
+    if not math.isfinite(ret):
+        raise RuntimeError(f"a segment's return is {ret}")
     return min(classes - 1, max(0, math.floor(classes * ret / t))), ret
 
 
@@ -284,7 +287,6 @@ class Ends:
         if node is None:
             return
         del node
-        import gc
         gc.collect()
         nodes = self.iox.Node.list(self.iox.ServiceType.Ipc, self.config)
         if not nodes:

@@ -437,6 +437,29 @@ fn a_run_directory_takes_its_settings_and_follows_its_segments() {
         std::thread::sleep(Duration::from_millis(100));
     }
     assert!(run.join("ratings.sqlite").is_file() && run.join("videos").is_dir());
+    // The training's progress, from the learner's rating_metrics.csv.
+    assert_eq!(s.get("/api/stats", None).json()["run"], Value::Null);
+    assert!(s
+        .get("/stats", None)
+        .text()
+        .contains("has not finished a round"));
+    std::fs::write(
+        run.join("rating_metrics.csv"),
+        "round,env_steps,ratings_total,ratings_round,class_0,class_1,class_2,fit_epochs,\
+         fit_loss,fit_accuracy,fit_s,wait_s,pearson,spearman,selection_score\n\
+         3,6000,30,10,11,12,7,20,0.8,0.6,0.1,0.2,0.5,0.25,\n",
+    )
+    .unwrap();
+    let stats = s.get("/api/stats", None).json();
+    assert_eq!(
+        (&stats["run"]["rounds"], &stats["run"]["per_class"]),
+        (&json!(3), &json!([11, 12, 7]))
+    );
+    let page = s.get("/stats", None).text();
+    assert!(
+        page.contains("<tr><td>meh</td><td class=\"num\">12</td></tr>"),
+        "{page}"
+    );
 }
 
 #[test]
