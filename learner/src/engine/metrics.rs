@@ -4,7 +4,15 @@
 //! named terms of the losses (RbRL-KL's `kl_class_i`, ...). Time columns
 //! (`wall_s`, `sps`, `collect_s`, `update_s`, `eval_s`) are the only ones that
 //! differ between two runs of one config and seed ([`TIME_COLUMNS`]).
+//!
+//! Each row also goes to the run's TensorBoard event file (`tb/`, see
+//! [`super::tensorboard`]): every value of the row, tagged with its column's
+//! name, at step `env_steps`; with it, the `eval.csv` rows written since the
+//! last row (tags `eval/return_mean`, `eval/return_se`, at their own
+//! `env_steps`), so the evaluation at 0 steps arrives with the first row.
 
+use super::tensorboard::{EventWriter, TB_DIR};
+use mlrl_shared::run_dir::RunDir;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
@@ -35,14 +43,22 @@ pub const BASE_COLUMNS: [&str; 18] = [
 /// Columns that measure time, not the run's numbers.
 pub const TIME_COLUMNS: [&str; 5] = ["wall_s", "sps", "collect_s", "update_s", "eval_s"];
 
-/// Appends rows to `metrics.csv`.
+/// Appends rows to `metrics.csv` and to the run's TensorBoard event file.
 pub struct MetricsWriter {
     file: std::fs::File,
     columns: Vec<String>,
+    tb: EventWriter,
+    /// The run directory (metrics.csv's folder), for `eval.csv`.
+    run: RunDir,
+    /// `eval.csv` rows already in TensorBoard, and the file's length then.
+    evals_logged: usize,
+    eval_len: u64,
 }
 
 impl MetricsWriter {
-    /// Creates (truncates) the file with `BASE_COLUMNS` then `extra`.
+    /// Creates (truncates) the file with `BASE_COLUMNS` then `extra`, and a new
+    /// event file in `tb/` beside it. `eval.csv` rows already there are taken
+    /// as logged (an earlier attempt's).
     pub fn create(path: &Path, extra: &[String]) -> std::io::Result<MetricsWriter> {
         let columns: Vec<String> = BASE_COLUMNS
             .iter()
@@ -51,7 +67,34 @@ impl MetricsWriter {
             .collect();
         let mut file = std::fs::File::create(path)?;
         writeln!(file, "{}", columns.join(","))?;
-        Ok(MetricsWriter { file, columns })
+        let run = RunDir::new(path.parent().unwrap_or(Path::new(".")));
+        let tb = EventWriter::create(&run.file(TB_DIR))?;
+        let mut w = MetricsWriter {
+            file,
+            columns,
+            tb,
+            run,
+            evals_logged: 0,
+            eval_len: 0,
+        };
+        w.evals_logged = w.new_evals()?.len();
+        Ok(w)
+    }
+
+    /// `eval.csv`'s rows after the first `evals_logged` (none if its length is
+    /// unchanged since the last look).
+    fn new_evals(&mut self) -> std::io::Result<Vec<mlrl_shared::run_dir::EvalRow>> {
+        let path = self.run.file(mlrl_shared::run_dir::EVAL);
+        let len = std::fs::metadata(&path).map_or(0, |m| m.len());
+        if len == self.eval_len {
+            return Ok(Vec::new());
+        }
+        self.eval_len = len;
+        let rows = self
+            .run
+            .eval_rows()
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e.to_string()))?;
+        Ok(rows.into_iter().skip(self.evals_logged).collect())
     }
 
     /// One row; a column without a value (or a NaN) is left empty.
@@ -65,7 +108,23 @@ impl MetricsWriter {
             })
             .collect();
         writeln!(self.file, "{}", cells.join(","))?;
-        self.file.flush()
+        self.file.flush()?;
+        for eval in self.new_evals()? {
+            self.tb.scalars(
+                eval.env_steps as i64,
+                [
+                    ("eval/return_mean", eval.return_mean),
+                    ("eval/return_se", eval.return_se),
+                ],
+            )?;
+            self.evals_logged += 1;
+        }
+        let step = row.get("env_steps").copied().unwrap_or(0.0) as i64;
+        let values = self
+            .columns
+            .iter()
+            .filter_map(|c| row.get(c).map(|&v| (c.as_str(), v)));
+        self.tb.scalars(step, values)
     }
 }
 
@@ -93,6 +152,7 @@ pub fn eta(d: Duration) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mlrl_shared::run_dir::EvalRow;
 
     #[test]
     fn rows_follow_the_header_and_leave_gaps_empty() {
@@ -116,5 +176,80 @@ mod tests {
         assert_eq!(cells[18], "1.5");
         assert_eq!(eta(Duration::from_secs(3725)), "1h02m");
         assert_eq!(eta(Duration::from_secs(185)), "3m05s");
+    }
+
+    /// The venv's python (tensorboard 2.21.0), as the integration tests find it.
+    fn python() -> std::path::PathBuf {
+        let venv = std::env::var("MLRL_VENV")
+            .ok()
+            .or(option_env!("MLRL_VENV").map(str::to_string))
+            .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../.deps/venv").into());
+        std::path::Path::new(&venv).join("bin/python")
+    }
+
+    fn check_tensorboard(run: &Path) -> std::process::Output {
+        std::process::Command::new(python())
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/check_tensorboard.py"))
+            .arg(run)
+            .output()
+            .expect("start the venv's python")
+    }
+
+    #[test]
+    fn tensorboard_reads_back_the_rows_and_evaluations() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path());
+        run.reset_eval().unwrap();
+        let eval = |env_steps, return_mean, return_se| EvalRow {
+            env_steps,
+            episodes: 3,
+            return_mean,
+            return_se,
+        };
+        // The engine's order: evaluation at 0, metrics created, rows with
+        // evaluations between them.
+        let mut w = MetricsWriter::create(&run.file("metrics.csv"), &["kl_term".into()]).unwrap();
+        run.append_eval(&eval(0, 12.25, 0.5)).unwrap();
+        for it in 1..=4u64 {
+            let mut row = BTreeMap::new();
+            row.insert("iteration".to_string(), it as f64);
+            row.insert("env_steps".to_string(), (it * 2048) as f64);
+            row.insert("wall_s".to_string(), 0.37 * it as f64);
+            row.insert("policy_loss".to_string(), -0.1 / it as f64);
+            row.insert("std".to_string(), 0.0);
+            // kl_term in two rows only, eval_return NaN except at evaluations.
+            if it % 2 == 0 {
+                row.insert("kl_term".to_string(), 1e-7 * it as f64);
+                run.append_eval(&eval(it * 2048, 100.0 * it as f64 + 0.1, 3.0)).unwrap();
+                row.insert("eval_return".to_string(), 100.0 * it as f64 + 0.1);
+            } else {
+                row.insert("eval_return".to_string(), f64::NAN);
+            }
+            w.write(&row).unwrap();
+        }
+        let out = check_tensorboard(dir.path());
+        assert!(
+            out.status.success(),
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // 7 columns with values, and the two eval tags; 1 + 4 + 3 events.
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout).trim(),
+            "ok: 9 tags, 4 metrics rows, 8 events"
+        );
+
+        // The check can fail: one value changed in metrics.csv.
+        let path = run.file("metrics.csv");
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, text.replacen("-0.05,", "-0.0501,", 1)).unwrap();
+        let out = check_tensorboard(dir.path());
+        assert!(!out.status.success());
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("tag policy_loss"),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 }

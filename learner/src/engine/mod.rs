@@ -24,6 +24,7 @@ pub mod eval;
 pub mod metrics;
 pub mod pool;
 pub mod ratings;
+pub mod tensorboard;
 
 use crate::batch::{advantages, gather, Batch};
 use crate::gae::Discount;
