@@ -14,7 +14,8 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(
     name = "mlrl",
-    version,
+    // "0.1.0 (MuJoCo 3.17.0, libtorch 2.13.0, iceoryx2 0.10.0)": what the build used (build.rs).
+    version = env!("MLRL_VERSION"),
     about = "Rating-based RL (RbRL, RbRL-KL) on DeepMind Control tasks"
 )]
 struct Cli {

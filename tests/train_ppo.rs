@@ -3,6 +3,7 @@
 //!
 //! - same config and seed → the same metrics.csv (time columns aside) and
 //!   eval.csv; another seed differs; the saved policy runs in `mlrl rollout`;
+//!   TensorBoard reads the run's tb/ as metrics.csv and eval.csv;
 //! - SIGINT or SIGTERM mid-run: status `interrupted`, exit 3, nothing of the
 //!   run left in /dev/shm or /tmp/iceoryx2;
 //! - bad learner config: exit 2 naming the field;
@@ -71,6 +72,18 @@ fn same_seed_same_metrics_another_seed_differs_and_the_policy_rolls_out() {
         .map(|r| r.env_steps)
         .collect();
     assert_eq!(steps, [0, 1200, 2000]);
+    // TensorBoard's reader finds metrics.csv's and eval.csv's numbers in tb/.
+    let tb = Command::new(common::python())
+        .arg(common::repo().join("learner/tests/check_tensorboard.py"))
+        .arg(&run_a.path)
+        .output()
+        .unwrap();
+    assert!(tb.status.success(), "{}", stderr(&tb));
+    // 18 columns (eval_return too) and 2 eval tags; the file version, 5 rows, 3 evaluations.
+    assert_eq!(
+        String::from_utf8_lossy(&tb.stdout).trim(),
+        "ok: 20 tags, 5 metrics rows, 9 events"
+    );
     // The losses are real numbers, and the policy changed what it does.
     let header = &ma[0];
     let col = |name: &str| header.iter().position(|c| c == name).unwrap();

@@ -11,6 +11,38 @@ pub mod train;
 
 use mlrl_actors::{Env, EnvError, TASK_NAMES};
 use mlrl_shared::{input_error, InputError};
+use std::path::PathBuf;
+
+/// The binaries `mlrl` runs, each from the workspace member that builds it.
+pub const SIBLINGS: [(&str, &str); 3] = [
+    ("mlrl-learner", "learner"),
+    ("mlrl-actor", "actors"),
+    ("mlrl-rater", "raters"),
+];
+
+/// `name` (one of [`SIBLINGS`]) in the folder of the running `mlrl`, where
+/// `cargo build` and `cargo install` put it. Missing, the error names it and
+/// how to get it: `cargo install --path .` installs only `mlrl`, since each
+/// binary belongs to its own package.
+pub fn sibling(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let path = exe.with_file_name(name);
+    if path.is_file() {
+        return Ok(path);
+    }
+    let member = SIBLINGS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map_or(".", |(_, m)| m);
+    anyhow::bail!(
+        "{name} is missing: mlrl runs it from its own folder ({}). From the checkout, \
+         build it with `cargo build --release -p mlrl-{member} --bins` (./dev run builds \
+         every binary), or install it beside an installed mlrl with \
+         `cargo install --locked --path {member}` (`cargo install --path .` installs only \
+         mlrl; the others are `--path learner`, `--path actors`, `--path raters`)",
+        path.display()
+    )
+}
 
 /// Builds a task, turning a bad task name into an input error (exit 2).
 pub fn make_env(task: &str) -> anyhow::Result<Env> {

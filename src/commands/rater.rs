@@ -20,15 +20,7 @@ pub struct Args {
 
 /// The `mlrl-rater` binary next to the running `mlrl`.
 fn rater_binary() -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe()?;
-    let path = exe.with_file_name("mlrl-rater");
-    if !path.is_file() {
-        anyhow::bail!(
-            "{} is missing: build it with `cargo build --release -p mlrl-raters` (./dev run does)",
-            path.display()
-        );
-    }
-    Ok(path)
+    super::sibling("mlrl-rater")
 }
 
 /// Replaces this process with `mlrl-rater <first...> <args...>`.

@@ -139,12 +139,9 @@ const EXIT_INTERRUPTED: i32 = 3;
 /// actors and marks the run interrupted. If it dies without ending the status
 /// (SIGKILL, a crash), the run is marked failed here.
 fn learner(run: &RunDir) -> anyhow::Result<()> {
-    let exe = std::env::current_exe()?.with_file_name("mlrl-learner");
-    if !exe.is_file() {
-        anyhow::bail!(
-            "{} is missing: build it with `cargo build --release -p mlrl-learner` (./dev run does)",
-            exe.display()
-        );
+    let exe = super::sibling("mlrl-learner")?;
+    if std::env::var_os("MLRL_ACTOR_BIN").is_none() {
+        super::sibling("mlrl-actor")?; // the learner starts it from the same folder
     }
     let mut child = std::process::Command::new(&exe)
         .arg("--run-dir")

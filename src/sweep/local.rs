@@ -1,6 +1,6 @@
 //! The local executor: a sweep's unfinished runs as child processes on this
-//! machine, at most `jobs` at once, in manifest order, with a progress line
-//! on stderr.
+//! machine, at most `jobs` at once, in manifest order, with progress on
+//! stderr (a bar on a terminal, lines in a log).
 //!
 //! Runs whose status is `done` are skipped; `running` (interrupted) and
 //! `failed` ones rerun from the start. A stop signal kills the runs in
@@ -105,7 +105,7 @@ pub fn run(
         }
     }
 
-    let mut progress = Progress::new(&manifest.sweep);
+    let mut progress = Progress::new(&manifest.sweep, manifest.runs.len());
     progress.event(&format!(
         "sweep {} ({}): {} runs, {done} done (skipped), {} to run, {jobs} at a time",
         manifest.sweep,
@@ -228,66 +228,73 @@ pub fn run(
     })
 }
 
-/// The progress display on stderr. On a terminal: one status line redrawn in
-/// place, events printed above it. Otherwise (a log file): events and, when
-/// they change, the counts, each on its own line.
+/// The progress display on stderr. On a terminal: an `indicatif` bar of runs
+/// done out of all, with the counts and the ETA beside it, events printed
+/// above it. Otherwise (a log file): events and, when they change, the
+/// counts, each on its own line.
 struct Progress {
-    tty: bool,
+    bar: Option<indicatif::ProgressBar>,
     sweep: String,
     counts: Option<Counts>,
-    line: String,
-    drawn: Option<Instant>,
 }
 
 impl Progress {
-    fn new(sweep: &str) -> Progress {
+    fn new(sweep: &str, runs: usize) -> Progress {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(runs as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "sweep {prefix} [{bar:30}] {pos}/{len} runs  {msg}",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            bar.set_prefix(sweep.to_string());
+            bar
+        });
         Progress {
-            tty: std::io::stderr().is_terminal(),
+            bar,
             sweep: sweep.to_string(),
             counts: None,
-            line: String::new(),
-            drawn: None,
         }
     }
 
     fn event(&mut self, text: &str) {
-        let mut err = std::io::stderr().lock();
-        if self.tty {
-            let _ = write!(err, "\r\x1b[K{text}\n{}", self.line);
-        } else {
-            let _ = writeln!(err, "{text}");
+        match &self.bar {
+            Some(bar) => bar.println(text),
+            None => {
+                let mut err = std::io::stderr().lock();
+                let _ = writeln!(err, "{text}");
+                let _ = err.flush();
+            }
         }
-        let _ = err.flush();
     }
 
-    /// Sets the status line: the counts and the ETA. On a terminal it is
-    /// redrawn when the counts change and at least once a second; in a log,
-    /// printed when the counts change.
+    /// Sets the status: the counts and the ETA. On a terminal the bar shows
+    /// them (indicatif redraws it at most 20 times a second); in a log, a
+    /// line when the counts change.
     fn set_line(&mut self, counts: Counts, eta: String) {
         let changed = self.counts != Some(counts);
         self.counts = Some(counts);
-        self.line = format!("sweep {}: {counts}{eta}", self.sweep);
-        if !self.tty {
-            if changed {
-                let _ = writeln!(std::io::stderr(), "{}", self.line);
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(counts.done as u64);
+                bar.set_message(format!(
+                    "{} running, {} failed, {} pending{eta}",
+                    counts.running, counts.failed, counts.pending
+                ));
             }
-            return;
-        }
-        let due = !matches!(self.drawn, Some(t) if t.elapsed() < Duration::from_secs(1));
-        if changed || due {
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "\r\x1b[K{}", self.line);
-            let _ = err.flush();
-            self.drawn = Some(Instant::now());
+            None if changed => {
+                let _ = writeln!(std::io::stderr(), "sweep {}: {counts}{eta}", self.sweep);
+            }
+            None => {}
         }
     }
 
     fn finish(&mut self, text: &str) {
-        let mut err = std::io::stderr().lock();
-        if self.tty {
-            let _ = writeln!(err, "\r\x1b[K{text}");
-        } else {
-            let _ = writeln!(err, "{text}");
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
         }
+        let _ = writeln!(std::io::stderr(), "{text}");
     }
 }

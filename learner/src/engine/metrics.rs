@@ -43,9 +43,11 @@ pub const BASE_COLUMNS: [&str; 18] = [
 /// Columns that measure time, not the run's numbers.
 pub const TIME_COLUMNS: [&str; 5] = ["wall_s", "sps", "collect_s", "update_s", "eval_s"];
 
-/// Appends rows to `metrics.csv` and to the run's TensorBoard event file.
+/// Appends rows to `metrics.csv` and to the run's TensorBoard event file,
+/// and shows the progress ([`MetricsWriter::progress`]).
 pub struct MetricsWriter {
     file: std::fs::File,
+    progress: Option<Progress>,
     columns: Vec<String>,
     tb: EventWriter,
     /// The run directory (metrics.csv's folder), for `eval.csv`.
@@ -71,6 +73,7 @@ impl MetricsWriter {
         let tb = EventWriter::create(&run.file(TB_DIR))?;
         let mut w = MetricsWriter {
             file,
+            progress: None,
             columns,
             tb,
             run,
@@ -125,6 +128,68 @@ impl MetricsWriter {
             .iter()
             .filter_map(|c| row.get(c).map(|&v| (c.as_str(), v)));
         self.tb.scalars(step, values)
+    }
+}
+
+impl MetricsWriter {
+    /// Shows a row's progress towards `total` env steps on stderr: on a
+    /// terminal an `indicatif` bar (steps, steps/s, the last train and eval
+    /// return, ETA); otherwise (a log, a test) one plain line per row,
+    /// `mlrl-learner: 4096/200000 steps  2311 steps/s  train return 23.1  eval 40.2  ETA 1m24s`.
+    pub fn progress(&mut self, total: u64, row: &BTreeMap<String, f64>) {
+        let get = |c: &str| row.get(c).copied().unwrap_or(f64::NAN);
+        let (env_steps, sps) = (get("env_steps") as u64, get("sps"));
+        let (train, eval) = (get("train_return"), get("eval_return"));
+        let left = total.saturating_sub(env_steps) as f64 / sps.max(1e-9);
+        let eta = eta(Duration::from_secs_f64(left));
+        let p = self.progress.get_or_insert_with(|| Progress::new(total));
+        match &p.bar {
+            Some(bar) => {
+                if eval.is_finite() {
+                    p.last_eval = eval;
+                }
+                bar.set_position(env_steps);
+                bar.set_message(format!(
+                    "{sps:.0} steps/s  train return {train:.1}{}  ETA {eta}",
+                    if p.last_eval.is_finite() {
+                        format!("  eval {:.1}", p.last_eval)
+                    } else {
+                        String::new()
+                    },
+                ));
+            }
+            None => eprintln!(
+                "mlrl-learner: {env_steps}/{total} steps  {sps:.0} steps/s  train return {train:.1}{}  ETA {eta}",
+                if eval.is_finite() { format!("  eval {eval:.1}") } else { String::new() },
+            ),
+        }
+    }
+}
+
+/// The learner's progress bar, when stderr is a terminal.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    last_eval: f64,
+}
+
+impl Progress {
+    fn new(total: u64) -> Progress {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(total);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "mlrl-learner [{bar:30}] {pos}/{len} steps  {msg}",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            bar
+        });
+        Progress {
+            bar,
+            last_eval: f64::NAN,
+        }
     }
 }
 
@@ -189,7 +254,10 @@ mod tests {
 
     fn check_tensorboard(run: &Path) -> std::process::Output {
         std::process::Command::new(python())
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/check_tensorboard.py"))
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/tests/check_tensorboard.py"
+            ))
             .arg(run)
             .output()
             .expect("start the venv's python")
@@ -220,7 +288,8 @@ mod tests {
             // kl_term in two rows only, eval_return NaN except at evaluations.
             if it % 2 == 0 {
                 row.insert("kl_term".to_string(), 1e-7 * it as f64);
-                run.append_eval(&eval(it * 2048, 100.0 * it as f64 + 0.1, 3.0)).unwrap();
+                run.append_eval(&eval(it * 2048, 100.0 * it as f64 + 0.1, 3.0))
+                    .unwrap();
                 row.insert("eval_return".to_string(), 100.0 * it as f64 + 0.1);
             } else {
                 row.insert("eval_return".to_string(), f64::NAN);

@@ -343,12 +343,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             row.insert(name.to_string(), value);
         }
         metrics.write(&row)?;
-        let left = total.saturating_sub(env_steps) as f64 / sps.max(1e-9);
-        eprintln!(
-            "mlrl-learner: {env_steps}/{total} steps  {sps:.0} steps/s  train return {last_train_return:.1}{}  ETA {}",
-            if eval_return.is_finite() { format!("  eval {eval_return:.1}") } else { String::new() },
-            metrics::eta(Duration::from_secs_f64(left))
-        );
+        metrics.progress(total, &row);
     };
 
     // Stop the actors: the stop flag first, then a grace period.
