@@ -129,9 +129,7 @@ impl MetricsWriter {
             .filter_map(|c| row.get(c).map(|&v| (c.as_str(), v)));
         self.tb.scalars(step, values)
     }
-}
 
-impl MetricsWriter {
     /// Shows a row's progress towards `total` env steps on stderr: on a
     /// terminal an `indicatif` bar (steps, steps/s, the last train and eval
     /// return, ETA); otherwise (a log, a test) one plain line per row,
@@ -189,6 +187,15 @@ impl Progress {
         Progress {
             bar,
             last_eval: f64::NAN,
+        }
+    }
+}
+
+/// The bar stays on the screen, full or where an interruption left it.
+impl Drop for Progress {
+    fn drop(&mut self) {
+        if let Some(bar) = &self.bar {
+            bar.abandon();
         }
     }
 }
