@@ -1,7 +1,7 @@
-//! Compiles native/shim.c and native/render.c against MuJoCo's headers and links
-//! libmujoco.so. Both come from the `mujoco==3.17.0` wheel, linked into
-//! $MLRL_MUJOCO_DIR (.deps/mujoco, set in .cargo/config.toml) by scripts/setup.sh.
-//! render.c also links libEGL (apt: libegl1, libegl-dev; Mesa's driver in
+//! Compiles native/render.c against MuJoCo's headers. They and libmujoco.so come
+//! from the `mujoco==3.17.0` wheel, linked into $MLRL_MUJOCO_DIR (.deps/mujoco,
+//! set in .cargo/config.toml) by scripts/setup.sh; the mujoco-rs crate links
+//! libmujoco.so itself (MUJOCO_DYNAMIC_LINK_DIR). render.c also links libEGL (apt: libegl1, libegl-dev; Mesa's driver in
 //! libgl1-mesa-dri). No libGL: MuJoCo loads its OpenGL functions itself, through
 //! eglGetProcAddress, and render.c does the same. Binaries that never render
 //! leave render.o out of the link, and with it libEGL (`--as-needed`).
@@ -19,17 +19,13 @@ fn main() {
         dir.display()
     );
     cc::Build::new()
-        .file("native/shim.c")
         .file("native/render.c")
         .include(&include)
         .warnings(true)
         .compile("mlrl_mujoco_shim");
-    println!("cargo:rustc-link-search=native={}", lib.display());
-    println!("cargo:rustc-link-lib=dylib=mujoco");
     println!("cargo:rustc-link-lib=dylib=EGL");
     // So that this crate's own test binaries find libmujoco.so at run time.
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
-    println!("cargo:rerun-if-changed=native/shim.c");
     println!("cargo:rerun-if-changed=native/render.c");
     println!("cargo:rerun-if-env-changed=MLRL_MUJOCO_DIR");
 }

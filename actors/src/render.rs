@@ -21,7 +21,8 @@
 //!
 //! Not here: video encoding, the rating web page, choosing which segments to show.
 
-use crate::mujoco::{MjData, MjModel, Physics};
+use crate::mujoco::Physics;
+use mujoco_rs::mujoco_c::{mjData as MjData, mjModel as MjModel};
 use crate::tasks::Env;
 use std::ffi::{c_char, c_int, CStr};
 use std::io::Write;
