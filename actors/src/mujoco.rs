@@ -10,11 +10,10 @@
 //! out-of-memory, not bad user input).
 
 use mujoco_rs::mujoco_c::{mjData, mjModel};
-use mujoco_rs::wrappers::MjVfs;
 use mujoco_rs::prelude::{
-    MjData, MjLogMessage, MjModel, MjtDisableBit, MjtIntegrator, MjtLogLevel, MjtObjBase,
-    MjtState,
+    MjData, MjLogMessage, MjModel, MjtDisableBit, MjtIntegrator, MjtLogLevel, MjtObjBase, MjtState,
 };
+use mujoco_rs::wrappers::MjVfs;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Once;
 
@@ -286,7 +285,10 @@ impl Physics {
         if name.contains('\0') {
             return Err(missing());
         }
-        self.data.model().name_to_id(kind.mjt(), name).ok_or_else(missing)
+        self.data
+            .model()
+            .name_to_id(kind.mjt(), name)
+            .ok_or_else(missing)
     }
 
     /// MuJoCo warnings raised on this data so far (unstable simulation, contact

@@ -22,8 +22,8 @@
 //! Not here: video encoding, the rating web page, choosing which segments to show.
 
 use crate::mujoco::Physics;
-use mujoco_rs::mujoco_c::{mjData as MjData, mjModel as MjModel};
 use crate::tasks::Env;
+use mujoco_rs::mujoco_c::{mjData as MjData, mjModel as MjModel};
 use std::ffi::{c_char, c_int, CStr};
 use std::io::Write;
 use std::path::Path;
