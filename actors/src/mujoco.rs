@@ -9,7 +9,7 @@
 //! log hook exits with status 1: an `mju_error` is a MuJoCo bug or
 //! out-of-memory, not bad user input).
 
-use mujoco_rs::mujoco_c::{mjData, mjModel};
+use mujoco_rs::mujoco_c::mjModel;
 use mujoco_rs::prelude::{
     MjData, MjLogMessage, MjModel, MjtDisableBit, MjtIntegrator, MjtLogLevel, MjtObjBase, MjtState,
 };
@@ -297,13 +297,12 @@ impl Physics {
         self.data.warning().iter().map(|w| w.number as u64).sum()
     }
 
-    /// The raw model and data, for the renderer's C calls (`render.rs`).
-    pub(crate) fn raw(&mut self) -> (*const mjModel, *mut mjData) {
-        let m: *const mjModel = self.data.model().ffi();
-        // SAFETY: the pointer goes to C calls that read the data's kinematics
-        // and write only its visualisation scratch, under `&mut self`.
-        let d: *mut mjData = unsafe { self.data.ffi_mut() };
-        (m, d)
+    /// The model and data as mujoco-rs wraps them, for the renderer.
+    pub(crate) fn model(&self) -> &MjModel {
+        self.data.model()
+    }
+    pub(crate) fn data_mut(&mut self) -> &mut MjData<Box<MjModel>> {
+        &mut self.data
     }
     pub(crate) fn raw_model(&self) -> *const mjModel {
         self.data.model().ffi()

@@ -2,10 +2,13 @@
 //! headless on the CPU through EGL (Mesa's llvmpipe here; a GPU where the EGL
 //! vendor has one), from the segment's physics states.
 //!
-//! [`Renderer`] wraps `native/render.c`: one EGL context, one `mjvScene` and one
-//! `mjrContext` with an offscreen buffer of the frame size. [`render_segment`]
-//! restores each `mjSTATE_INTEGRATION` state of a segment into an [`Env`] and
-//! renders it. [`write_png`] stores a frame as an (uncompressed) PNG.
+//! [`Renderer`] wraps mujoco-rs's `MjRenderer` (an EGL device context made by
+//! glutin, one `mjvScene` and one `mjrContext`) set up as dm_control's
+//! `Physics.render` is: the scene sized by dm_control's estimate, MuJoCo's
+//! default visualisation options, and an offscreen buffer of exactly the frame
+//! size. [`render_segment`] restores each `mjSTATE_INTEGRATION` state of a
+//! segment into an [`Env`] and renders it. [`write_png`] stores a frame as an
+//! (uncompressed) PNG.
 //!
 //! Threads: a renderer's EGL context is bound to the thread that made it, so
 //! [`Renderer`] is neither `Send` nor `Sync`; make one per rendering thread.
@@ -23,37 +26,15 @@
 
 use crate::mujoco::Physics;
 use crate::tasks::Env;
-use mujoco_rs::mujoco_c::{mjData as MjData, mjModel as MjModel};
-use std::ffi::{c_char, c_int, CStr};
+use mujoco_rs::mujoco_c::mjModel;
+use mujoco_rs::renderer::MjRenderer;
+use mujoco_rs::wrappers::MjvCamera;
 use std::io::Write;
 use std::path::Path;
-use std::ptr::NonNull;
 
-#[repr(C)]
-struct RawRenderer {
-    _private: [u8; 0],
-}
-
-extern "C" {
-    fn mlrl_renderer_new(
-        m: *const MjModel,
-        width: c_int,
-        height: c_int,
-        err: *mut c_char,
-        err_len: c_int,
-    ) -> *mut RawRenderer;
-    fn mlrl_renderer_render(
-        r: *mut RawRenderer,
-        m: *const MjModel,
-        d: *mut MjData,
-        camera: c_int,
-        rgb: *mut u8,
-        err: *mut c_char,
-        err_len: c_int,
-    ) -> c_int;
-    fn mlrl_renderer_info(r: *const RawRenderer) -> *const c_char;
-    fn mlrl_renderer_free(r: *mut RawRenderer);
-}
+/// Larger frames than this are refused before any allocation: a rater sees
+/// 320x240, and an 8192^2 buffer with 4x multisampling is already ~2 GB.
+const MAX_SIDE: usize = 8192;
 
 /// The frame size raters see: dm_control's `Physics.render` default.
 pub const WIDTH: usize = 320;
@@ -75,29 +56,31 @@ pub fn default_camera(task: &str) -> i32 {
     }
 }
 
-fn message(buf: &[u8]) -> String {
-    CStr::from_bytes_until_nul(buf)
-        .map(|c| c.to_string_lossy().into_owned())
-        .unwrap_or_else(|_| String::from_utf8_lossy(buf).into_owned())
+/// dm_control's `_estimate_max_renderable_geoms`, at least 1000 (its MjvScene).
+fn max_geom(m: &mjModel) -> usize {
+    let frames = m.nbody.max(m.ngeom).max(m.nsite).max(m.ncam).max(m.nlight);
+    let n = 3 * frames
+        + 4 * m.ngeom
+        + 3 * m.nbody
+        + m.nsite
+        + m.ntendon
+        + m.njnt
+        + m.nu
+        + m.nskin
+        + m.ncam
+        + m.nlight;
+    (n as usize).max(1000)
 }
 
 /// An offscreen renderer for one model at one frame size. See the module doc
 /// for threads and cost.
 pub struct Renderer {
-    raw: NonNull<RawRenderer>,
+    inner: MjRenderer,
     /// The model whose meshes and textures the GL context holds.
-    model: *const MjModel,
+    model: *const mjModel,
+    ncam: i32,
     width: usize,
     height: usize,
-    rgb: Vec<u8>,
-}
-
-impl Drop for Renderer {
-    fn drop(&mut self) {
-        // SAFETY: made by mlrl_renderer_new, freed once, on its own thread
-        // (Renderer is not Send).
-        unsafe { mlrl_renderer_free(self.raw.as_ptr()) }
-    }
 }
 
 impl Renderer {
@@ -105,25 +88,34 @@ impl Renderer {
     /// buffer. Errors (no EGL display, no OpenGL context, a size out of range)
     /// come back as messages; nothing aborts.
     pub fn new(physics: &Physics, width: usize, height: usize) -> Result<Renderer, String> {
-        let side = |v: usize| c_int::try_from(v).unwrap_or(c_int::MAX);
-        let mut err = vec![0u8; 512];
-        // SAFETY: a valid model; `err` is writable for its length.
-        let raw = unsafe {
-            mlrl_renderer_new(
-                physics.raw_model(),
-                side(width),
-                side(height),
-                err.as_mut_ptr().cast(),
-                err.len() as c_int,
-            )
-        };
-        let raw = NonNull::new(raw).ok_or_else(|| message(&err))?;
+        if !(1..=MAX_SIDE).contains(&width) || !(1..=MAX_SIDE).contains(&height) {
+            return Err(format!(
+                "frame size {width}x{height}: each side must be in 1..={MAX_SIDE}"
+            ));
+        }
+        // The model's offscreen size (vis.global.offwidth/offheight, 640x480 in
+        // the suite) sizes the renderer's buffer: a copy of the model with
+        // exactly the frame's size makes the context (same meshes, textures).
+        let mut model = physics.model().clone();
+        model.vis_mut().global.offwidth = width as i32;
+        model.vis_mut().global.offheight = height as i32;
+        let m = physics.model().ffi();
+        let inner = MjRenderer::builder()
+            .width(width as u32)
+            .height(height as u32)
+            .num_visual_internal_geom((max_geom(m) - m.ngeom as usize) as u32)
+            .rgb(true)
+            .depth(false)
+            .build(&model)
+            .map_err(|e| {
+                format!("no EGL display could be initialised, or no OpenGL context made: {e}")
+            })?;
         Ok(Renderer {
-            raw,
+            inner,
             model: physics.raw_model(),
+            ncam: m.ncam as i32,
             width,
             height,
-            rgb: vec![0; width * height * 3],
         })
     }
 
@@ -134,13 +126,10 @@ impl Renderer {
         self.height
     }
 
-    /// Which EGL path and OpenGL implementation this renderer runs on, e.g.
-    /// "EGL 1.5, device platform (device 0 of 1); OpenGL 4.5 ... llvmpipe ...".
+    /// Which path this renderer runs on: mujoco-rs's offscreen renderer, an
+    /// EGL device context.
     pub fn info(&self) -> String {
-        // SAFETY: a NUL-terminated string inside the live renderer.
-        unsafe { CStr::from_ptr(mlrl_renderer_info(self.raw.as_ptr())) }
-            .to_string_lossy()
-            .into_owned()
+        "mujoco-rs MjRenderer; EGL device platform (glutin)".to_string()
     }
 
     /// Renders `physics` as it is now through `camera` (-1: MuJoCo's free
@@ -156,25 +145,25 @@ impl Renderer {
                     .to_string(),
             );
         }
-        let (m, d) = physics.raw();
-        let mut err = vec![0u8; 512];
-        // SAFETY: model and data are valid and exclusively borrowed; `rgb` holds
-        // width * height * 3 bytes, what the renderer writes.
-        let status = unsafe {
-            mlrl_renderer_render(
-                self.raw.as_ptr(),
-                m,
-                d,
-                camera,
-                self.rgb.as_mut_ptr(),
-                err.as_mut_ptr().cast(),
-                err.len() as c_int,
-            )
-        };
-        if status != 0 {
-            return Err(message(&err));
+        if camera < -1 || camera >= self.ncam {
+            return Err(format!(
+                "camera {camera}: the model has fixed cameras 0..{} (or -1, the free camera)",
+                self.ncam - 1
+            ));
         }
-        Ok(&self.rgb)
+        let cam = if camera == -1 {
+            MjvCamera::new_free(physics.model())
+        } else {
+            MjvCamera::new_fixed(camera as usize)
+        };
+        self.inner.set_camera(cam);
+        self.inner
+            .sync_data(physics.data_mut())
+            .map_err(|e| format!("updating the scene: {e}"))?;
+        self.inner.render().map_err(|e| format!("rendering: {e}"))?;
+        self.inner
+            .rgb_flat()
+            .ok_or_else(|| "the renderer has no RGB buffer".to_string())
     }
 
     /// Renders each state of `states` (L x `state_size`, row-major, each an
