@@ -7,10 +7,13 @@
 //!   nothing is left in /dev/shm;
 //! - SIGTERM mid-run leaves a checkpoint of that very iteration, and the
 //!   resumed run is again the uninterrupted one;
-//! - a run directory on a full file system (a small tmpfs made by the test)
-//!   fails the run with an error naming the cause, and its last checkpoint
-//!   stays intact: with space again, the run resumes and ends as if never
-//!   stopped.
+//! - an actor killed with SIGKILL fails the run with an error naming it,
+//!   nothing is left in /dev/shm, and the run resumes from its last
+//!   checkpoint to the uninterrupted run's end;
+//! - a run directory on a full or a read-only file system (a small tmpfs
+//!   made by the test) fails the run with an error naming the cause, and its
+//!   last checkpoint stays intact: with space (or write access) again, the
+//!   run resumes and ends as if never stopped.
 
 mod common;
 
@@ -103,7 +106,11 @@ fn metrics_rows(run: &RunDir) -> usize {
 
 /// The pid of the `mlrl-learner` of the run in `run_dir`.
 fn learner_pid(run_dir: &Path) -> Option<libc::pid_t> {
-    let want = run_dir.to_str().unwrap();
+    pid_of("mlrl-learner", &[run_dir.to_str().unwrap()])
+}
+
+/// The pid of a process of binary `bin` whose arguments include `with`.
+fn pid_of(bin: &str, with: &[&str]) -> Option<libc::pid_t> {
     for entry in std::fs::read_dir("/proc").ok()?.flatten() {
         let Ok(pid) = entry.file_name().to_string_lossy().parse::<libc::pid_t>() else {
             continue;
@@ -115,8 +122,8 @@ fn learner_pid(run_dir: &Path) -> Option<libc::pid_t> {
             .split(|&b| b == 0)
             .map(|a| String::from_utf8_lossy(a).into_owned())
             .collect();
-        if args.first().is_some_and(|a| a.ends_with("mlrl-learner"))
-            && args.iter().any(|a| a == want)
+        if args.first().is_some_and(|a| a.ends_with(bin))
+            && with.iter().all(|w| args.iter().any(|a| a == w))
         {
             return Some(pid);
         }
@@ -326,9 +333,17 @@ impl Drop for Tmpfs {
     }
 }
 
-#[test]
-fn a_full_disk_fails_the_run_clearly_and_keeps_its_last_checkpoint() {
-    let dir = scratch("resume-full-disk");
+/// How the file system under a run is spoilt once its first checkpoint is in.
+enum Spoil {
+    Full,
+    ReadOnly,
+}
+
+/// A run on a small tmpfs spoilt after its first checkpoint: it fails with
+/// an error that names the cause and the file, keeps that checkpoint, and,
+/// the file system mended, resumes to the uninterrupted run's end.
+fn on_a_spoilt_file_system(name: &str, spoil: Spoil, cause: &str) {
+    let dir = scratch(name);
     let a = dir.join("a");
     let out = mlrl(&train_args(a.to_str().unwrap(), PPO));
     assert!(out.status.success());
@@ -337,7 +352,7 @@ fn a_full_disk_fails_the_run_clearly_and_keeps_its_last_checkpoint() {
     let runs = fs_dir.join("runs");
     let run = RunDir::new(runs.join("cartpole-balance-seed0"));
     let mut child = spawn(&train_args(runs.to_str().unwrap(), PPO));
-    // Once the first checkpoint is in, fill the disk.
+    // Once the first checkpoint is in, spoil the file system.
     let started = Instant::now();
     while !run.has_checkpoint() {
         assert!(started.elapsed() < Duration::from_secs(120));
@@ -345,26 +360,158 @@ fn a_full_disk_fails_the_run_clearly_and_keeps_its_last_checkpoint() {
         std::thread::sleep(Duration::from_millis(2));
     }
     let filler = fs_dir.join("filler");
-    {
-        use std::io::Write;
-        let mut f = std::fs::File::create(&filler).unwrap();
-        let block = vec![0u8; 4096];
-        while f.write_all(&block).is_ok() {}
+    let remount = |mode: &str| {
+        let out = Command::new("mount")
+            .args(["-o", &format!("remount,{mode}")])
+            .arg(&fs_dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    match spoil {
+        Spoil::Full => {
+            use std::io::Write;
+            let mut f = std::fs::File::create(&filler).unwrap();
+            let block = vec![0u8; 4096];
+            while f.write_all(&block).is_ok() {}
+        }
+        Spoil::ReadOnly => remount("ro"),
     }
     let status = child.wait().unwrap();
     let err = stderr_of(&mut child);
-    assert!(!status.success(), "a run on a full disk cannot succeed");
+    assert!(!status.success(), "a run on a spoilt disk cannot succeed");
     assert!(
-        err.contains("No space left on device") && err.contains("writing"),
+        err.contains(cause) && err.contains("writing"),
         "the error names the cause and the file: {err}"
     );
-    // Space again: the run resumes from its last checkpoint and ends as the
+    // Mended: the run resumes from its last checkpoint and ends as the
     // uninterrupted run.
-    std::fs::remove_file(&filler).unwrap();
+    match spoil {
+        Spoil::Full => std::fs::remove_file(&filler).unwrap(),
+        Spoil::ReadOnly => remount("rw"),
+    }
     assert!(run.has_checkpoint(), "the last checkpoint is still there");
     let out = mlrl(&["train", "--run-dir", run.path.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("resuming"), "{err}");
     assert_same_run(&RunDir::new(a.join("cartpole-balance-seed0")), &run);
+}
+
+#[test]
+fn a_full_disk_fails_the_run_clearly_and_keeps_its_last_checkpoint() {
+    on_a_spoilt_file_system("resume-full-disk", Spoil::Full, "No space left on device");
+}
+
+#[test]
+fn a_read_only_disk_fails_the_run_clearly_and_keeps_its_last_checkpoint() {
+    on_a_spoilt_file_system("resume-read-only", Spoil::ReadOnly, "Read-only file system");
+}
+
+#[test]
+fn a_killed_actor_fails_the_run_naming_it_and_the_run_resumes() {
+    let dir = scratch("resume-actor-killed");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    let out = mlrl(&train_args(a.to_str().unwrap(), PPO));
+    assert!(out.status.success());
+    let run = RunDir::new(b.join("cartpole-balance-seed0"));
+    let mut child = spawn(&train_args(b.to_str().unwrap(), PPO));
+    let started = Instant::now();
+    while !(run.has_checkpoint() && metrics_rows(&run) >= 3) {
+        assert!(started.elapsed() < Duration::from_secs(120));
+        assert!(child.try_wait().unwrap().is_none(), "ended early");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let run_arg = run.path.to_str().unwrap();
+    let pid = pid_of("mlrl-actor", &[run_arg, "1"]).expect("actor 1 is running");
+    // SAFETY: a signal to a process of this test's run.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    let status = child.wait().unwrap();
+    let err = stderr_of(&mut child);
+    assert!(!status.success(), "{err}");
+    assert!(
+        err.contains(&format!("actor 1 (pid {pid}) exited")),
+        "the error names the actor: {err}"
+    );
+    assert_eq!(run.status().unwrap().unwrap().state, State::Failed);
+    let names = ServiceNames::for_run(&run.path).unwrap();
+    assert!(
+        names.leftover_files().is_empty(),
+        "{:?}",
+        names.leftover_files()
+    );
+    assert!(run.has_checkpoint());
+    let out = mlrl(&["train", "--run-dir", run_arg]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("resuming"), "{err}");
+    assert_same_run(&RunDir::new(a.join("cartpole-balance-seed0")), &run);
+}
+
+/// A sweep file of one PPO run (the settings of [`PPO`]).
+fn ppo_sweep(dir: &Path) -> std::path::PathBuf {
+    let configs = common::repo().join("configs").display().to_string();
+    let mut text =
+        format!("name = \"resume\"\nbase = \"{configs}/cartpole-balance.toml\"\n[set]\n");
+    for s in PPO {
+        let (k, v) = s.split_once('=').unwrap();
+        let v = if v.parse::<f64>().is_ok() || v.starts_with('[') {
+            v.to_string()
+        } else {
+            format!("\"{v}\"")
+        };
+        text.push_str(&format!("\"{k}\" = {v}\n"));
+    }
+    text.push_str("[axes]\n\"run.seed\" = [0]\n[local]\njobs = 1\n");
+    std::fs::create_dir_all(dir).unwrap();
+    let file = dir.join("sweep.toml");
+    std::fs::write(&file, text).unwrap();
+    file
+}
+
+#[test]
+fn a_sweep_whose_run_was_killed_resumes_it_exactly() {
+    let dir = scratch("resume-sweep");
+    let file = ppo_sweep(&dir);
+    let file = file.to_str().unwrap();
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    let out = mlrl(&["sweep", file, "--dir", a.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let manifest = mlrl_shared::run_dir::Manifest::read(&a).unwrap();
+    assert_eq!(manifest.runs.len(), 1);
+    let (run_a, run_b) = (manifest.runs[0].run_dir(&a), manifest.runs[0].run_dir(&b));
+    // The second sweep's run: its learner killed once it has a checkpoint.
+    let mut child = spawn(&["sweep", file, "--dir", b.to_str().unwrap()]);
+    let started = Instant::now();
+    while !(run_b.has_checkpoint() && metrics_rows(&run_b) >= 3) {
+        assert!(started.elapsed() < Duration::from_secs(120));
+        assert!(child.try_wait().unwrap().is_none(), "ended early");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let pid = learner_pid(&run_b.path).expect("the run's learner");
+    // SAFETY: a signal to a process of this test's run.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    let status = child.wait().unwrap();
+    let err = stderr_of(&mut child);
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "the sweep fails with its run: {err}"
+    );
+    // Run again, the sweep resumes the run from its checkpoint.
+    let out = mlrl(&["sweep", file, "--dir", b.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("rerunning 1 that failed before"), "{err}");
+    let log = std::fs::read_to_string(run_b.file("log.txt")).unwrap();
+    assert!(log.contains("resuming"), "{log}");
+    assert_same_run(&run_a, &run_b);
 }

@@ -423,3 +423,257 @@ fn a_new_attempt_sets_the_previous_ratings_aside() {
     assert!(run.file("ratings.jsonl.attempt1").exists());
     assert!(run.file("ratings.sqlite.attempt1").exists());
 }
+
+/// Starts an RbRL run with `rating.rater=external` into `name` and waits for
+/// its first query; the run's child, its directory and a hand-made rater end.
+fn external_run_with_a_query(name: &str) -> (Child, RunDir, RaterEnd, String) {
+    let dir = scratch(name);
+    let runs = dir.to_str().unwrap();
+    let mut sets = TINY_RBRL.to_vec();
+    sets.push("rating.rater=external");
+    let train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(args(runs, &sets))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let started = Instant::now();
+    let mut end = loop {
+        if run.path.exists() {
+            let names = ServiceNames::for_run(&run.path).unwrap();
+            if let Ok(end) = RaterEnd::open(&names, false, "test-rater") {
+                break end;
+            }
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "no rating services"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut id = None;
+    let started = Instant::now();
+    while id.is_none() {
+        end.receive_queries(|h, _| id = Some(h.id())).unwrap();
+        assert!(started.elapsed() < Duration::from_secs(60), "no query");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (train, run, end, id.unwrap())
+}
+
+/// Waits for the run to end (a real rater finishing it) and returns its stderr.
+fn finish_with_a_rater(mut train: Child, run: &RunDir) -> String {
+    let mut rater = start_rater(&run.path);
+    let status = wait_exit(&mut train, 240);
+    let mut err = String::new();
+    std::io::Read::read_to_string(train.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(wait_exit(&mut rater, 30).success());
+    err
+}
+
+/// Every source's sequence numbers in `ratings.jsonl` run 1, 2, … without a
+/// gap or a repeat; the applied ratings are the budget, each segment once.
+fn assert_log_consistent(run: &RunDir) -> Vec<(u64, u64, String, u64, bool)> {
+    let log = ratings_log(run);
+    let mut seqs: std::collections::BTreeMap<u64, Vec<u64>> = Default::default();
+    for r in &log {
+        seqs.entry(r.0).or_default().push(r.1);
+    }
+    for (source, s) in &seqs {
+        assert_eq!(
+            s,
+            &(1..=s.len() as u64).collect::<Vec<_>>(),
+            "source {source:x}"
+        );
+    }
+    let applied: Vec<&str> = log.iter().filter(|r| r.4).map(|r| r.2.as_str()).collect();
+    let unique: std::collections::BTreeSet<&str> = applied.iter().copied().collect();
+    assert_eq!(applied.len(), 40, "the budget applied");
+    assert_eq!(unique.len(), 40, "each segment once");
+    log
+}
+
+#[test]
+fn a_flood_of_bad_ratings_is_rate_limited_and_the_run_goes_on() {
+    use mlrl_learner::engine::ratings::{ALL_REFUSALS_PER_S, REFUSAL_BURST};
+    let (train, run, mut end, id) = external_run_with_a_query("rbrl-flood");
+    // 200k ratings as fast as this process can send them: half from one
+    // source counting up (unknown segments, the pending one with an
+    // out-of-range class, repeats), half from sources made up one a message.
+    const FLOOD: u64 = 200_000;
+    let flooder = 0xF100D;
+    let started = Instant::now();
+    let mut limited = Vec::new();
+    for i in 0..FLOOD {
+        let (source, seq) = if i % 2 == 0 {
+            (flooder, i / 2 + 1)
+        } else {
+            (1_000_000 + i, 1)
+        };
+        let msg = match i % 3 {
+            0 => RatingMsg::new(source, seq, &id, 99),
+            1 => RatingMsg::new(source, seq, &format!("a9-e9-s{i}"), 0),
+            _ => RatingMsg::new(source, seq, "not-a-segment", 1),
+        };
+        end.publish_rating(&msg.unwrap()).unwrap();
+        if i % 1000 == 0 {
+            for ack in end.receive_acks().unwrap() {
+                if ack.reason().starts_with("rate limited") {
+                    limited.push(ack.source);
+                }
+            }
+        }
+    }
+    let sent_s = started.elapsed().as_secs_f64();
+    eprintln!(
+        "flood: {FLOOD} ratings in {sent_s:.2} s ({:.0} a second)",
+        FLOOD as f64 / sent_s
+    );
+    // The learner drains what is left in its queue.
+    std::thread::sleep(Duration::from_millis(500));
+    for ack in end.receive_acks().unwrap() {
+        if ack.reason().starts_with("rate limited") {
+            limited.push(ack.source);
+        }
+    }
+    let flood_s = started.elapsed().as_secs_f64();
+    drop(end);
+    assert!(
+        limited.contains(&flooder),
+        "the flooding source was told it is rate limited"
+    );
+    let err = finish_with_a_rater(train, &run);
+    assert!(err.contains("rate limited"), "{err}");
+    let log = assert_log_consistent(&run);
+    let refused = log.iter().filter(|r| !r.4).count() as f64;
+    // Stored refusals: the global limit's burst and rate over the flood, and
+    // a second's slack for the learner's timing.
+    let bound = 2.0 * REFUSAL_BURST as f64 + ALL_REFUSALS_PER_S as f64 * (flood_s + 1.0);
+    eprintln!("flood: {refused} refusals stored (bound {bound:.0})");
+    assert!(refused >= 1.0, "some were judged and refused");
+    assert!(refused <= bound, "{refused} refusals stored > {bound}");
+}
+
+#[test]
+fn raters_attaching_and_detaching_100_times_leave_no_leak_and_no_hang() {
+    let (train, run, end, _) = external_run_with_a_query("rbrl-attach");
+    drop(end);
+    let names = ServiceNames::for_run(&run.path).unwrap();
+    // 90 attaches and detaches in this process (more than the 16 raters the
+    // services hold at once: a detach that leaked its ports would fail one),
+    // and 10 rater processes killed with SIGKILL once they are up.
+    for i in 0..100 {
+        if i % 10 == 9 {
+            let mut rater = Command::new(rater_bin())
+                .args(["simulated", "--run-dir", run.path.to_str().unwrap()])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(300));
+            rater.kill().unwrap();
+            rater.wait().unwrap();
+        } else {
+            let end = RaterEnd::open(&names, i % 2 == 0, &format!("attach-{i}"))
+                .unwrap_or_else(|e| panic!("attach {i}: {e}"));
+            drop(end);
+        }
+    }
+    let started = Instant::now();
+    finish_with_a_rater(train, &run);
+    eprintln!(
+        "attach: the run finished {:.1} s after the 100th detach",
+        started.elapsed().as_secs_f64()
+    );
+    assert_log_consistent(&run);
+    assert!(
+        names.leftover_files().is_empty(),
+        "{:?}",
+        names.leftover_files()
+    );
+}
+
+#[test]
+fn in_a_browser_a_person_rates_a_live_query_and_the_learner_applies_it() {
+    let dir = scratch("rbrl-browser");
+    let runs = dir.to_str().unwrap();
+    let mut sets = TINY_RBRL.to_vec();
+    sets.push("rating.rater=external");
+    let train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(args(runs, &sets))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let started = Instant::now();
+    while !run.file("status.json").exists() {
+        assert!(started.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The web rater on the live run, on a free port.
+    let mut web = Command::new(rater_bin())
+        .args(["web", "--run-dir", run.path.to_str().unwrap()])
+        .args(["--bind", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(web.stdout.take().unwrap()),
+        &mut first,
+    )
+    .unwrap();
+    let url = first
+        .trim()
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("first line: {first:?}"))
+        .to_string();
+    // A person signs in, watches the first query's video play, presses 3.
+    let repo = common::repo();
+    let mut node = Command::new("node");
+    node.arg(repo.join("tests/web/rate.mjs"))
+        .env("MLRL_URL", &url)
+        .env("MLRL_NAME", "Ada")
+        .env(
+            "PLAYWRIGHT_CORE",
+            repo.join(".deps/node/node_modules/playwright-core/index.mjs"),
+        );
+    if let Ok(shot) = std::env::var("MLRL_WEB_SCREENSHOT") {
+        node.env("MLRL_SCREENSHOT", shot);
+    }
+    let out = node
+        .output()
+        .expect("node runs (scripts/setup.sh installs it)");
+    let said = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success() && said.contains("SENT"),
+        "rate.mjs: {said}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The learner stores and applies it: the first line of ratings.jsonl.
+    let started = Instant::now();
+    let rated = loop {
+        if let Some(r) = ratings_log(&run).into_iter().next() {
+            break r;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the browser's rating never reached the learner"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(rated.4, "applied: {rated:?}");
+    assert_eq!(rated.3, 2, "key 3 is class 2: {rated:?}");
+    // The web rater stops; the simulated rater of the same store rates the rest.
+    web.kill().unwrap();
+    web.wait().unwrap();
+    finish_with_a_rater(train, &run);
+    let log = assert_log_consistent(&run);
+    assert_eq!(log[0], rated, "the browser's rating stays the first");
+    let rounds = std::fs::read_to_string(run.file("rating_metrics.csv")).unwrap();
+    assert_eq!(rounds.lines().count(), 5, "4 rounds: {rounds}");
+}

@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 /// Where a segment's video stands.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -44,7 +45,7 @@ pub enum VideoStatus {
 /// Renders and encodes segment videos in a background thread; see the module docs.
 pub struct VideoCache {
     dir: PathBuf,
-    jobs: Mutex<mpsc::Sender<SegmentRecord>>,
+    jobs: Mutex<mpsc::Sender<(SegmentRecord, Instant)>>,
     status: Arc<Mutex<HashMap<String, VideoStatus>>>,
 }
 
@@ -52,7 +53,7 @@ impl VideoCache {
     /// A cache in `dir` (created if needed) with its render thread.
     pub fn new(dir: &Path) -> std::io::Result<VideoCache> {
         std::fs::create_dir_all(dir)?;
-        let (tx, rx) = mpsc::channel::<SegmentRecord>();
+        let (tx, rx) = mpsc::channel::<(SegmentRecord, Instant)>();
         let status = Arc::new(Mutex::new(HashMap::new()));
         let (thread_dir, thread_status) = (dir.to_path_buf(), Arc::clone(&status));
         std::thread::Builder::new()
@@ -80,7 +81,11 @@ impl VideoCache {
             .expect("video status lock")
             .insert(seg.id.clone(), VideoStatus::Queued);
         // The thread only ends if this cache is dropped, so the send succeeds.
-        let _ = self.jobs.lock().expect("video jobs lock").send(seg.clone());
+        let _ = self
+            .jobs
+            .lock()
+            .expect("video jobs lock")
+            .send((seg.clone(), Instant::now()));
     }
 
     /// The finished video's path, if it is ready.
@@ -108,14 +113,26 @@ impl VideoCache {
 /// The render thread: one (env, renderer) per task, reused across segments.
 fn render_thread(
     dir: &Path,
-    jobs: mpsc::Receiver<SegmentRecord>,
+    jobs: mpsc::Receiver<(SegmentRecord, Instant)>,
     status: &Mutex<HashMap<String, VideoStatus>>,
 ) {
     let mut renderers: HashMap<String, (Env, Renderer)> = HashMap::new();
-    for seg in jobs {
+    for (seg, asked) in jobs {
+        let started = Instant::now();
         let result = render_and_encode(&seg, dir, &mut renderers);
         let state = match result {
-            Ok(()) => VideoStatus::Ready,
+            Ok(render_s) => {
+                // Query to video: what a person waits for a new segment.
+                eprintln!(
+                    "mlrl-rater: video of segment {} ready {:.2} s after it was asked for \
+                     ({:.2} s waiting, {render_s:.2} s rendering, {:.2} s encoding)",
+                    seg.id,
+                    asked.elapsed().as_secs_f64(),
+                    (started - asked).as_secs_f64(),
+                    started.elapsed().as_secs_f64() - render_s,
+                );
+                VideoStatus::Ready
+            }
             Err(e) => {
                 let _ = std::fs::write(dir.join(format!("{}.error", seg.id)), &e);
                 eprintln!("mlrl-rater: video of segment {}: {e}", seg.id);
@@ -133,8 +150,9 @@ fn render_and_encode(
     seg: &SegmentRecord,
     dir: &Path,
     renderers: &mut HashMap<String, (Env, Renderer)>,
-) -> Result<(), String> {
+) -> Result<f64, String> {
     seg.validate()?;
+    let started = Instant::now();
     if !renderers.contains_key(&seg.task) {
         let env = Env::new(&seg.task).map_err(|e| e.to_string())?;
         let renderer = Renderer::new(env.physics(), WIDTH, HEIGHT)?;
@@ -142,6 +160,7 @@ fn render_and_encode(
     }
     let (env, renderer) = renderers.get_mut(&seg.task).expect("inserted above");
     let frames = render_frames_with(env, renderer, seg)?;
+    let render_s = started.elapsed().as_secs_f64();
     let fps = 1.0 / (env.n_sub_steps() as f64 * env.physics().timestep());
     encode_webm(
         &frames,
@@ -149,7 +168,8 @@ fn render_and_encode(
         HEIGHT,
         fps,
         &dir.join(format!("{}.webm", seg.id)),
-    )
+    )?;
+    Ok(render_s)
 }
 
 /// The frames of a segment (RGB, `WIDTH`×`HEIGHT`, one per step), with a

@@ -4,9 +4,9 @@
 //! and what its status says when it exits.
 //!
 //! Also the stop signals: SIGINT, SIGTERM and SIGHUP set a flag that the
-//! executors poll; they then kill their runs, whose status stays `running`,
-//! so the next invocation reruns them (from the start: checkpoints are a
-//! later issue).
+//! executors poll; they then stop their runs (SIGTERM, on which the learner
+//! checkpoints the iteration in flight, then SIGKILL after a grace), whose
+//! status stays `running`, so the next invocation resumes them.
 
 use mlrl_shared::run_dir::{self, now_unix, RunDir, State, Status};
 use std::fs;

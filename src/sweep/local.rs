@@ -3,8 +3,10 @@
 //! stderr (a bar on a terminal, lines in a log).
 //!
 //! Runs whose status is `done` are skipped; `running` (interrupted) and
-//! `failed` ones rerun from the start. A stop signal kills the runs in
-//! flight and leaves them `running`, so the next invocation reruns them.
+//! `failed` ones run again as `mlrl train --run-dir`, which resumes from
+//! the run's last checkpoint where it has one (and starts afresh where it
+//! has none). A stop signal kills the runs in flight and leaves them
+//! `running`, so the next invocation resumes them.
 //!
 //! One local executor per sweep directory at a time: it holds an exclusive
 //! lock on `SWEEP_DIR/.lock` ([`lock`]), so a second one on the same
@@ -115,7 +117,7 @@ pub fn run(
     ));
     if !interrupted.is_empty() {
         progress.event(&format!(
-            "rerunning {} found running (interrupted; they restart from the start): {}",
+            "rerunning {} found running (interrupted; each resumes from its last checkpoint, if any): {}",
             interrupted.len(),
             some(&interrupted)
         ));

@@ -12,9 +12,10 @@
 //!
 //! The executors do not care what a run trains: `mlrl train` writes the
 //! run's status and evaluations (`mlrl_shared::run_dir` is the contract).
-//! Not here: retrying failed runs automatically (rerun the command),
-//! resuming a run from a checkpoint (an interrupted run restarts from its
-//! start; checkpoints are a later issue), or reading results (`mlrl report`).
+//! Resuming is the run's own (`mlrl train --run-dir` takes up its last
+//! checkpoint), so both executors resume interrupted and failed runs just
+//! by running them again. Not here: retrying failed runs automatically
+//! (rerun the command), or reading results (`mlrl report`).
 
 pub mod child;
 pub mod local;

@@ -22,6 +22,17 @@
 //! after a resume, a rater resends those the learner had not stored, and
 //! they can only be judged once their round is asked again.
 //!
+//! Hostile or broken raters: a rater's refused ratings are stored (a line
+//! and an fsync each) at most [`REFUSALS_PER_S`] a second per source
+//! (bursts of [`REFUSAL_BURST`]) and [`ALL_REFUSALS_PER_S`] in all,
+//! whatever the number of sources a flood makes up; past that a source's
+//! ratings are left unjudged and unstored, its ack says "rate limited" and
+//! keeps `upto` where it was, so a well-behaved rater sends them again
+//! later and nothing is lost. Applied ratings are never limited (each needs
+//! a pending query). A flood costs the learner a read of the ratings queue
+//! per poll (at most its buffer, the rest overflowing), not a disk write a
+//! message.
+//!
 //! Checkpoints ([`Ratings::snapshot`], [`Ratings::resume`]): the whole state
 //! but the log, which is never rewritten. A resumed run takes the ratings
 //! that `ratings.jsonl` stored after its checkpoint from the log as their
@@ -46,6 +57,49 @@ use std::time::{Duration, Instant};
 
 /// `ratings.jsonl` in the run directory: one line per rating received.
 pub const RATINGS_LOG: &str = "ratings.jsonl";
+
+/// Refused ratings stored per second from one source, after a burst.
+pub const REFUSALS_PER_S: u32 = 20;
+/// Refused ratings one source may have stored at once before the rate holds.
+pub const REFUSAL_BURST: u32 = 50;
+/// Refused ratings stored per second from all sources together.
+pub const ALL_REFUSALS_PER_S: u32 = 100;
+/// Rate-limited sources told so in one poll (the rest next time).
+const LIMITED_ACKS_PER_POLL: usize = 64;
+
+/// The rate limits of [`REFUSALS_PER_S`] and [`ALL_REFUSALS_PER_S`]
+/// (`governor`'s GCRA, kept per source in a map shrunk at each poll).
+struct RefusalLimits {
+    per_source: governor::DefaultKeyedRateLimiter<u64>,
+    all: governor::DefaultDirectRateLimiter,
+    /// Ratings left unjudged for a limit so far.
+    limited: u64,
+    /// When the last "rate limited" line went to stderr (one a second).
+    told: Option<Instant>,
+}
+
+impl RefusalLimits {
+    fn new() -> RefusalLimits {
+        use governor::{Quota, RateLimiter};
+        use std::num::NonZeroU32;
+        let nz = |n: u32| NonZeroU32::new(n).expect("a positive constant");
+        RefusalLimits {
+            per_source: RateLimiter::hashmap(
+                Quota::per_second(nz(REFUSALS_PER_S)).allow_burst(nz(REFUSAL_BURST)),
+            ),
+            all: RateLimiter::direct(
+                Quota::per_second(nz(ALL_REFUSALS_PER_S)).allow_burst(nz(2 * REFUSAL_BURST)),
+            ),
+            limited: 0,
+            told: None,
+        }
+    }
+
+    /// Whether one more refusal of `source` may be stored now (takes it).
+    fn allow(&self, source: u64) -> bool {
+        self.per_source.check_key(&source).is_ok() && self.all.check().is_ok()
+    }
+}
 
 /// A query sent and not yet rated.
 #[derive(Serialize, Deserialize)]
@@ -103,6 +157,7 @@ pub struct Ratings {
     pub class_stats: ClassStats,
     pub model: RewardModel,
     refused: u64,
+    limits: RefusalLimits,
 }
 
 impl Ratings {
@@ -186,6 +241,7 @@ impl Ratings {
             class_stats: ClassStats::new(r.classes as usize, obs_dim, action_dim),
             model,
             refused: 0,
+            limits: RefusalLimits::new(),
         })
     }
 
@@ -434,14 +490,17 @@ impl Ratings {
         msgs.sort_by_key(|m| (m.source, m.seq));
         let mut taken = 0;
         let mut acks: BTreeMap<u64, AckMsg> = BTreeMap::new();
+        let mut limited: BTreeMap<u64, u64> = BTreeMap::new();
+        self.limits.per_source.retain_recent();
         for m in msgs {
-            let last = self.last_applied.entry(m.source).or_insert(0);
-            if m.seq <= *last {
-                acks.insert(m.source, AckMsg::new(m.source, *last, None));
+            // Not `entry()`: a flood of made-up sources must not grow the map.
+            let last = self.last_applied.get(&m.source).copied().unwrap_or(0);
+            if m.seq <= last {
+                acks.insert(m.source, AckMsg::new(m.source, last, None));
                 continue; // sent again before our ack arrived
             }
-            if m.seq > *last + 1 {
-                continue; // one before it is missing (a full queue): it comes again
+            if m.seq > last + 1 || limited.contains_key(&m.source) {
+                continue; // one before it is missing (a full queue, a limit): it comes again
             }
             let id = m.id();
             let verdict = if m.class >= self.classes {
@@ -458,6 +517,12 @@ impl Ratings {
             } else {
                 Ok(())
             };
+            if verdict.is_err() && !self.limits.allow(m.source) {
+                self.limits.limited += 1;
+                limited.insert(m.source, m.seq);
+                acks.remove(&m.source);
+                continue;
+            }
             let line = serde_json::json!({
                 "source": m.source, "seq": m.seq, "id": id, "class": m.class,
                 "applied": verdict.is_ok(), "reason": verdict.as_ref().err(),
@@ -466,7 +531,7 @@ impl Ratings {
                 .and_then(|()| self.log.sync_data())
                 .with_context(|| format!("storing a rating in {RATINGS_LOG}"))?;
             self.log_lines += 1;
-            *last = m.seq;
+            self.last_applied.insert(m.source, m.seq);
             match verdict {
                 Ok(()) => {
                     let p = self.pending.remove(&id).expect("checked above");
@@ -489,7 +554,29 @@ impl Ratings {
         for ack in acks.values() {
             self.end.publish_ack(ack)?;
         }
+        if !limited.is_empty() && self.limits.told.is_none_or(|t| t.elapsed().as_secs() >= 1) {
+            self.limits.told = Some(Instant::now());
+            eprintln!(
+                "mlrl-learner: rate limited {} source(s) sending refused ratings ({} left unjudged so far)",
+                limited.len(),
+                self.limits.limited
+            );
+        }
+        for (&source, &seq) in limited.iter().take(LIMITED_ACKS_PER_POLL) {
+            let last = self.last_applied.get(&source).copied().unwrap_or(0);
+            let reason = format!(
+                "rate limited: more than {REFUSALS_PER_S} refused ratings a second; \
+                 not stored, send it again later"
+            );
+            self.end
+                .publish_ack(&AckMsg::new(source, last, Some((seq, &reason))))?;
+        }
         Ok(taken)
+    }
+
+    /// Ratings left unjudged by the refusal rate limits so far.
+    pub fn rate_limited(&self) -> u64 {
+        self.limits.limited
     }
 
     /// Whether every query of the current round has its rating.
