@@ -307,7 +307,8 @@ fn sigterm_checkpoints_the_iteration_in_flight_and_the_run_resumes() {
     assert_same_run(&RunDir::new(a.join("cartpole-balance-seed0")), &run_b);
 }
 
-/// Mounts a tmpfs of `size` at `at` for the guard's life.
+/// Mounts a tmpfs of `size` at `at` for the guard's life (and unmounts
+/// what a test mounted inside it).
 struct Tmpfs(std::path::PathBuf);
 
 impl Tmpfs {
@@ -329,7 +330,10 @@ impl Tmpfs {
 
 impl Drop for Tmpfs {
     fn drop(&mut self) {
-        let _ = Command::new("umount").arg(&self.0).status();
+        let _ = Command::new("umount")
+            .arg("--recursive")
+            .arg(&self.0)
+            .status();
     }
 }
 
@@ -360,18 +364,18 @@ fn on_a_spoilt_file_system(name: &str, spoil: Spoil, cause: &str) {
         std::thread::sleep(Duration::from_millis(2));
     }
     let filler = fs_dir.join("filler");
-    let remount = |mode: &str| {
-        let out = Command::new("mount")
-            .args(["-o", &format!("remount,{mode}")])
-            .arg(&fs_dir)
-            .output()
-            .unwrap();
+    // Read-only: a read-only bind mount of the runs folder over itself (a
+    // remount of the tmpfs is refused while the run has files open); what
+    // the run opens from now on is on a read-only file system.
+    let mount = |args: &[&str]| {
+        let out = Command::new(args[0]).args(&args[1..]).output().unwrap();
         assert!(
             out.status.success(),
-            "{}",
+            "{args:?}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
     };
+    let runs_arg = runs.to_str().unwrap();
     match spoil {
         Spoil::Full => {
             use std::io::Write;
@@ -379,7 +383,10 @@ fn on_a_spoilt_file_system(name: &str, spoil: Spoil, cause: &str) {
             let block = vec![0u8; 4096];
             while f.write_all(&block).is_ok() {}
         }
-        Spoil::ReadOnly => remount("ro"),
+        Spoil::ReadOnly => {
+            mount(&["mount", "--bind", runs_arg, runs_arg]);
+            mount(&["mount", "-o", "remount,bind,ro", runs_arg]);
+        }
     }
     let status = child.wait().unwrap();
     let err = stderr_of(&mut child);
@@ -392,7 +399,7 @@ fn on_a_spoilt_file_system(name: &str, spoil: Spoil, cause: &str) {
     // uninterrupted run.
     match spoil {
         Spoil::Full => std::fs::remove_file(&filler).unwrap(),
-        Spoil::ReadOnly => remount("rw"),
+        Spoil::ReadOnly => mount(&["umount", runs_arg]),
     }
     assert!(run.has_checkpoint(), "the last checkpoint is still there");
     let out = mlrl(&["train", "--run-dir", run.path.to_str().unwrap()]);

@@ -499,16 +499,40 @@ fn assert_log_consistent(run: &RunDir) -> Vec<(u64, u64, String, u64, bool)> {
 fn a_flood_of_bad_ratings_is_rate_limited_and_the_run_goes_on() {
     use mlrl_learner::engine::ratings::{ALL_REFUSALS_PER_S, REFUSAL_BURST};
     let (train, run, mut end, id) = external_run_with_a_query("rbrl-flood");
-    // 200k ratings as fast as this process can send them: half from one
-    // source counting up (unknown segments, the pending one with an
-    // out-of-range class, repeats), half from sources made up one a message.
-    const FLOOD: u64 = 200_000;
-    let flooder = 0xF100D;
+    let limited_sources = |end: &mut RaterEnd, into: &mut Vec<u64>| {
+        for ack in end.receive_acks().unwrap() {
+            if ack.reason().starts_with("rate limited") {
+                into.push(ack.source);
+            }
+        }
+    };
     let started = Instant::now();
+    // One source sends 300 refusable ratings in order at once: past its
+    // burst it is told it is rate limited.
+    let flooder = 0xF100D;
+    for seq in 1..=300 {
+        let msg = RatingMsg::new(flooder, seq, &format!("a9-e9-s{seq}"), 0).unwrap();
+        end.publish_rating(&msg).unwrap();
+    }
     let mut limited = Vec::new();
+    while !limited.contains(&flooder) {
+        limited_sources(&mut end, &mut limited);
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the flooding source was never told it is rate limited"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Then 200k ratings as fast as this process sends them: half from one
+    // source counting up (unknown segments, the pending one with an
+    // out-of-range class), half from sources made up one a message. The
+    // learner's queue keeps the newest; what it reads of the counting source
+    // has a gap before it (the rest overflowed) and waits unjudged.
+    const FLOOD: u64 = 200_000;
+    let flood_started = Instant::now();
     for i in 0..FLOOD {
         let (source, seq) = if i % 2 == 0 {
-            (flooder, i / 2 + 1)
+            (flooder + 1, i / 2 + 1)
         } else {
             (1_000_000 + i, 1)
         };
@@ -519,30 +543,22 @@ fn a_flood_of_bad_ratings_is_rate_limited_and_the_run_goes_on() {
         };
         end.publish_rating(&msg.unwrap()).unwrap();
         if i % 1000 == 0 {
-            for ack in end.receive_acks().unwrap() {
-                if ack.reason().starts_with("rate limited") {
-                    limited.push(ack.source);
-                }
-            }
+            limited_sources(&mut end, &mut limited);
         }
     }
-    let sent_s = started.elapsed().as_secs_f64();
+    let sent_s = flood_started.elapsed().as_secs_f64();
     eprintln!(
         "flood: {FLOOD} ratings in {sent_s:.2} s ({:.0} a second)",
         FLOOD as f64 / sent_s
     );
     // The learner drains what is left in its queue.
     std::thread::sleep(Duration::from_millis(500));
-    for ack in end.receive_acks().unwrap() {
-        if ack.reason().starts_with("rate limited") {
-            limited.push(ack.source);
-        }
-    }
+    limited_sources(&mut end, &mut limited);
     let flood_s = started.elapsed().as_secs_f64();
     drop(end);
     assert!(
-        limited.contains(&flooder),
-        "the flooding source was told it is rate limited"
+        limited.iter().any(|&s| s >= 1_000_000),
+        "made-up sources were told they are rate limited (the limit in all)"
     );
     let err = finish_with_a_rater(train, &run);
     assert!(err.contains("rate limited"), "{err}");
