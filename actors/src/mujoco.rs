@@ -1,5 +1,6 @@
 //! The physics of one task: MuJoCo 3.17 through the `mujoco-rs` crate, with the
-//! accessors the tasks read and write.
+//! accessors the tasks read and write; [`ModelSpec`] edits a model (mjSpec)
+//! before it compiles.
 //!
 //! [`Physics`] owns one `mjModel` and one `mjData` (`MjData<Box<MjModel>>`). The
 //! step reproduces dm_control's `Physics.step` exactly (its `legacy_step` path),
@@ -16,6 +17,9 @@ use mujoco_rs::prelude::{
 use mujoco_rs::wrappers::MjVfs;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Once;
+
+mod spec;
+pub use spec::{ModelSpec, SensorType};
 
 /// The kinds of named MuJoCo objects the tasks look up.
 #[derive(Clone, Copy, Debug)]
@@ -107,27 +111,58 @@ macro_rules! slice_fields {
     )*};
 }
 
+/// The name the model's XML has in the VFS that holds it and its includes.
+const MODEL_FILE: &str = "model.xml";
+
+/// Sends MuJoCo's messages to [`on_message`]; once per process, before the
+/// first model is parsed.
+fn init_logging() {
+    HANDLER.call_once(|| {
+        // SAFETY: once per process, before this thread uses MuJoCo; another
+        // thread loading a model at the same time waits on the `Once`.
+        unsafe { mujoco_rs::logging::set_log_handler(on_message) }
+    });
+}
+
+/// A VFS with the model's XML as [`MODEL_FILE`] and the named assets.
+fn vfs(xml: &str, assets: &[(String, Vec<u8>)]) -> Result<MjVfs, String> {
+    let mut vfs = MjVfs::new();
+    vfs.add_from_buffer(MODEL_FILE, xml.as_bytes())
+        .map_err(|e| format!("could not add the model to the VFS: {e}"))?;
+    for (name, bytes) in assets {
+        vfs.add_from_buffer(name, bytes)
+            .map_err(|e| format!("could not add asset {name} to the VFS: {e}"))?;
+    }
+    Ok(vfs)
+}
+
 impl Physics {
     /// Compiles MJCF from a string with named assets (for `<include file=...>`),
-    /// like `mujoco.MjModel.from_xml_string(xml, assets)`.
+    /// like `mujoco.MjModel.from_xml_string(xml, assets)`. To edit the model
+    /// first, parse it with [`ModelSpec::parse`] instead.
     pub fn from_xml(xml: &str, assets: &[(String, Vec<u8>)]) -> Result<Physics, String> {
-        HANDLER.call_once(|| {
-            // SAFETY: once per process, before this thread uses MuJoCo; another
-            // thread loading a model at the same time waits on the `Once`.
-            unsafe { mujoco_rs::logging::set_log_handler(on_message) }
-        });
-        let mut vfs = MjVfs::new();
-        vfs.add_from_buffer("model.xml", xml.as_bytes())
-            .map_err(|e| format!("could not add the model to the VFS: {e}"))?;
-        for (name, bytes) in assets {
-            vfs.add_from_buffer(name, bytes)
-                .map_err(|e| format!("could not add asset {name} to the VFS: {e}"))?;
-        }
-        let model = MjModel::from_xml_vfs("model.xml", &vfs).map_err(|e| e.to_string())?;
+        init_logging();
+        let vfs = vfs(xml, assets)?;
+        let model = MjModel::from_xml_vfs(MODEL_FILE, &vfs).map_err(|e| e.to_string())?;
+        Physics::from_model(model)
+    }
+
+    fn from_model(model: MjModel) -> Result<Physics, String> {
         let rk4 = model.opt().integrator == MjtIntegrator::mjINT_RK4 as i32;
         let data = MjData::try_new(Box::new(model))
             .map_err(|e| format!("mj_makeData failed (out of memory?): {e}"))?;
         Ok(Physics { data, rk4 })
+    }
+
+    /// The model in MuJoCo's binary format (`mj_saveModel`): equal bytes, equal
+    /// models (sizes, ids, names, every parameter).
+    pub fn model_bytes(&self) -> Result<Vec<u8>, String> {
+        let model = self.data.model();
+        let mut bytes = vec![0; model.size()];
+        model
+            .save_to_buffer(&mut bytes)
+            .map_err(|e| format!("mj_saveModel failed: {e}"))?;
+        Ok(bytes)
     }
 
     fn m(&self) -> &mjModel {
