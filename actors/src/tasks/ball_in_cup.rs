@@ -25,7 +25,7 @@ struct BallInCup {
 }
 
 pub fn catch(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
-    let physics = suite::load(dir, "ball_in_cup.xml", Ok)?;
+    let physics = suite::load(dir, "ball_in_cup.xml")?;
     let ball_x = physics.id(Obj::Joint, "ball_x")?;
     let ball_z = physics.id(Obj::Joint, "ball_z")?;
     let target_site = physics.id(Obj::Site, "target")?;

@@ -23,7 +23,7 @@ struct Balance {
 }
 
 pub fn balance(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
-    let physics = suite::load(dir, "cartpole.xml", Ok)?;
+    let physics = suite::load(dir, "cartpole.xml")?;
     let slider = physics.id(Obj::Joint, "slider")?;
     let task = Balance {
         slider_qpos: physics.jnt_qposadr(slider),

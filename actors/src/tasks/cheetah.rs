@@ -23,7 +23,7 @@ struct Run {
 }
 
 pub fn run(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
-    let physics = suite::load(dir, "cheetah.xml", Ok)?;
+    let physics = suite::load(dir, "cheetah.xml")?;
     // The indexing of `initialize_episode` assumes one dof per joint.
     if physics.nq() != physics.njnt() || physics.nq() != 9 || physics.nv() != 9 {
         return Err(format!(

@@ -37,7 +37,7 @@ struct Spin {
 }
 
 pub fn spin(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
-    let mut physics = suite::load(dir, "finger.xml", Ok)?;
+    let mut physics = suite::load(dir, "finger.xml")?;
     let sensor = |name| physics.id(Obj::Sensor, name);
     let hinge = physics.id(Obj::Joint, "hinge")?;
     let task = Spin {

@@ -11,7 +11,6 @@ mod ball_in_cup;
 mod cartpole;
 mod cheetah;
 mod finger;
-mod mjcf_edit;
 mod quadruped;
 mod suite;
 mod walker;

@@ -2,13 +2,13 @@
 //! `desired_speed=_WALK_SPEED`, on `make_model(floor_size=_DEFAULT_TIME_LIMIT *
 //! _WALK_SPEED)`: no terrain, no rangefinders, no walls and ball).
 //!
-//! dm_control edits the model with lxml; there is no XML crate here, so
-//! [`make_model`] does the same edits on the text with the small scanner in
-//! [`xml`]: set the floor's size, remove the four walls, the ball body, the
-//! target site, the terrain geom and every `<rangefinder>` sensor.
+//! dm_control edits the model's XML with lxml; [`make_model`] makes the same
+//! edits on the parsed model with MuJoCo's mjSpec ([`ModelSpec`]): set the
+//! floor's size, delete the four walls, the ball body, the target site, the
+//! terrain geom and every rangefinder sensor.
 
-use super::{mjcf_edit, suite, ObsKey, Task, TaskRng, TaskSpec};
-use crate::mujoco::{Obj, Physics, JNT_HINGE};
+use super::{suite, ObsKey, Task, TaskRng, TaskSpec};
+use crate::mujoco::{ModelSpec, Obj, Physics, SensorType, JNT_HINGE};
 use crate::rewards::{tolerance, Sigmoid};
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -49,31 +49,25 @@ const FORCE_TORQUE_SENSORS: [&str; 8] = [
     "torque_toe_back_left",
 ];
 
-/// Python's `str(float)` for the values used here (shortest round-trip form,
-/// with a `.0` on integers, e.g. `10.0`).
-fn py_float(x: f64) -> String {
-    format!("{x:?}")
-}
-
 /// `make_model(floor_size, terrain=False, rangefinders=False,
-/// walls_and_ball=False)` applied to the text of `quadruped.xml`.
-fn make_model(xml: String, floor_size: Option<f64>) -> Result<String, String> {
-    let mut xml = xml;
+/// walls_and_ball=False)` applied to the parsed `quadruped.xml`. dm_control
+/// writes the floor's size as the text `f'{floor_size} {floor_size} .5'`,
+/// which parses back to these doubles (Python's `str(float)` round-trips).
+fn make_model(spec: &mut ModelSpec, floor_size: Option<f64>) -> Result<(), String> {
     if let Some(size) = floor_size {
-        let s = py_float(size);
-        xml = mjcf_edit::set_attribute(&xml, "geom", "floor", "size", &format!("{s} {s} .5"))?;
+        spec.set_geom_size("floor", [size, size, 0.5])?;
     }
     // Walls, ball and target.
     for wall in WALLS {
-        xml = mjcf_edit::remove_element(&xml, "geom", wall)?;
+        spec.delete(Obj::Geom, wall)?;
     }
-    xml = mjcf_edit::remove_element(&xml, "body", "ball")?;
-    xml = mjcf_edit::remove_element(&xml, "site", "target")?;
+    spec.delete(Obj::Body, "ball")?;
+    spec.delete(Obj::Site, "target")?;
     // Terrain.
-    xml = mjcf_edit::remove_element(&xml, "geom", "terrain")?;
+    spec.delete(Obj::Geom, "terrain")?;
     // Rangefinders (`findall('.//rangefinder')`: none is not an error).
-    let (xml, _removed) = mjcf_edit::remove_all(&xml, "rangefinder")?;
-    Ok(xml)
+    spec.delete_sensors(SensorType::Rangefinder)?;
+    Ok(())
 }
 
 struct Move {
@@ -90,8 +84,8 @@ struct Move {
 
 pub fn walk(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
     let floor_size = DEFAULT_TIME_LIMIT * WALK_SPEED;
-    let physics = suite::load(dir, "quadruped.xml", |xml| {
-        make_model(xml, Some(floor_size))
+    let physics = suite::load_edited(dir, "quadruped.xml", |spec| {
+        make_model(spec, Some(floor_size))
     })?;
     let root = physics.id(Obj::Joint, "root")?;
     let hinges: Vec<usize> = (0..physics.njnt())
@@ -254,14 +248,5 @@ mod tests {
         assert!(p.id(Obj::Site, "target").is_err());
         assert!(p.id(Obj::Sensor, "rf_00").is_err());
         assert!(p.id(Obj::Site, "rf_00").is_ok());
-    }
-
-    #[test]
-    fn python_float_format() {
-        assert_eq!(
-            super::py_float(super::DEFAULT_TIME_LIMIT * super::WALK_SPEED),
-            "10.0"
-        );
-        assert_eq!(super::py_float(0.5), "0.5");
     }
 }

@@ -1,6 +1,7 @@
 //! Finds the installed dm_control suite and reads its MJCF models and the
 //! shared assets (`suite/common/*.xml`), as `dm_control.suite.common` does.
 
+use crate::mujoco::{ModelSpec, Physics};
 use std::path::{Path, PathBuf};
 
 /// Where the dm_control suite could not be found or read.
@@ -71,12 +72,19 @@ pub fn assets(dir: &Path) -> Result<Vec<(String, Vec<u8>)>, String> {
         .collect()
 }
 
-/// Loads `suite/<file>` with the common assets, applying `edit` to the XML first.
-pub fn load(
+/// Loads `suite/<file>` with the common assets.
+pub fn load(dir: &Path, file: &str) -> Result<Physics, String> {
+    Physics::from_xml(&read_model(dir, file)?, &assets(dir)?)
+}
+
+/// Loads `suite/<file>` with the common assets, applying `edit` to the parsed
+/// model before it compiles (the Python task's edits to its MJCF).
+pub fn load_edited(
     dir: &Path,
     file: &str,
-    edit: impl FnOnce(String) -> Result<String, String>,
-) -> Result<crate::mujoco::Physics, String> {
-    let xml = edit(read_model(dir, file)?)?;
-    crate::mujoco::Physics::from_xml(&xml, &assets(dir)?)
+    edit: impl FnOnce(&mut ModelSpec) -> Result<(), String>,
+) -> Result<Physics, String> {
+    let mut spec = ModelSpec::parse(&read_model(dir, file)?, &assets(dir)?)?;
+    edit(&mut spec).map_err(|e| format!("editing {file}: {e}"))?;
+    spec.compile()
 }

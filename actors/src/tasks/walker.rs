@@ -32,7 +32,7 @@ struct Walk {
 }
 
 pub fn walk(dir: &Path) -> Result<(Physics, Box<dyn Task>), String> {
-    let physics = suite::load(dir, "walker.xml", Ok)?;
+    let physics = suite::load(dir, "walker.xml")?;
     if physics.nbody() != 8 || physics.nv() != 9 {
         return Err(format!(
             "expected 8 bodies and 9 dofs, got nbody = {}, nv = {}",
