@@ -2,6 +2,7 @@
 //! 300 random actions from the post-reset state give every observation value
 //! and reward within 1e-6 of dm_control's, with the same keys in the same order.
 //! The reference traces are generated here from the installed dm_control.
+//! Each task's compiled model is dm_control's, byte for byte.
 
 mod common;
 use common::*;
@@ -123,4 +124,26 @@ fn walker_walk_matches_dm_control() {
 #[test]
 fn quadruped_walk_matches_dm_control() {
     check_task("quadruped-walk");
+}
+
+/// Every task compiles to dm_control's model, byte for byte in MuJoCo's binary
+/// format (`mj_saveModel`): the same elements in the same order (ids), names
+/// and parameters; quadruped's after `make_model`'s edits, finger's after
+/// `initialize_episode`'s.
+#[test]
+fn models_are_dm_controls() {
+    let dir = scratch("fidelity-models");
+    run_reference_script("save_models.py", &["--out", dir.to_str().unwrap()]);
+    for task in mlrl_actors::TASK_NAMES {
+        let env = mlrl_actors::Env::new(task).expect("task loads");
+        let ours = env.physics().model_bytes().expect("mj_saveModel");
+        let theirs = std::fs::read(dir.join(format!("{task}.mjb"))).unwrap();
+        let first_diff = ours.iter().zip(&theirs).position(|(a, b)| a != b);
+        assert!(
+            ours.len() == theirs.len() && first_diff.is_none(),
+            "{task}: models differ ({} vs {} bytes, first difference at byte {first_diff:?})",
+            ours.len(),
+            theirs.len()
+        );
+    }
 }
