@@ -5,18 +5,12 @@
 
 mod common;
 use common::*;
+use mlrl_shared::run_dir::mean_se;
 use serde_json::Value;
 
 /// dm_control episodes per task (its cost dominates) and ours.
 const REFERENCE_EPISODES: usize = 30;
 const OUR_EPISODES: usize = 100;
-
-fn mean_se(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-    (mean, (var / n).sqrt())
-}
 
 fn check_task(task: &str) {
     let dir = scratch(&format!("random-returns-{task}"));

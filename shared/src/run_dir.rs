@@ -443,6 +443,16 @@ pub fn keep_rows_upto(path: &Path, column: &str, max: f64) -> Result<(), InputEr
 mod tests {
     use super::*;
 
+    #[test]
+    fn mean_and_standard_error() {
+        let (m, se) = mean_se(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((se - (5.0f64 / 3.0 / 4.0).sqrt()).abs() < 1e-15);
+        assert_eq!(mean_se(&[7.0]), (7.0, 0.0));
+        let (m, se) = mean_se(&[]);
+        assert!(m.is_nan() && se.is_nan());
+    }
+
     fn dir(name: &str) -> RunDir {
         let d = std::env::temp_dir().join(format!("mlrl-rundir-{}-{name}", std::process::id()));
         let _ = fs::remove_dir_all(&d);

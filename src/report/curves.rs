@@ -13,8 +13,7 @@
 //! tail. The SE needs two seeds; with one it is `None` (no band there). A
 //! seed with two rows at one step counts the last.
 
-use super::stats::{mean, standard_error};
-use mlrl_shared::run_dir::EvalRow;
+use mlrl_shared::run_dir::{mean_se, EvalRow};
 use std::collections::BTreeMap;
 
 /// One point of a mean curve.
@@ -45,11 +44,14 @@ pub fn mean_curve(seeds: &[&[EvalRow]]) -> Vec<CurvePoint> {
     let quorum = (seeds.len() / 2 + seeds.len() % 2).max(1);
     at.into_iter()
         .filter(|(_, xs)| xs.len() >= quorum)
-        .map(|(env_steps, xs)| CurvePoint {
-            env_steps,
-            seeds: xs.len(),
-            mean: mean(&xs).expect("at least one seed"),
-            se: standard_error(&xs),
+        .map(|(env_steps, xs)| {
+            let (mean, se) = mean_se(&xs);
+            CurvePoint {
+                env_steps,
+                seeds: xs.len(),
+                mean,
+                se: (xs.len() >= 2).then_some(se),
+            }
         })
         .collect()
 }

@@ -1,41 +1,19 @@
 //! Summary statistics and Welch's t-test for `mlrl report`, in f64.
 //!
-//! For: mean, sample standard deviation and standard error of one cell's
-//! per-seed final returns; Welch's unequal-variance t-test between two cells
-//! (from the samples or from printed mean ± SE, as in the paper's Table 2);
-//! Student's t distribution from `statrs`.
+//! For: the mean and standard error of one cell's per-seed final returns
+//! ([`Summary`], from [`mean_se`], the formula of every `eval.csv` row);
+//! Welch's unequal-variance t-test between two cells (from the samples or
+//! from printed mean ± SE, as in the paper's Table 2); Student's t
+//! distribution from `statrs`.
 //! Not for: anything that needs other distributions, or streaming moments
 //! (`mlrl_learner::stats` has those).
 //!
-//! Degenerate inputs give `None`, never NaN and never a panic: an empty sample
-//! has no mean, fewer than two values have no standard deviation, a t-test
-//! needs two values per group. The one degenerate case that still has an
+//! Degenerate inputs give `None`, never NaN and never a panic: fewer than two
+//! values have no standard error, a t-test needs two values per group. The one degenerate case that still has an
 //! answer — both groups with zero variance — is documented at [`welch`].
 
+use mlrl_shared::run_dir::mean_se;
 use statrs::distribution::{ContinuousCDF, StudentsT};
-
-/// Arithmetic mean; `None` for an empty slice.
-pub fn mean(xs: &[f64]) -> Option<f64> {
-    if xs.is_empty() {
-        return None;
-    }
-    Some(xs.iter().sum::<f64>() / xs.len() as f64)
-}
-
-/// Sample standard deviation (divisor `len − 1`, two-pass); `None` below two values.
-pub fn sample_sd(xs: &[f64]) -> Option<f64> {
-    if xs.len() < 2 {
-        return None;
-    }
-    let m = mean(xs)?;
-    let ss: f64 = xs.iter().map(|x| (x - m) * (x - m)).sum();
-    Some((ss / (xs.len() - 1) as f64).sqrt())
-}
-
-/// Standard error of the mean, `sd / √len`; `None` below two values.
-pub fn standard_error(xs: &[f64]) -> Option<f64> {
-    Some(sample_sd(xs)? / (xs.len() as f64).sqrt())
-}
 
 /// What a t-test needs to know of one group: size, mean and standard error.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -46,12 +24,16 @@ pub struct Summary {
 }
 
 impl Summary {
-    /// The summary of a sample; `None` below two values.
+    /// The summary of a sample ([`mean_se`]); `None` below two values.
     pub fn of(xs: &[f64]) -> Option<Summary> {
+        if xs.len() < 2 {
+            return None;
+        }
+        let (mean, se) = mean_se(xs);
         Some(Summary {
             count: xs.len(),
-            mean: mean(xs)?,
-            se: standard_error(xs)?,
+            mean,
+            se,
         })
     }
 }
@@ -139,12 +121,11 @@ mod tests {
     }
 
     #[test]
-    fn mean_sd_and_se_by_hand() {
-        let xs = [1.0, 2.0, 3.0, 4.0, 5.0];
+    fn mean_and_se_by_hand() {
+        let s = Summary::of(&[1.0, 2.0, 3.0, 4.0, 5.0]).unwrap();
         // Σ(x − 3)² = 10, s² = 10/4, SE = √(2.5/5) = √0.5.
-        assert_eq!(mean(&xs), Some(3.0));
-        close(sample_sd(&xs).unwrap(), 2.5f64.sqrt(), 1e-15);
-        close(standard_error(&xs).unwrap(), 0.5f64.sqrt(), 1e-15);
+        assert_eq!((s.count, s.mean), (5, 3.0));
+        close(s.se, 0.5f64.sqrt(), 1e-15);
         let s = Summary::of(&[10.0, 14.0]).unwrap();
         // s² = 8, SE = √(8/2) = 2.
         assert_eq!((s.count, s.mean), (2, 12.0));
@@ -153,10 +134,7 @@ mod tests {
 
     #[test]
     fn too_few_values_give_none() {
-        assert_eq!(mean(&[]), None);
-        assert_eq!(mean(&[7.0]), Some(7.0));
-        assert_eq!(sample_sd(&[7.0]), None);
-        assert_eq!(standard_error(&[]), None);
+        assert_eq!(Summary::of(&[]), None);
         assert_eq!(Summary::of(&[7.0]), None);
         assert_eq!(welch_samples(&[1.0], &[1.0, 2.0, 3.0]), None);
         let bad = Summary {
