@@ -5,7 +5,6 @@
 use crate::tasks::{Env, EnvError};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::segments_file::SegmentRecord;
-use rand::Rng;
 
 /// The policy that acts while recording.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,8 +30,6 @@ pub fn record_segments(
     let mut env = Env::new(task)?;
     let mut init_rng = rng(seed, Purpose::EnvInit(0));
     let mut action_rng = rng(seed, Purpose::Actions(0));
-    let (low, high) = env.action_bounds();
-    let (low, high) = (low.to_vec(), high.to_vec());
     let mut obs = vec![0.0; env.obs_dim()];
     let mut action = vec![0.0; env.action_dim()];
     let state_size = env.physics().state_size();
@@ -52,9 +49,7 @@ pub fn record_segments(
             });
             seg.states.extend(env.physics().state());
             if policy == RecordPolicy::Random {
-                for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(&high)) {
-                    *a = lo + (hi - lo) * action_rng.gen::<f64>();
-                }
+                env.random_action(&mut action_rng, &mut action);
             }
             let step = env.step(&action, &mut obs);
             seg.rewards.push(step.reward);

@@ -2,7 +2,6 @@
 
 use mlrl_actors::Env;
 use mlrl_shared::seeding::{rng, Purpose, Rng};
-use rand::Rng as _;
 use std::time::{Duration, Instant};
 
 /// The value after `--name` on the command line, if any.
@@ -28,13 +27,11 @@ pub fn median(mut xs: Vec<f64>) -> f64 {
 
 /// `n` actions uniform in `env`'s action bounds.
 pub fn random_actions(env: &Env, n: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
-    let (low, high) = env.action_bounds();
     (0..n)
         .map(|_| {
-            low.iter()
-                .zip(high)
-                .map(|(&l, &h)| l + (h - l) * rng.gen::<f64>())
-                .collect()
+            let mut action = vec![0.0; env.action_dim()];
+            env.random_action(rng, &mut action);
+            action
         })
         .collect()
 }

@@ -12,7 +12,6 @@
 use mlrl_actors::Env;
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::segments_file::{self, SegmentRecord};
-use rand::Rng;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -44,9 +43,7 @@ fn cartpole_segments(n: usize, steps: usize) -> Vec<SegmentRecord> {
             };
             for _ in 0..steps {
                 seg.states.extend(env.physics().state());
-                for a in &mut action {
-                    *a = actions.gen_range(-1.0..=1.0);
-                }
+                env.random_action(&mut actions, &mut action);
                 seg.rewards.push(env.step(&action, &mut obs).reward);
             }
             seg

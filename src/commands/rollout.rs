@@ -10,7 +10,6 @@ use mlrl_actors::policy::GaussianPolicy;
 use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::{input_error, InputError};
-use rand::Rng;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -80,8 +79,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut actor = actor;
     let mut init_rng = rng(args.seed, Purpose::EnvInit(0));
     let mut action_rng = rng(args.seed, Purpose::Actions(0));
-    let (low, high) = env.action_bounds();
-    let (low, high) = (low.to_vec(), high.to_vec());
     let mut obs = vec![0.0; env.obs_dim()];
     let mut action = vec![0.0; env.action_dim()];
     let mut raw = vec![0.0f32; env.action_dim()];
@@ -93,9 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         loop {
             match &mut actor {
                 Actor::Random => {
-                    for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(&high)) {
-                        *a = lo + (hi - lo) * action_rng.gen::<f64>();
-                    }
+                    env.random_action(&mut action_rng, &mut action);
                 }
                 Actor::Zero => {}
                 Actor::Trained(p) => p.act(

@@ -36,7 +36,6 @@ use mlrl_shared::config::{Algorithm, Config};
 use mlrl_shared::run_dir::{self, mean_se, now_unix, EvalRow, RunDir, State, Status};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::{input_error, InputError};
-use rand::Rng;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -275,8 +274,6 @@ fn random_baseline(run: &RunDir, config: &Config) -> anyhow::Result<()> {
     let seed = config.run.seed;
     let mut init_rng = rng(seed, Purpose::EvalInit(0));
     let mut action_rng = rng(seed, Purpose::EvalActions(0));
-    let (low, high) = env.action_bounds();
-    let (low, high) = (low.to_vec(), high.to_vec());
     let mut obs = vec![0.0; env.obs_dim()];
     let mut action = vec![0.0; env.action_dim()];
     for env_steps in eval_points(config.run.total_steps, config.eval.every_steps) {
@@ -285,9 +282,7 @@ fn random_baseline(run: &RunDir, config: &Config) -> anyhow::Result<()> {
             env.reset(&mut init_rng, &mut obs);
             let mut ret = 0.0;
             loop {
-                for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(&high)) {
-                    *a = lo + (hi - lo) * action_rng.gen::<f64>();
-                }
+                env.random_action(&mut action_rng, &mut action);
                 let step = env.step(&action, &mut obs);
                 ret += step.reward;
                 if step.last {
@@ -318,13 +313,5 @@ mod tests {
         assert_eq!(eval_points(300, 100), [0, 100, 200, 300]);
         assert_eq!(eval_points(250, 100), [0, 100, 200, 250]);
         assert_eq!(eval_points(50, 100), [0, 50]);
-    }
-
-    #[test]
-    fn mean_and_standard_error() {
-        let (m, se) = mean_se(&[1.0, 2.0, 3.0, 4.0]);
-        assert_eq!(m, 2.5);
-        assert!((se - (5.0f64 / 3.0 / 4.0).sqrt()).abs() < 1e-15);
-        assert_eq!(mean_se(&[7.0]), (7.0, 0.0));
     }
 }

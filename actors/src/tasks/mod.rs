@@ -210,6 +210,16 @@ impl Env {
     pub fn action_bounds(&self) -> (&[f64], &[f64]) {
         (&self.action_low, &self.action_high)
     }
+    /// One action uniform in the bounds into `action`: component i is
+    /// `low[i] + (high[i] − low[i]) · U[0, 1)`, drawn in order from `rng`
+    /// ([`randomizers::uniform`]). The random policy everywhere: the random
+    /// baseline, `mlrl rollout --policy random`, recorded segments, benchmarks.
+    pub fn random_action(&self, rng: &mut TaskRng, action: &mut [f64]) {
+        let bounds = self.action_low.iter().zip(&self.action_high);
+        for (a, (&low, &high)) in action.iter_mut().zip(bounds) {
+            *a = randomizers::uniform(rng, low, high);
+        }
+    }
     /// Physics steps per agent step.
     pub fn n_sub_steps(&self) -> usize {
         self.n_sub_steps
