@@ -3,6 +3,7 @@
 //! validation lives here.
 
 pub mod config;
+pub mod name;
 pub mod policy_file;
 pub mod rating_wire;
 pub mod run_dir;

@@ -8,8 +8,8 @@
 //! {"id":"a0-e3-s12050","task":"walker-walk","state_size":18,"states":[...],"rewards":[...]}
 //! ```
 //!
-//! - `id`: unique within the file; 1 to 100 ASCII letters, digits, `.`, `_`, `-`
-//!   (it names the segment's video file);
+//! - `id`: unique within the file; 1 to 100 ASCII letters, digits, `.`, `_`, `-`,
+//!   not starting with `.` ([`crate::name`]; it names the segment's video file);
 //! - `task`: one of [`crate::config::TASKS`];
 //! - `states`: L × `state_size` numbers, row-major, the MuJoCo
 //!   `mjSTATE_INTEGRATION` state before each of the segment's L steps (what
@@ -56,8 +56,9 @@ impl SegmentRecord {
     pub fn validate(&self) -> Result<(), String> {
         if !valid_id(&self.id) {
             return Err(format!(
-                "id = {:?}: expected 1 to 100 ASCII letters, digits, '.', '_' or '-'",
-                self.id
+                "id = {:?}: expected 1 to 100 {}",
+                self.id,
+                crate::name::NAME_RULE
             ));
         }
         if !TASKS.contains(&self.task.as_str()) {
@@ -91,13 +92,10 @@ impl SegmentRecord {
     }
 }
 
-/// Whether `id` may name a segment (and its video file).
+/// Whether `id` may name a segment (and its video file): the name rule
+/// ([`crate::name::is_name`]), at most 100 characters.
 pub fn valid_id(id: &str) -> bool {
-    (1..=100).contains(&id.len())
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
-        && !id.starts_with('.')
+    id.len() <= 100 && crate::name::is_name(id)
 }
 
 /// Parses a segments file's text; `source` names it in errors. Ids must be

@@ -20,6 +20,7 @@
 //! grid's points and their names; it reads no config file.
 
 use mlrl_shared::config::Config;
+use mlrl_shared::name::{is_name, is_name_char, NAME_RULE};
 use mlrl_shared::{input_error, InputError};
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::Deserialize;
@@ -254,13 +255,7 @@ pub fn name_part(key: &str, label: &str, value: &Value) -> String {
         _ => format!("{label}-{word}"),
     };
     part.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "._-".contains(c) {
-                c
-            } else {
-                '-'
-            }
-        })
+        .map(|c| if is_name_char(c) { c } else { '-' })
         .collect()
 }
 
@@ -313,16 +308,11 @@ pub fn fill_template(
 
 /// The sweep's name names its directory: the rule of `run.name`.
 fn check_name(field: &str, name: &str) -> Result<(), String> {
-    let ok = !name.is_empty()
-        && !name.starts_with('.')
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
-    if ok {
+    if is_name(name) {
         Ok(())
     } else {
         Err(format!(
-            "{field} = {name:?}: expected ASCII letters, digits, '.', '_' and '-', not starting with '.' (it names the sweep's directory)"
+            "{field} = {name:?}: expected {NAME_RULE} (it names the sweep's directory)"
         ))
     }
 }

@@ -2,6 +2,7 @@
 //! `section.field = value: expected ...`.
 
 use super::{Config, TASKS};
+use crate::name::{is_name, NAME_RULE};
 use crate::{input_error, InputError};
 use std::fmt::Display;
 
@@ -24,16 +25,11 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
     let task_ok = TASKS.contains(&run.task.as_str());
     check("run.task", quoted(&run.task), task_ok, &tasks_expected())?;
     if let Some(name) = &run.name {
-        let ok = !name.is_empty()
-            && !name.starts_with('.')
-            && name
-                .chars()
-                .all(|ch| ch.is_ascii_alphanumeric() || "._-".contains(ch));
         check(
             "run.name",
             quoted(name),
-            ok,
-            "a name of ASCII letters, digits, '.', '_' and '-', not starting with '.' (it names the run's directory)",
+            is_name(name),
+            &format!("a name of {NAME_RULE} (it names the run's directory)"),
         )?;
     }
 
