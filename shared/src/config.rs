@@ -703,28 +703,36 @@ fn merge(bottom: &mut Value, top: Value) {
     }
 }
 
-/// Parses `key.path=value` into a tree holding just that value, checked
-/// against the schema (unknown key, wrong type) with the argument named.
+/// Parses `key.path=value` into a tree holding just that value
+/// ([`override_tree`]), with the argument named in errors.
 fn parse_override(raw: &str) -> Result<Value, InputError> {
     let Some((key, value)) = raw.split_once('=') else {
         return Err(input_error!(
             "--set {raw:?}: expected KEY=VALUE, e.g. ppo.clip_range=0.2"
         ));
     };
-    let key = key.trim();
+    override_tree(key.trim(), parse_value(value.trim()))
+        .map_err(|e| input_error!("--set {raw:?}: {e}"))
+}
+
+/// The tree `{a = {b = value}}` of the dotted key `a.b` and `value`, checked
+/// against the schema (an unknown key, a wrong type): the one reading of an
+/// override, for `--set` and a sweep's `[set]` and axes. Parts are trimmed;
+/// the error says what is wrong and leaves naming the argument to the caller.
+pub fn override_tree(key: &str, value: Value) -> Result<Value, String> {
     let parts: Vec<&str> = key.split('.').map(str::trim).collect();
     if parts.iter().any(|p| p.is_empty()) {
-        return Err(input_error!(
-            "--set {raw:?}: the key {key:?} is empty or has an empty part; expected a dotted path such as ppo.clip_range"
+        return Err(format!(
+            "the key {key:?} is empty or has an empty part; expected a dotted path such as ppo.clip_range"
         ));
     }
-    let mut tree = parse_value(value.trim());
+    let mut tree = value;
     for part in parts.iter().rev() {
         let mut table = toml::map::Map::new();
         table.insert(part.to_string(), tree);
         tree = Value::Table(table);
     }
-    Config::deserialize(tree.clone()).map_err(|e| input_error!("--set {raw:?}: {e}"))?;
+    Config::deserialize(tree.clone()).map_err(|e| e.to_string())?;
     Ok(tree)
 }
 

@@ -19,7 +19,7 @@
 //! loads (`plan.rs`). This module reads and checks the file and enumerates the
 //! grid's points and their names; it reads no config file.
 
-use mlrl_shared::config::Config;
+use mlrl_shared::config::override_tree;
 use mlrl_shared::name::{is_name, is_name_char, NAME_RULE};
 use mlrl_shared::{input_error, InputError};
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
@@ -403,13 +403,7 @@ fn check_key_value(key: &str, value: &Value) -> Result<(), String> {
             "{key:?}: the sweep names each run from its axis values; remove it"
         ));
     }
-    let mut tree = value.clone();
-    for part in key.split('.').rev() {
-        let mut table = toml::value::Table::new();
-        table.insert(part.trim().to_string(), tree);
-        tree = Value::Table(table);
-    }
-    Config::deserialize(tree)
+    override_tree(key, value.clone())
         .map(|_| ())
         .map_err(|e| format!("{key:?} = {value}: {e}"))
 }
