@@ -98,12 +98,7 @@ impl RaterConfig {
     /// Checks every range; the error reads `rater.field = value: expected …`.
     pub fn validate(&self) -> Result<(), InputError> {
         let n = self.classes;
-        check(
-            "classes",
-            n,
-            (2..=10).contains(&n),
-            "an integer from 2 to 10",
-        )?;
+        mlrl_shared::config::check_classes(&format!("{SECTION}.classes"), n)?;
         if let Some([lo, hi]) = self.range {
             check(
                 "range",

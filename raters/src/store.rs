@@ -80,7 +80,7 @@ mod summary;
 pub use delivery::Delivery;
 
 use crate::aggregate::aggregate;
-use mlrl_shared::config::Aggregate;
+use mlrl_shared::config::{Aggregate, CLASSES, RATINGS_PER_SEGMENT};
 use rand::RngCore;
 use rusqlite::{params, Connection, OptionalExtension, TransactionBehavior};
 use serde::{Deserialize, Serialize};
@@ -95,10 +95,6 @@ pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
 pub const MAX_NAME_CHARS: usize = 40;
 /// Longest segment id and task name, in characters.
 pub const MAX_ID_CHARS: usize = 200;
-/// Most ratings one segment may ask for.
-pub const MAX_WANTED: u32 = 1000;
-/// Most classes a segment may have.
-pub const MAX_CLASSES: u32 = 1000;
 /// How long a session lasts unless [`Store::with_session_ttl`] says otherwise.
 pub const DEFAULT_SESSION_TTL: Duration = Duration::from_secs(30 * 24 * 3600);
 
@@ -316,16 +312,21 @@ impl Store {
                 seg.id, seg.steps
             ));
         }
-        if !(2..=MAX_CLASSES).contains(&seg.n_classes) {
+        if !CLASSES.contains(&seg.n_classes) {
             return invalid(format!(
-                "segment {:?}: n_classes must be 2 to {MAX_CLASSES}, got {}",
-                seg.id, seg.n_classes
+                "segment {:?}: n_classes must be {} to {}, got {}",
+                seg.id,
+                CLASSES.start(),
+                CLASSES.end(),
+                seg.n_classes
             ));
         }
-        if !(1..=MAX_WANTED).contains(&wanted) {
+        if !RATINGS_PER_SEGMENT.contains(&wanted) {
             return invalid(format!(
-                "segment {:?}: ratings wanted must be 1 to {MAX_WANTED}, got {wanted}",
-                seg.id
+                "segment {:?}: ratings wanted must be {} to {}, got {wanted}",
+                seg.id,
+                RATINGS_PER_SEGMENT.start(),
+                RATINGS_PER_SEGMENT.end()
             ));
         }
         let mut conn = self.conn();

@@ -863,15 +863,15 @@ fn command_line_errors_exit_2_naming_the_problem() {
         ),
         (
             vec!["web", "--segments", f, "--classes", "12"],
-            "--classes 12: expected an integer from 2 to 10",
+            "--classes = 12: expected an integer from 2 to 10",
         ),
         (
             vec!["web", "--segments", f, "--labels", "a,b"],
-            "--labels has 2 labels: expected one per class, 4",
+            "--labels = [\"a\", \"b\"]: expected one label per class, --classes = 4",
         ),
         (
             vec!["web", "--segments", f, "--ratings-per-segment", "0"],
-            "--ratings-per-segment 0",
+            "--ratings-per-segment = 0: expected an integer from 1 to 100",
         ),
         (
             vec!["web", "--segments", f, "--aggregate", "mode"],

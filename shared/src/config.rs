@@ -19,7 +19,10 @@
 
 mod validate;
 
-pub use validate::check;
+pub use validate::{
+    check, check_classes, check_labels, check_ratings_per_segment, CLASSES, MAX_LABEL_CHARS,
+    RATINGS_PER_SEGMENT,
+};
 
 #[cfg(test)]
 mod tests;

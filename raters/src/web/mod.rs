@@ -67,7 +67,9 @@ pub mod tasks;
 use crate::store::Store;
 use crate::video::VideoCache;
 use app::{App, Settings};
-use mlrl_shared::config::{default_labels, Aggregate, Config};
+use mlrl_shared::config::{
+    check_classes, check_labels, check_ratings_per_segment, default_labels, Aggregate, Config,
+};
 use mlrl_shared::run_dir::{CONFIG, RATINGS_DB, VIDEOS};
 use mlrl_shared::segments_file::SegmentRecord;
 use mlrl_shared::{input_error, InputError};
@@ -98,33 +100,12 @@ impl Rating {
         ratings_per_segment: u32,
         aggregate: Aggregate,
     ) -> Result<Rating, InputError> {
-        if !(2..=10).contains(&classes) {
-            return Err(input_error!(
-                "--classes {classes}: expected an integer from 2 to 10"
-            ));
-        }
-        if !(1..=100).contains(&ratings_per_segment) {
-            return Err(input_error!(
-                "--ratings-per-segment {ratings_per_segment}: expected an integer from 1 to 100"
-            ));
-        }
+        check_classes("--classes", classes)?;
+        check_ratings_per_segment("--ratings-per-segment", ratings_per_segment)?;
         let labels = match labels {
             None => default_labels(classes),
             Some(l) => {
-                if l.len() != classes as usize {
-                    return Err(input_error!(
-                        "--labels has {} labels: expected one per class, {classes}",
-                        l.len()
-                    ));
-                }
-                if let Some(bad) = l
-                    .iter()
-                    .find(|s| s.trim().is_empty() || s.chars().count() > 40)
-                {
-                    return Err(input_error!(
-                        "--labels: {bad:?}: expected a non-empty label of at most 40 characters"
-                    ));
-                }
+                check_labels(("--labels", &l), ("--classes", classes))?;
                 l.into_iter().map(|s| s.trim().to_string()).collect()
             }
         };

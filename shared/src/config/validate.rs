@@ -5,6 +5,7 @@ use super::{Config, TASKS};
 use crate::name::{is_name, NAME_RULE};
 use crate::{input_error, InputError};
 use std::fmt::Display;
+use std::ops::RangeInclusive;
 
 pub(super) fn config(c: &Config) -> Result<(), InputError> {
     let (run, actors, ppo, eval, rating) = (&c.run, &c.actors, &c.ppo, &c.eval, &c.rating);
@@ -89,12 +90,7 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
     at_least_one("eval.episodes", eval.episodes)?;
 
     // [rating]
-    check(
-        "rating.classes",
-        rating.classes,
-        (2..=10).contains(&rating.classes),
-        "an integer from 2 to 10",
-    )?;
+    check_classes("rating.classes", rating.classes)?;
     check(
         "rating.segment_steps",
         rating.segment_steps,
@@ -114,27 +110,9 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
         rating.round_every_steps >= 1,
         "an integer ≥ 1",
     )?;
-    check(
-        "rating.ratings_per_segment",
-        rating.ratings_per_segment,
-        (1..=100).contains(&rating.ratings_per_segment),
-        "an integer from 1 to 100",
-    )?;
+    check_ratings_per_segment("rating.ratings_per_segment", rating.ratings_per_segment)?;
     if let Some(labels) = &rating.labels {
-        check(
-            "rating.labels",
-            format!("{labels:?}"),
-            labels.len() == rating.classes as usize,
-            &format!("one label per class, rating.classes = {}", rating.classes),
-        )?;
-        for (i, label) in labels.iter().enumerate() {
-            check(
-                &format!("rating.labels[{i}]"),
-                quoted(label),
-                !label.trim().is_empty() && label.chars().count() <= 40,
-                "a non-empty label of at most 40 characters",
-            )?;
-        }
+        check_labels(("rating.labels", labels), ("rating.classes", rating.classes))?;
     }
 
     // [learner]
@@ -200,6 +178,57 @@ pub fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Resu
     } else {
         Err(input_error!("{field} = {value}: expected {expected}"))
     }
+}
+
+/// How many rating classes a segment may have: the one limit of the run's
+/// `rating.classes`, the raters' `--classes` and the ratings store.
+pub const CLASSES: RangeInclusive<u32> = 2..=10;
+/// How many ratings one segment may ask for: `rating.ratings_per_segment`,
+/// `--ratings-per-segment` and the store.
+pub const RATINGS_PER_SEGMENT: RangeInclusive<u32> = 1..=100;
+/// The longest class label, in characters.
+pub const MAX_LABEL_CHARS: usize = 40;
+
+/// `classes` in [`CLASSES`]; `field` names it in the error.
+pub fn check_classes(field: &str, classes: u32) -> Result<(), InputError> {
+    check(field, classes, CLASSES.contains(&classes), &integer_in(&CLASSES))
+}
+
+/// `n` in [`RATINGS_PER_SEGMENT`]; `field` names it in the error.
+pub fn check_ratings_per_segment(field: &str, n: u32) -> Result<(), InputError> {
+    check(
+        field,
+        n,
+        RATINGS_PER_SEGMENT.contains(&n),
+        &integer_in(&RATINGS_PER_SEGMENT),
+    )
+}
+
+/// One label per class, each with something besides spaces and at most
+/// [`MAX_LABEL_CHARS`] characters; each pair is a field's name and value.
+pub fn check_labels(
+    (field, labels): (&str, &[String]),
+    (classes_field, classes): (&str, u32),
+) -> Result<(), InputError> {
+    check(
+        field,
+        format!("{labels:?}"),
+        labels.len() == classes as usize,
+        &format!("one label per class, {classes_field} = {classes}"),
+    )?;
+    for (i, label) in labels.iter().enumerate() {
+        check(
+            &format!("{field}[{i}]"),
+            quoted(label),
+            !label.trim().is_empty() && label.chars().count() <= MAX_LABEL_CHARS,
+            &format!("a non-empty label of at most {MAX_LABEL_CHARS} characters"),
+        )?;
+    }
+    Ok(())
+}
+
+fn integer_in(range: &RangeInclusive<u32>) -> String {
+    format!("an integer from {} to {}", range.start(), range.end())
 }
 
 fn at_least_one(field: &str, value: usize) -> Result<(), InputError> {
