@@ -1,5 +1,5 @@
-//! Every individual rating out of the store, for analysis: CSV (RFC 4180
-//! quoting) or JSON Lines. Each rating has its segment id, task, rater
+//! Every individual rating out of the store, for analysis: CSV (RFC 4180,
+//! the `csv` crate's writer, CRLF line ends) or JSON Lines. Each rating has its segment id, task, rater
 //! name, class (0 the lowest) and time, both ISO 8601 UTC and unix seconds:
 //!
 //! ```text
@@ -17,7 +17,9 @@
 //! injection: a rater named `=HYPERLINK(...)` is shown as text.
 
 use crate::store::{RatingRow, Store};
+use mlrl_shared::utc::{utc, ISO_8601};
 use serde::Serialize;
+use std::borrow::Cow;
 use std::io::Write;
 use std::str::FromStr;
 
@@ -79,7 +81,7 @@ impl<'a> Line<'a> {
             task: &row.task,
             rater: &row.rater,
             class: row.class,
-            time: iso8601_utc(row.created_unix),
+            time: utc(row.created_unix, ISO_8601),
             unix: row.created_unix,
         }
     }
@@ -101,20 +103,22 @@ pub fn write_rows(
 ) -> std::io::Result<()> {
     match format {
         ExportFormat::Csv => {
-            out.write_all(b"segment_id,task,rater,class,time,unix\r\n")?;
+            let mut csv = csv::WriterBuilder::new()
+                .terminator(csv::Terminator::CRLF)
+                .from_writer(&mut *out);
+            csv.write_record(["segment_id", "task", "rater", "class", "time", "unix"])?;
             for row in rows {
                 let l = Line::of(row);
-                write!(
-                    out,
-                    "{},{},{},{},{},{}\r\n",
-                    csv_field(l.segment_id),
-                    csv_field(l.task),
-                    csv_field(l.rater),
-                    l.class,
-                    l.time,
-                    l.unix
-                )?;
+                csv.write_record([
+                    &*defuse_formula(l.segment_id),
+                    &*defuse_formula(l.task),
+                    &*defuse_formula(l.rater),
+                    &l.class.to_string(),
+                    &l.time,
+                    &l.unix.to_string(),
+                ])?;
             }
+            csv.flush()?;
         }
         ExportFormat::Jsonl => {
             for row in rows {
@@ -126,89 +130,84 @@ pub fn write_rows(
     out.flush()
 }
 
-/// A CSV field (RFC 4180): quoted, with quotes doubled, when it holds a
-/// comma, quote, CR or LF, or begins or ends with a space; a leading `'`
-/// first when it begins with a character that starts a spreadsheet formula.
-pub fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
-    let s: std::borrow::Cow<'_, str> = if s.starts_with(['=', '+', '-', '@', '\t', '\r']) {
+/// `s` with a leading `'` when it begins with a character that starts a
+/// spreadsheet formula (`=`, `+`, `-`, `@`, tab, CR); as it is otherwise.
+pub fn defuse_formula(s: &str) -> Cow<'_, str> {
+    if s.starts_with(['=', '+', '-', '@', '\t', '\r']) {
         format!("'{s}").into()
     } else {
         s.into()
-    };
-    let needs = s.contains([',', '"', '\r', '\n']) || s.starts_with(' ') || s.ends_with(' ');
-    if needs {
-        format!("\"{}\"", s.replace('"', "\"\"")).into()
-    } else {
-        s
     }
-}
-
-/// Unix seconds as ISO 8601 UTC, `YYYY-MM-DDThh:mm:ssZ`.
-pub fn iso8601_utc(unix: u64) -> String {
-    let days = (unix / 86_400) as i64;
-    let secs = unix % 86_400;
-    let (y, m, d) = civil_from_days(days);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
-        secs / 3600,
-        secs / 60 % 60,
-        secs % 60
-    )
-}
-
-/// The proleptic Gregorian date of `days` since 1970-01-01 (Howard
-/// Hinnant's `civil_from_days`).
-fn civil_from_days(days: i64) -> (i64, u32, u32) {
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097); // [0, 146096]
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365; // [0, 399]
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100); // [0, 365]
-    let mp = (5 * doy + 2) / 153; // [0, 11], March first
-    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    (y, m, d)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn iso_dates() {
-        assert_eq!(iso8601_utc(0), "1970-01-01T00:00:00Z");
-        assert_eq!(iso8601_utc(1_704_164_645), "2024-01-02T03:04:05Z");
-        // A leap day, and the last second of a century leap year.
-        assert_eq!(iso8601_utc(1_709_164_800), "2024-02-29T00:00:00Z");
-        assert_eq!(iso8601_utc(978_307_199), "2000-12-31T23:59:59Z");
-        assert_eq!(iso8601_utc(951_782_400), "2000-02-29T00:00:00Z");
-        assert_eq!(iso8601_utc(4_107_542_400), "2100-03-01T00:00:00Z");
+    /// The CSV of one rating by `rater` of segment `id`.
+    fn csv_of(id: &str, rater: &str) -> String {
+        let row = RatingRow {
+            segment_id: id.into(),
+            task: "walker-walk".into(),
+            rater: rater.into(),
+            class: 2,
+            created_unix: 1_704_164_645,
+        };
+        let mut out = Vec::new();
+        write_rows(&[row], ExportFormat::Csv, &mut out).unwrap();
+        String::from_utf8(out).unwrap()
+    }
+
+    /// The fields of `csv_of`'s row before the task, as written.
+    fn rater_field(rater: &str) -> String {
+        let text = csv_of("s1", rater);
+        let row = text.split_once("\r\n").unwrap().1;
+        let row = row.strip_prefix("s1,walker-walk,").unwrap();
+        row.strip_suffix(",2,2024-01-02T03:04:05Z,1704164645\r\n")
+            .unwrap()
+            .to_string()
     }
 
     #[test]
     fn csv_quoting() {
-        assert_eq!(csv_field("alice"), "alice");
-        assert_eq!(csv_field("Smith, J."), "\"Smith, J.\"");
-        assert_eq!(csv_field("say \"hi\""), "\"say \"\"hi\"\"\"");
-        assert_eq!(csv_field("a\nb"), "\"a\nb\"");
-        assert_eq!(csv_field(" x"), "\" x\"");
+        assert_eq!(
+            csv_of("s1", "alice"),
+            "segment_id,task,rater,class,time,unix\r\n\
+             s1,walker-walk,alice,2,2024-01-02T03:04:05Z,1704164645\r\n"
+        );
+        assert_eq!(rater_field("Smith, J."), "\"Smith, J.\"");
+        assert_eq!(rater_field("say \"hi\""), "\"say \"\"hi\"\"\"");
+        assert_eq!(rater_field("a\nb"), "\"a\nb\"");
+        // RFC 4180: spaces are part of a field, unquoted.
+        assert_eq!(rater_field(" x "), " x ");
     }
 
     #[test]
     fn csv_formulas_are_defused() {
-        assert_eq!(csv_field("=1+2"), "'=1+2");
-        assert_eq!(csv_field("+cmd"), "'+cmd");
-        assert_eq!(csv_field("-2"), "'-2");
-        assert_eq!(csv_field("@SUM(A1)"), "'@SUM(A1)");
-        assert_eq!(csv_field("\tx"), "'\tx");
+        assert_eq!(rater_field("=1+2"), "'=1+2");
+        assert_eq!(rater_field("+cmd"), "'+cmd");
+        assert_eq!(rater_field("-2"), "'-2");
+        assert_eq!(rater_field("@SUM(A1)"), "'@SUM(A1)");
+        assert_eq!(rater_field("\tx"), "'\tx");
+        assert_eq!(rater_field("\rx"), "\"'\rx\"");
         assert_eq!(
-            csv_field("=HYPERLINK(\"http://x\",\"y\")"),
+            rater_field("=HYPERLINK(\"http://x\",\"y\")"),
             "\"'=HYPERLINK(\"\"http://x\"\",\"\"y\"\")\""
         );
         // Inside a name, the characters are harmless.
-        assert_eq!(csv_field("Ada-Lovelace"), "Ada-Lovelace");
-        assert_eq!(csv_field("a0-e3-s12050"), "a0-e3-s12050");
+        assert_eq!(rater_field("Ada-Lovelace"), "Ada-Lovelace");
+        assert!(csv_of("-s1", "a").contains("\r\n'-s1,walker-walk,a,"));
+        // JSON Lines has the name as stored.
+        let row = RatingRow {
+            segment_id: "s1".into(),
+            task: "walker-walk".into(),
+            rater: "=1+2".into(),
+            class: 0,
+            created_unix: 0,
+        };
+        let mut out = Vec::new();
+        write_rows(&[row], ExportFormat::Jsonl, &mut out).unwrap();
+        assert!(String::from_utf8(out).unwrap().contains("\"rater\":\"=1+2\""));
     }
 
     #[test]

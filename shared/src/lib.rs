@@ -10,6 +10,7 @@ pub mod run_dir;
 pub mod seeding;
 pub mod segments_file;
 pub mod trace;
+pub mod utc;
 pub mod wire;
 
 /// An error in what the user gave us (a file, a flag, a config value): the CLI

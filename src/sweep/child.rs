@@ -9,6 +9,7 @@
 //! later issue).
 
 use mlrl_shared::run_dir::{self, now_unix, RunDir, State, Status};
+use mlrl_shared::utc::{utc, LOG};
 use std::fs;
 use std::io::Write;
 use std::os::unix::process::CommandExt;
@@ -26,7 +27,7 @@ pub fn start(exe: &Path, run: &RunDir, name: &str) -> anyhow::Result<Child> {
         .append(true)
         .open(&log_path)
         .map_err(|e| anyhow::anyhow!("opening {}: {e}", log_path.display()))?;
-    writeln!(log, "== mlrl sweep: {name} started {}", utc(now_unix()))?;
+    writeln!(log, "== mlrl sweep: {name} started {}", utc(now_unix(), LOG))?;
     let mut cmd = Command::new(exe);
     cmd.arg("train")
         .arg("--run-dir")
@@ -158,31 +159,5 @@ pub fn signal_name(signal: i32) -> &'static str {
         libc::SIGTERM => "SIGTERM",
         libc::SIGHUP => "SIGHUP",
         _ => "a signal",
-    }
-}
-
-/// `2026-12-13 19:51:22 UTC` from Unix seconds (the `time` crate's
-/// calendar; seconds past its year 9999 print as the Unix number).
-pub fn utc(unix: u64) -> String {
-    let format =
-        time::macros::format_description!("[year]-[month]-[day] [hour]:[minute]:[second] UTC");
-    i64::try_from(unix)
-        .ok()
-        .and_then(|u| time::OffsetDateTime::from_unix_timestamp(u).ok())
-        .and_then(|t| t.format(format).ok())
-        .unwrap_or_else(|| format!("{unix} s after the Unix epoch"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn utc_dates() {
-        assert_eq!(utc(0), "1970-01-01 00:00:00 UTC");
-        assert_eq!(utc(951_782_400), "2000-02-29 00:00:00 UTC");
-        assert_eq!(utc(1_797_191_482), "2026-12-13 19:51:22 UTC");
-        assert_eq!(utc(253_402_300_799), "9999-12-31 23:59:59 UTC");
-        assert_eq!(utc(u64::MAX), "18446744073709551615 s after the Unix epoch");
     }
 }
