@@ -21,7 +21,6 @@ use crate::store::Counts;
 use mlrl_shared::config::Config;
 use mlrl_shared::run_dir::CONFIG;
 use serde_json::{json, Value};
-use std::io::Write;
 use std::path::Path;
 
 /// The learner's per-round log in the run directory (columns: round,
@@ -59,30 +58,29 @@ impl MetricsRow {
         }
     }
 
-    /// Appends the row (and the header first if the file is new), synced.
+    /// Appends the row (and the header first if the file is new), synced;
+    /// written in one piece when the row is whole.
     pub fn append(&self, path: &Path) -> std::io::Result<()> {
         let new = !path.exists();
-        let mut f = std::fs::OpenOptions::new()
+        let f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)?;
-        let alpha = self.alpha.map(|a| format!("{a:?}")).unwrap_or_default();
-        let mut line = String::new();
+        let mut csv = csv::Writer::from_writer(f);
         if new {
-            line.push_str(METRICS_HEADER);
-            line.push('\n');
+            csv.write_record(METRICS_HEADER.split(','))?;
         }
-        line.push_str(&format!(
-            "{},{},{},{},{},{},{alpha}\n",
-            self.unix_time,
-            self.segments,
-            self.ratings,
-            self.raters,
-            self.aggregated,
-            self.delivered
-        ));
-        f.write_all(line.as_bytes())?;
-        f.sync_data()
+        let alpha = self.alpha.map(|a| format!("{a:?}")).unwrap_or_default();
+        csv.write_record([
+            self.unix_time.to_string(),
+            self.segments.to_string(),
+            self.ratings.to_string(),
+            self.raters.to_string(),
+            self.aggregated.to_string(),
+            self.delivered.to_string(),
+            alpha,
+        ])?;
+        csv.into_inner().map_err(|e| e.into_error())?.sync_data()
     }
 }
 
@@ -113,24 +111,32 @@ pub fn run_progress(run_dir: &Path) -> Result<Option<RunProgress>, String> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(format!("{}: {e}", path.display())),
     };
-    let mut lines = text.split_inclusive('\n');
-    let Some(header) = lines.next() else {
+    // Up to the last newline: the learner may be mid-line.
+    let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    let mut csv = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_reader(whole.as_bytes());
+    let bad = |e: csv::Error| format!("{}: {e}", path.display());
+    let header = csv.headers().map_err(bad)?.clone();
+    if header.is_empty() {
         return Ok(None);
-    };
-    let header: Vec<&str> = header.trim_end().split(',').collect();
-    // The last row whose newline is written (the learner may be mid-line).
-    let Some(row) = lines
-        .filter(|l| l.ends_with('\n'))
-        .map(|l| l.trim_end().split(',').collect::<Vec<&str>>())
-        .rfind(|cells| cells.len() == header.len())
-    else {
+    }
+    // The last row with every column.
+    let mut last = None;
+    for record in csv.records() {
+        let record = record.map_err(bad)?;
+        if record.len() == header.len() {
+            last = Some(record);
+        }
+    }
+    let Some(row) = last else {
         return Ok(None);
     };
     let cell = |name: &str| {
         header
             .iter()
-            .position(|&h| h == name)
-            .map(|i| row[i])
+            .position(|h| h == name)
+            .map(|i| &row[i])
             .ok_or_else(|| format!("{}: no column {name}", path.display()))
     };
     let int = |name: &str| -> Result<u64, String> {
