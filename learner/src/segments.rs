@@ -32,9 +32,6 @@ use mlrl_shared::{input_error, InputError};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 
-/// RbRL's segment length in agent steps.
-pub const DEFAULT_LENGTH: usize = 50;
-
 /// Which steps a segment is: actor, environment of that actor, and the
 /// environment's global step (steps since the run began, `sequence × steps +
 /// t` of the chunk where the segment starts) of its first step. Stable across
@@ -483,8 +480,5 @@ mod tests {
         assert!(Segmenter::new(4, 0, 4).unwrap_err().0.contains("capacity"));
         let stride = Segmenter::new(4, 10, 3).unwrap_err().0;
         assert!(stride.contains("stride: got 3"), "{stride}");
-        // The learner's default is the config's: a change to one alone fails.
-        let config = mlrl_shared::config::Config::default();
-        assert_eq!(DEFAULT_LENGTH, config.rating.segment_steps);
     }
 }

@@ -65,16 +65,34 @@ mod tests {
 
     #[test]
     fn purposes_and_seeds_give_different_reproducible_streams() {
-        let draw = |seed, p| rng(seed, p).gen::<u64>();
-        assert_eq!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::EnvInit(0)));
-        assert_ne!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::EnvInit(1)));
-        assert_ne!(draw(1, Purpose::EnvInit(0)), draw(1, Purpose::Actions(0)));
-        assert_ne!(draw(1, Purpose::EnvInit(0)), draw(2, Purpose::EnvInit(0)));
-        assert_eq!(draw(1, Purpose::Rater(0)), draw(1, Purpose::Rater(0)));
-        assert_ne!(draw(1, Purpose::Rater(0)), draw(1, Purpose::Rater(1)));
-        assert_ne!(draw(1, Purpose::Rater(0)), draw(1, Purpose::EnvInit(0)));
-        assert_ne!(draw(1, Purpose::Rater(0)), draw(1, Purpose::Actions(0)));
-        assert_ne!(draw(1, Purpose::Rater(0)), draw(2, Purpose::Rater(0)));
+        // Every purpose, at two indices, under two seeds: the first draws all
+        // differ, and drawing again gives the same.
+        let purposes = |i| {
+            [
+                Purpose::EnvInit(i),
+                Purpose::Actions(i),
+                Purpose::Rater(i),
+                Purpose::EvalInit(i),
+                Purpose::EvalActions(i),
+                Purpose::Minibatches,
+                Purpose::Torch,
+                Purpose::RewardModel(i),
+                Purpose::Queries,
+                Purpose::TorchUpdate(i),
+            ]
+        };
+        let mut seen = std::collections::HashMap::new();
+        for seed in [1, 2] {
+            for p in purposes(0).into_iter().chain(purposes(1)) {
+                let first = rng(seed, p).gen::<u64>();
+                assert_eq!(first, rng(seed, p).gen::<u64>(), "{p:?}");
+                if let Some(other) = seen.insert(first, (seed, p)) {
+                    // Purposes without an index are listed twice.
+                    assert_eq!(format!("{other:?}"), format!("{:?}", (seed, p)));
+                }
+            }
+        }
+        assert_eq!(seen.len(), 2 * (2 * 10 - 3));
     }
 
     #[test]
@@ -117,6 +135,11 @@ mod tests {
                 15845053298512879699,
             ),
             (Purpose::Queries, 5955032456197333358, 622503618820216557),
+            (
+                Purpose::TorchUpdate(5),
+                2488313922732344022,
+                12745983073062492667,
+            ),
         ];
         for (purpose, seed0, seed7) in golden {
             assert_eq!(rng(0, purpose).gen::<u64>(), seed0, "{purpose:?} seed 0");
