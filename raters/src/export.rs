@@ -207,7 +207,9 @@ mod tests {
         };
         let mut out = Vec::new();
         write_rows(&[row], ExportFormat::Jsonl, &mut out).unwrap();
-        assert!(String::from_utf8(out).unwrap().contains("\"rater\":\"=1+2\""));
+        assert!(String::from_utf8(out)
+            .unwrap()
+            .contains("\"rater\":\"=1+2\""));
     }
 
     #[test]

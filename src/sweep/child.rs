@@ -27,7 +27,11 @@ pub fn start(exe: &Path, run: &RunDir, name: &str) -> anyhow::Result<Child> {
         .append(true)
         .open(&log_path)
         .map_err(|e| anyhow::anyhow!("opening {}: {e}", log_path.display()))?;
-    writeln!(log, "== mlrl sweep: {name} started {}", utc(now_unix(), LOG))?;
+    writeln!(
+        log,
+        "== mlrl sweep: {name} started {}",
+        utc(now_unix(), LOG)
+    )?;
     let mut cmd = Command::new(exe);
     cmd.arg("train")
         .arg("--run-dir")

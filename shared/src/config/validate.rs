@@ -112,7 +112,10 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
     )?;
     check_ratings_per_segment("rating.ratings_per_segment", rating.ratings_per_segment)?;
     if let Some(labels) = &rating.labels {
-        check_labels(("rating.labels", labels), ("rating.classes", rating.classes))?;
+        check_labels(
+            ("rating.labels", labels),
+            ("rating.classes", rating.classes),
+        )?;
     }
 
     // [learner]
@@ -191,7 +194,12 @@ pub const MAX_LABEL_CHARS: usize = 40;
 
 /// `classes` in [`CLASSES`]; `field` names it in the error.
 pub fn check_classes(field: &str, classes: u32) -> Result<(), InputError> {
-    check(field, classes, CLASSES.contains(&classes), &integer_in(&CLASSES))
+    check(
+        field,
+        classes,
+        CLASSES.contains(&classes),
+        &integer_in(&CLASSES),
+    )
 }
 
 /// `n` in [`RATINGS_PER_SEGMENT`]; `field` names it in the error.
