@@ -12,7 +12,6 @@
 use mlrl_actors::Env;
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::segments_file::{self, SegmentRecord};
-use rand::Rng;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -44,9 +43,7 @@ fn cartpole_segments(n: usize, steps: usize) -> Vec<SegmentRecord> {
             };
             for _ in 0..steps {
                 seg.states.extend(env.physics().state());
-                for a in &mut action {
-                    *a = actions.gen_range(-1.0..=1.0);
-                }
+                env.random_action(&mut actions, &mut action);
                 seg.rewards.push(env.step(&action, &mut obs).reward);
             }
             seg
@@ -866,15 +863,15 @@ fn command_line_errors_exit_2_naming_the_problem() {
         ),
         (
             vec!["web", "--segments", f, "--classes", "12"],
-            "--classes 12: expected an integer from 2 to 10",
+            "--classes = 12: expected an integer from 2 to 10",
         ),
         (
             vec!["web", "--segments", f, "--labels", "a,b"],
-            "--labels has 2 labels: expected one per class, 4",
+            "--labels = [\"a\", \"b\"]: expected one label per class, --classes = 4",
         ),
         (
             vec!["web", "--segments", f, "--ratings-per-segment", "0"],
-            "--ratings-per-segment 0",
+            "--ratings-per-segment = 0: expected an integer from 1 to 100",
         ),
         (
             vec!["web", "--segments", f, "--aggregate", "mode"],

@@ -3,12 +3,14 @@
 //! validation lives here.
 
 pub mod config;
+pub mod name;
 pub mod policy_file;
 pub mod rating_wire;
 pub mod run_dir;
 pub mod seeding;
 pub mod segments_file;
 pub mod trace;
+pub mod utc;
 pub mod wire;
 
 /// An error in what the user gave us (a file, a flag, a config value): the CLI
