@@ -24,11 +24,19 @@ fn main() {
             .unwrap_or_else(|| "unknown".into())
     };
     let (mujoco, torch) = (wheel("mujoco"), wheel("torch"));
+    // The workspace's Cargo.lock: in the package's folder (the root package)
+    // or the one above (mlrl-raters, which shares this script). Only a file
+    // that exists is watched: a missing one would rerun the script, and
+    // rebuild the crate, on every build.
     let root = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo sets it"));
-    let lock = root.join("Cargo.lock");
-    println!("cargo:rerun-if-changed={}", lock.display());
-    let iceoryx2 = std::fs::read_to_string(&lock)
-        .ok()
+    let lock = [root.join("Cargo.lock"), root.join("../Cargo.lock")]
+        .into_iter()
+        .find(|p| p.is_file());
+    if let Some(lock) = &lock {
+        println!("cargo:rerun-if-changed={}", lock.display());
+    }
+    let iceoryx2 = lock
+        .and_then(|lock| std::fs::read_to_string(lock).ok())
         .and_then(|text| locked_version(&text, "iceoryx2"))
         .unwrap_or_else(|| "unknown".into());
     println!(
