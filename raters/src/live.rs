@@ -144,7 +144,7 @@ pub fn record(
         h.state_dim as usize,
         h.action_dim as usize,
     );
-    if payload.len() != t * (s + a + 1) {
+    if payload.len() != h.payload_len() {
         return Err(format!(
             "query {}: {} values, its header says {t} × ({s} + {a} + 1)",
             h.id(),

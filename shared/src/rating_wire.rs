@@ -130,10 +130,16 @@ impl Default for QueryHeader {
 }
 
 impl QueryHeader {
-    /// Payload length in f64s.
+    /// Payload length in f64s. Saturates at `usize::MAX` (which no payload
+    /// matches) for a header whose sizes overflow, as any bytes off the wire
+    /// may say.
     pub fn payload_len(&self) -> usize {
         let t = self.steps as usize;
-        t * (self.state_dim as usize + self.action_dim as usize + 1)
+        t.saturating_mul(
+            (self.state_dim as usize)
+                .saturating_add(self.action_dim as usize)
+                .saturating_add(1),
+        )
     }
     pub fn id(&self) -> String {
         from_fixed(&self.id)
@@ -218,6 +224,18 @@ pub fn from_fixed(bytes: &[u8]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by fuzz_rating_wire: sizes off the wire whose product overflows
+    /// match no payload instead of panicking.
+    #[test]
+    fn payload_len_saturates() {
+        let h = QueryHeader {
+            steps: u32::MAX,
+            state_dim: u32::MAX,
+            ..QueryHeader::default()
+        };
+        assert_eq!(h.payload_len(), usize::MAX);
+    }
 
     /// The layout table of the module doc (which other languages mirror).
     #[test]

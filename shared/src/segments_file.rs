@@ -73,7 +73,9 @@ impl SegmentRecord {
                 self.rewards.len()
             ));
         }
-        if self.state_size == 0 || self.states.len() != self.state_size * self.rewards.len() {
+        // Checked: any state_size may come from a file.
+        let expected = self.state_size.checked_mul(self.rewards.len());
+        if self.state_size == 0 || expected != Some(self.states.len()) {
             return Err(format!(
                 "states: {} values: expected state_size × steps = {} × {}",
                 self.states.len(),
@@ -179,6 +181,15 @@ mod tests {
         write(&path, &segs).unwrap();
         assert_eq!(read(&path).unwrap(), segs);
         assert_eq!(segs[0].true_return(), 0.75);
+    }
+
+    /// Found by fuzz_segments: a `state_size` whose product with the steps
+    /// overflows is an error, not a panic.
+    #[test]
+    fn huge_state_size_is_an_error() {
+        let mut s = seg("a");
+        s.state_size = usize::MAX;
+        assert!(s.validate().unwrap_err().starts_with("states: 4 values"));
     }
 
     #[test]

@@ -86,7 +86,7 @@ fn contains_non_finite_literal(text: &str) -> bool {
             }
         } else if b == b'"' {
             in_string = true;
-        } else if text[i..].starts_with("NaN") || text[i..].starts_with("Infinity") {
+        } else if bytes[i..].starts_with(b"NaN") || bytes[i..].starts_with(b"Infinity") {
             return true;
         }
     }
@@ -115,6 +115,15 @@ mod tests {
             .unwrap_err()
             .0
             .contains("\"actions\"[0] has 1 values"));
+    }
+
+    /// Found by fuzz_trace: the NaN scan of a malformed trace steps over
+    /// multi-byte characters.
+    #[test]
+    fn malformed_non_ascii_text_is_an_error() {
+        let e = Trace::parse("\u{79a} ޚNaN", "t").unwrap_err().to_string();
+        assert!(e.contains("holds NaN"), "{e}");
+        assert!(Trace::parse("ޚ", "t").is_err());
     }
 
     #[test]
