@@ -1,0 +1,8 @@
+//! The fuzz target of `checks/segments.rs` (also run over the committed
+//! inputs by the workspace's `tests/fuzz_regressions.rs`).
+#![no_main]
+
+#[path = "../checks/segments.rs"]
+mod check;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| check::check(data));
