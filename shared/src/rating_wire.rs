@@ -232,6 +232,7 @@ mod tests {
         let h = QueryHeader {
             steps: u32::MAX,
             state_dim: u32::MAX,
+            action_dim: u32::MAX,
             ..QueryHeader::default()
         };
         assert_eq!(h.payload_len(), usize::MAX);
