@@ -15,6 +15,16 @@
 //! 0 unless the data go below it, and carry ticks at 1, 2 or 5 × 10^k;
 //! steps are labelled with k and M. Text is in "DejaVu Sans, sans-serif"
 //! on a white background.
+//!
+//! Why by hand and not plotters (issue 15; docs/plots-eval/ has both PNGs and
+//! the program that made them): plotters 0.3.7's SVG is as good, but its PNGs,
+//! which would replace `rsvg-convert`, read worse. With the one text path that
+//! needs no system library (ab_glyph), glyphs are placed without their side
+//! bearings, so letter spacing is uneven ("en vironment"), and text comes out
+//! 14 % smaller than the same size in SVG; plotters-bitmap draws lines, dashes
+//! and bands without antialiasing (stair-stepped curves, dotted baselines
+//! breaking into blobs). The legend beside the plot, the one-point dot and
+//! the 1/2/5 ticks would still be ours to draw or steer.
 
 use super::curves::CurvePoint;
 use super::Algorithm;
