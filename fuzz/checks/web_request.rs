@@ -21,7 +21,7 @@ use std::time::Duration;
 const CLASSES: u32 = 4;
 /// Ratings wanted of each segment: the most a store takes, so that the
 /// segments stay to be rated.
-const RATINGS: u32 = 1000;
+const RATINGS: u32 = *mlrl_shared::config::RATINGS_PER_SEGMENT.end();
 
 fn app(name: &str, bind: &str, invite: Option<&str>) -> App {
     // The regression test's scratch folder under target/, else /tmp.
