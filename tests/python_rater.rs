@@ -23,29 +23,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// As tests/train_rbrl.rs's TINY_RBRL: 2 actors × 2 envs × 250 steps,
-/// rounds of 10 queries every 2000 steps after 2000, 40 ratings in all.
-const TINY_RBRL: &[&str] = &[
-    "run.algorithm=rbrl",
-    "run.total_steps=12000",
-    "actors.processes=2",
-    "actors.envs_per_process=2",
-    "ppo.steps_per_env=250",
-    "ppo.epochs=2",
-    "ppo.minibatch=250",
-    "ppo.policy_hidden=[32,32]",
-    "ppo.value_hidden=[32,32]",
-    "eval.every_steps=6000",
-    "eval.episodes=2",
-    "rating.pretrain_steps=2000",
-    "rating.round_every_steps=2000",
-    "rating.round_size=10",
-    "rating.budget=40",
-    "reward.hidden=[32,32]",
-    "reward.ensemble=2",
-    "reward.max_epochs=20",
-    "rating.rater=external",
-];
 const BUDGET: usize = 40;
 
 fn script() -> PathBuf {
@@ -195,7 +172,7 @@ fn python_raters_rate_a_live_training_exactly_once() {
         "--runs",
         dir.to_str().unwrap(),
     ];
-    for s in TINY_RBRL {
+    for s in common::TINY_RBRL.iter().chain(&["rating.rater=external"]) {
         args.extend(["--set", s]);
     }
     let train = Command::new(env!("CARGO_BIN_EXE_mlrl"))

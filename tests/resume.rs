@@ -42,29 +42,18 @@ const PPO: &[&str] = &[
     "learner.threads=1",
 ];
 
-/// RbRL-KL with the simulated rater (started by the learner): 12 iterations,
-/// 4 rounds of 10 ratings, a checkpoint every 2 iterations.
-const RBRL_KL: &[&str] = &[
-    "run.algorithm=rbrl-kl",
-    "run.total_steps=12000",
-    "actors.processes=2",
-    "actors.envs_per_process=2",
-    "ppo.steps_per_env=250",
-    "ppo.epochs=2",
-    "ppo.minibatch=250",
-    "ppo.policy_hidden=[32,32]",
-    "ppo.value_hidden=[32,32]",
-    "eval.every_steps=2000",
-    "eval.episodes=2",
-    "rating.pretrain_steps=2000",
-    "rating.round_every_steps=2000",
-    "rating.round_size=10",
-    "rating.budget=40",
-    "reward.hidden=[32,32]",
-    "reward.ensemble=2",
-    "reward.max_epochs=20",
-    "learner.threads=1",
-];
+/// RbRL-KL with the simulated rater (started by the learner): common's
+/// TINY_RBRL (12 iterations, 4 rounds of 10 ratings) with an evaluation, and
+/// so a checkpoint, every 2 iterations (later `--set`s win).
+fn rbrl_kl() -> Vec<&'static str> {
+    let mut sets = common::TINY_RBRL.to_vec();
+    sets.extend([
+        "run.algorithm=rbrl-kl",
+        "eval.every_steps=2000",
+        "learner.threads=1",
+    ]);
+    sets
+}
 
 fn train_args<'a>(runs: &'a str, sets: &[&'a str]) -> Vec<&'a str> {
     let mut a = vec![
@@ -256,7 +245,7 @@ fn rounds_without_time(run: &RunDir) -> Vec<String> {
 
 #[test]
 fn an_rbrl_kl_run_killed_mid_rounds_ends_as_if_never_stopped() {
-    let (a, b, killed) = straight_and_killed("resume-rbrl-kl", RBRL_KL, &[4, 7, 10]);
+    let (a, b, killed) = straight_and_killed("resume-rbrl-kl", &rbrl_kl(), &[4, 7, 10]);
     assert!(killed >= 2, "only {killed} kills landed mid-run");
     assert_same_run(&a, &b);
     assert_eq!(rounds_without_time(&a), rounds_without_time(&b));

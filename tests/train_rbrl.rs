@@ -160,23 +160,7 @@ fn wait_exit(child: &mut Child, secs: u64) -> std::process::ExitStatus {
 
 #[test]
 fn a_rater_killed_and_restarted_mid_run_loses_and_repeats_nothing() {
-    let dir = scratch("rbrl-rater-restart");
-    let runs = dir.to_str().unwrap();
-    let mut sets = TINY_RBRL.to_vec();
-    sets.push("rating.rater=external");
-    let mut train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
-        .args(args(runs, &sets))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
-    // Wait for the run directory (written before the learner starts).
-    let started = Instant::now();
-    while !run.file("status.json").exists() {
-        assert!(started.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (train, run) = start_external_run("rbrl-rater-restart");
     let mut rater = start_rater(&run.path);
     // Kill the rater once some but not all ratings are in, then restart it.
     let started = Instant::now();
@@ -198,12 +182,7 @@ fn a_rater_killed_and_restarted_mid_run_loses_and_repeats_nothing() {
         before < 40,
         "the rater was killed mid-run ({before} ratings)"
     );
-    let mut rater = start_rater(&run.path);
-    let status = wait_exit(&mut train, 180);
-    let mut err = String::new();
-    std::io::Read::read_to_string(train.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(status.success(), "{err}");
-    assert!(wait_exit(&mut rater, 30).success());
+    finish_with_a_rater(train, &run);
     let log = ratings_log(&run);
     assert_eq!(log.len(), 40, "{log:?}");
     assert_eq!(
@@ -219,40 +198,8 @@ fn a_rater_killed_and_restarted_mid_run_loses_and_repeats_nothing() {
 
 #[test]
 fn bad_ratings_are_refused_with_the_reason_and_the_run_goes_on() {
-    let dir = scratch("rbrl-refusals");
-    let runs = dir.to_str().unwrap();
-    let mut sets = TINY_RBRL.to_vec();
-    sets.push("rating.rater=external");
-    let mut train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
-        .args(args(runs, &sets))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
     // A hand-made rater: attach, wait for a query, send two bad ratings.
-    let started = Instant::now();
-    let mut end = loop {
-        if run.path.exists() {
-            let names = ServiceNames::for_run(&run.path).unwrap();
-            if let Ok(end) = RaterEnd::open(&names, false, "test-rater") {
-                break end;
-            }
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(60),
-            "no rating services"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut id = None;
-    let started = Instant::now();
-    while id.is_none() {
-        end.receive_queries(|h, _| id = Some(h.id())).unwrap();
-        assert!(started.elapsed() < Duration::from_secs(60), "no query");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let id = id.unwrap();
+    let (train, run, mut end, id) = external_run_with_a_query("rbrl-refusals");
     let source = 77;
     end.publish_rating(&RatingMsg::new(source, 1, &id, 9).unwrap())
         .unwrap();
@@ -282,13 +229,8 @@ fn bad_ratings_are_refused_with_the_reason_and_the_run_goes_on() {
     );
     drop(end);
     // The run goes on: a real rater finishes it.
-    let mut rater = start_rater(&run.path);
-    let status = wait_exit(&mut train, 180);
-    let mut err = String::new();
-    std::io::Read::read_to_string(train.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(status.success(), "{err}");
+    let err = finish_with_a_rater(train, &run);
     assert!(err.contains("refused rating 1"), "{err}");
-    let _ = wait_exit(&mut rater, 30);
     let log = ratings_log(&run);
     assert_eq!(
         log.iter().filter(|r| !r.4).count(),
@@ -424,27 +366,36 @@ fn a_new_attempt_sets_the_previous_ratings_aside() {
     assert!(run.file("ratings.sqlite.attempt1").exists());
 }
 
-/// Starts an RbRL run with `rating.rater=external` into `name` and waits for
-/// its first query; the run's child, its directory and a hand-made rater end.
-fn external_run_with_a_query(name: &str) -> (Child, RunDir, RaterEnd, String) {
+/// Starts `TINY_RBRL` with `rating.rater=external` into `name` and waits for
+/// its run directory (written before the learner starts).
+fn start_external_run(name: &str) -> (Child, RunDir) {
     let dir = scratch(name);
-    let runs = dir.to_str().unwrap();
     let mut sets = TINY_RBRL.to_vec();
     sets.push("rating.rater=external");
     let train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
-        .args(args(runs, &sets))
+        .args(args(dir.to_str().unwrap(), &sets))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let run = RunDir::new(dir.join("cartpole-balance-seed0"));
     let started = Instant::now();
+    while !run.file("status.json").exists() {
+        assert!(started.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (train, run)
+}
+
+/// [`start_external_run`], then a hand-made rater end attached once the
+/// first query is out; the run's child, its directory, the end, the query's id.
+fn external_run_with_a_query(name: &str) -> (Child, RunDir, RaterEnd, String) {
+    let (train, run) = start_external_run(name);
+    let names = ServiceNames::for_run(&run.path).unwrap();
+    let started = Instant::now();
     let mut end = loop {
-        if run.path.exists() {
-            let names = ServiceNames::for_run(&run.path).unwrap();
-            if let Ok(end) = RaterEnd::open(&names, false, "test-rater") {
-                break end;
-            }
+        if let Ok(end) = RaterEnd::open(&names, false, "test-rater") {
+            break end;
         }
         assert!(
             started.elapsed() < Duration::from_secs(60),
@@ -613,22 +564,7 @@ fn raters_attaching_and_detaching_100_times_leave_no_leak_and_no_hang() {
 
 #[test]
 fn in_a_browser_a_person_rates_a_live_query_and_the_learner_applies_it() {
-    let dir = scratch("rbrl-browser");
-    let runs = dir.to_str().unwrap();
-    let mut sets = TINY_RBRL.to_vec();
-    sets.push("rating.rater=external");
-    let train = Command::new(env!("CARGO_BIN_EXE_mlrl"))
-        .args(args(runs, &sets))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
-    let started = Instant::now();
-    while !run.file("status.json").exists() {
-        assert!(started.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (train, run) = start_external_run("rbrl-browser");
     // The web rater on the live run, on a free port.
     let mut web = Command::new(rater_bin())
         .args(["web", "--run-dir", run.path.to_str().unwrap()])

@@ -55,6 +55,30 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// A rating run of a few seconds (RbRL, the simulated rater): 2 actors ×
+/// 2 envs × 250 steps, rounds of 10 queries every 2000 steps after 2000, 40
+/// ratings in all.
+pub const TINY_RBRL: &[&str] = &[
+    "run.algorithm=rbrl",
+    "run.total_steps=12000",
+    "actors.processes=2",
+    "actors.envs_per_process=2",
+    "ppo.steps_per_env=250",
+    "ppo.epochs=2",
+    "ppo.minibatch=250",
+    "ppo.policy_hidden=[32,32]",
+    "ppo.value_hidden=[32,32]",
+    "eval.every_steps=6000",
+    "eval.episodes=2",
+    "rating.pretrain_steps=2000",
+    "rating.round_every_steps=2000",
+    "rating.round_size=10",
+    "rating.budget=40",
+    "reward.hidden=[32,32]",
+    "reward.ensemble=2",
+    "reward.max_epochs=20",
+];
+
 /// Sweep-file `[set]` overrides (quoted keys, one a line) that make a random-policy run take well under a second.
 pub const TINY_RUN: &str = r#"
 "run.algorithm" = "random"
