@@ -341,6 +341,12 @@ pub struct RewardConfig {
     /// (deterministic whatever the rater's timing); false: train on with the
     /// current reward model while ratings trickle in.
     pub wait_for_ratings: bool,
+    /// PPO's reward is r̂ standardised, `(r̂ − μ) / σ`, with μ and σ of r̂
+    /// over every step of the rated segments, refreshed after each fit
+    /// (the rating likelihood fixes r̂ only up to an offset and a scale, and
+    /// PPO is not indifferent to the offset); false: the raw ensemble mean
+    /// r̂, as the prior.
+    pub normalize: bool,
 }
 
 /// Query selection: `"uniform"`, `"disagreement"` (largest ensemble std of
@@ -522,6 +528,7 @@ impl Default for RewardConfig {
             pretrain_entropy: true,
             pretrain_knn: 5,
             wait_for_ratings: true,
+            normalize: false,
         }
     }
 }

@@ -184,7 +184,16 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
 
     let mut extra_columns: Vec<String> = Vec::new();
     if ratings.is_some() {
-        extra_columns.extend(["ratings", "rounds", "reward_mean", "reward_corr"].map(String::from));
+        extra_columns.extend(
+            [
+                "ratings",
+                "rounds",
+                "reward_mean",
+                "reward_std",
+                "reward_corr",
+            ]
+            .map(String::from),
+        );
     }
     if let Some(push) = &kl {
         extra_columns.extend((0..push.weights.len()).map(|i| format!("kl_class_{i}")));
@@ -400,15 +409,16 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             (Some(r), Some(entropy)) if !r.started() => {
                 entropy.reward(&raw_obs, batch.rows, batch.obs_dim)
             }
-            (Some(r), _) => r.model.predict(&raw_obs, &batch.actions, batch.rows),
+            (Some(r), _) => r.reward(&raw_obs, &batch.actions, batch.rows),
         };
         if ratings.is_some() {
             let learned: Vec<f64> = rewards.iter().map(|&x| x as f64).collect();
             let truth: Vec<f64> = batch.rewards.iter().map(|&x| x as f64).collect();
-            rating_row.insert(
-                "reward_mean".into(),
-                learned.iter().sum::<f64>() / learned.len() as f64,
-            );
+            let mean = learned.iter().sum::<f64>() / learned.len() as f64;
+            let var =
+                learned.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / learned.len() as f64;
+            rating_row.insert("reward_mean".into(), mean);
+            rating_row.insert("reward_std".into(), var.sqrt());
             // Diagnostics only: the true reward never reaches the update.
             rating_row.insert("reward_corr".into(), ratings::pearson(&learned, &truth));
         }

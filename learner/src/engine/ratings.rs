@@ -156,6 +156,10 @@ pub struct Ratings {
     pub rated: RatedSet,
     pub class_stats: ClassStats,
     pub model: RewardModel,
+    /// Standardise r̂ for PPO (`reward.normalize`) with `reward_norm`.
+    normalize: bool,
+    /// μ and σ of r̂ over the rated steps, from the last fit; (0, 1) before.
+    reward_norm: [f64; 2],
     refused: u64,
     limits: RefusalLimits,
 }
@@ -240,6 +244,8 @@ impl Ratings {
             rated: RatedSet::new(obs_dim, action_dim, steps, r.classes as usize),
             class_stats: ClassStats::new(r.classes as usize, obs_dim, action_dim),
             model,
+            normalize: config.reward.normalize,
+            reward_norm: [0.0, 1.0],
             refused: 0,
             limits: RefusalLimits::new(),
         })
@@ -273,6 +279,7 @@ impl Ratings {
             rated: self.rated.clone(),
             class_stats: self.class_stats.to_bytes()?,
             last_selection_score: self.last_selection_score,
+            reward_norm: self.reward_norm,
             refused: self.refused,
             log_lines: self.log_lines,
         })
@@ -342,6 +349,7 @@ impl Ratings {
         r.rated = state.rated;
         r.class_stats = ClassStats::from_bytes(&state.class_stats)?;
         r.last_selection_score = state.last_selection_score;
+        r.reward_norm = state.reward_norm;
         r.refused = state.refused;
         r.take_replayed();
         Ok(r)
@@ -602,6 +610,7 @@ impl Ratings {
         }
         let started = Instant::now();
         let fit = self.model.fit(&self.rated, &mut self.fit_rng);
+        self.reward_norm = self.rated_reward_moments();
         let fit_s = started.elapsed().as_secs_f64();
         let (pearson, spearman) = self.correlation()?;
         Ok(RoundReport {
@@ -615,6 +624,33 @@ impl Ratings {
             spearman,
             selection_score: self.last_selection_score,
         })
+    }
+
+    /// The reward PPO trains on for `rows` (observation, action) rows: the
+    /// ensemble mean r̂, standardised with the rated steps' μ and σ when
+    /// `reward.normalize` is on.
+    pub fn reward(&self, obs: &[f32], actions: &[f32], rows: usize) -> Vec<f32> {
+        let mut r = self.model.predict(obs, actions, rows);
+        if self.normalize {
+            let [mu, sigma] = self.reward_norm;
+            for x in &mut r {
+                *x = ((*x as f64 - mu) / sigma) as f32;
+            }
+        }
+        r
+    }
+
+    /// μ and σ (population, floored at 1e-6 so that a constant r̂ is not
+    /// divided by zero) of r̂ over every step of the rated segments.
+    fn rated_reward_moments(&self) -> [f64; 2] {
+        let rows = self.rated.rows();
+        let r = self
+            .model
+            .predict(rows.obs(), rows.actions(), rows.len() * rows.steps());
+        let n = r.len().max(1) as f64;
+        let mu = r.iter().map(|&x| x as f64).sum::<f64>() / n;
+        let var = r.iter().map(|&x| (x as f64 - mu).powi(2)).sum::<f64>() / n;
+        [mu, var.sqrt().max(1e-6)]
     }
 
     /// Pearson and Spearman correlation of predicted with true segment
@@ -664,6 +700,7 @@ pub struct RatingsState {
     /// [`ClassStats::to_bytes`].
     class_stats: Vec<u8>,
     last_selection_score: f64,
+    reward_norm: [f64; 2],
     refused: u64,
     /// Lines of `ratings.jsonl` that this state has taken in.
     log_lines: u64,
