@@ -7,11 +7,12 @@
 //!   applies none twice;
 //! - a rater that sends an out-of-range class or an unknown segment gets a
 //!   refusal with the reason, and the run goes on;
+//! - the run config's `[simulated_rater]` noise reaches the rater it starts;
 //! - RbRL-KL logs its terms, and both learn cartpole-balance from ratings.
 
 mod common;
 
-use common::{metrics_without_time, mlrl, scratch};
+use common::{metrics_without_time, mlrl, scratch, TINY_RBRL};
 use mlrl_shared::rating_wire::RatingMsg;
 use mlrl_shared::run_dir::{RunDir, State};
 use mlrl_transport::rating::RaterEnd;
@@ -19,29 +20,6 @@ use mlrl_transport::ServiceNames;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// A rating run of a few seconds: 2 actors × 2 envs × 250 steps, rounds of
-/// 10 queries every 2000 steps after 2000, 40 ratings in all.
-const TINY_RBRL: &[&str] = &[
-    "run.algorithm=rbrl",
-    "run.total_steps=12000",
-    "actors.processes=2",
-    "actors.envs_per_process=2",
-    "ppo.steps_per_env=250",
-    "ppo.epochs=2",
-    "ppo.minibatch=250",
-    "ppo.policy_hidden=[32,32]",
-    "ppo.value_hidden=[32,32]",
-    "eval.every_steps=6000",
-    "eval.episodes=2",
-    "rating.pretrain_steps=2000",
-    "rating.round_every_steps=2000",
-    "rating.round_size=10",
-    "rating.budget=40",
-    "reward.hidden=[32,32]",
-    "reward.ensemble=2",
-    "reward.max_epochs=20",
-];
 
 fn args<'a>(runs: &'a str, sets: &[&'a str]) -> Vec<&'a str> {
     let mut a = vec![
@@ -136,6 +114,45 @@ fn a_rating_run_is_deterministic_for_its_seed() {
         "{:?}",
         names.leftover_files()
     );
+}
+
+#[test]
+fn the_run_configs_rater_noise_reaches_the_simulated_rater() {
+    // One round of the same 10 queries (the first round's choice does not
+    // depend on ratings), rated by the noiseless rater and by one whose every
+    // rating is a mistake (ε = 1: a neighbour of the noiseless class).
+    let dir = scratch("rbrl-rater-noise");
+    let one_round = ["run.total_steps=3000", "rating.budget=10"];
+    let mut classes = Vec::new();
+    for (name, noise) in [
+        ("plain", None),
+        ("noisy", Some("simulated_rater.mistake=1.0")),
+    ] {
+        let runs = dir.join(name);
+        let mut sets: Vec<&str> = TINY_RBRL.iter().chain(&one_round).copied().collect();
+        sets.extend(noise);
+        let out = mlrl(&args(runs.to_str().unwrap(), &sets));
+        assert!(out.status.success(), "{}", stderr(&out));
+        let run = RunDir::new(runs.join("cartpole-balance-seed0"));
+        let log = ratings_log(&run);
+        assert_eq!(log.len(), 10, "{log:?}");
+        let mut by_id: Vec<(String, u64)> = log.into_iter().map(|r| (r.2, r.3)).collect();
+        by_id.sort();
+        classes.push(by_id);
+    }
+    let (plain, noisy) = (&classes[0], &classes[1]);
+    assert_eq!(
+        plain.iter().map(|r| &r.0).collect::<Vec<_>>(),
+        noisy.iter().map(|r| &r.0).collect::<Vec<_>>(),
+        "both runs queried the same segments"
+    );
+    for ((id, p), (_, n)) in plain.iter().zip(noisy) {
+        assert_eq!(
+            p.abs_diff(*n),
+            1,
+            "segment {id}: noiseless {p}, with ε = 1 {n}"
+        );
+    }
 }
 
 fn start_rater(run: &Path) -> Child {

@@ -55,7 +55,6 @@
 pub mod aggregate;
 pub mod alpha;
 pub mod bins;
-pub mod config;
 pub mod export;
 pub mod live;
 pub mod noise;
@@ -65,5 +64,5 @@ pub mod store;
 pub mod video;
 pub mod web;
 
-pub use config::{Calibration, RaterConfig};
+pub use mlrl_shared::config::{Calibration, RaterConfig};
 pub use rater::SimulatedRater;

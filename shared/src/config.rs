@@ -17,8 +17,10 @@
 //! file's errors name the file, the key and the line; an override's name the
 //! `--set` argument.
 
+mod rater;
 mod validate;
 
+pub use rater::{Calibration, RaterConfig};
 pub use validate::{
     check, check_classes, check_labels, check_ratings_per_segment, CLASSES, MAX_LABEL_CHARS,
     RATINGS_PER_SEGMENT,
@@ -42,7 +44,8 @@ pub const TASKS: [&str; 6] = [
     "quadruped-walk",
 ];
 
-/// A training run. Sections: `[run]`, `[actors]`, `[ppo]`, `[eval]`, `[rating]`; each may
+/// A training run. Sections: `[run]`, `[actors]`, `[ppo]`, `[eval]`, `[rating]`,
+/// `[learner]`, `[reward]`, `[kl]`, `[simulated_rater]`; each may
 /// be omitted, as may any field in it (the defaults are below and in
 /// `configs/base.toml`), except `run.task`, which validation requires.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -56,6 +59,11 @@ pub struct Config {
     pub learner: LearnerConfig,
     pub reward: RewardConfig,
     pub kl: KlConfig,
+    /// `[simulated_rater]`: the noise models of the simulated rater that
+    /// rates this run (`mlrl rater simulated --run-dir` without `--rater`),
+    /// all off by default; `classes` is left out (the run's `rating.classes`).
+    #[serde(skip_serializing_if = "RaterConfig::is_noiseless")]
+    pub simulated_rater: RaterConfig,
 }
 
 /// `[run]`: what to train and for how long.
@@ -638,6 +646,8 @@ struct Layer {
     reward: RewardConfig,
     #[serde(default)]
     kl: KlConfig,
+    #[serde(default)]
+    simulated_rater: RaterConfig,
 }
 
 /// A file read so far while following `base`: as canonicalised (to detect

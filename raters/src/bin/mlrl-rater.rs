@@ -107,7 +107,8 @@ struct SimArgs {
     #[command(flatten)]
     source: SourceArgs,
     /// The simulated rater's settings (a TOML RaterConfig: classes, range,
-    /// rationality, mistake, ...) [default: RbRL's noiseless equal-width bins].
+    /// rationality, mistake, ...) [default: with --run-dir the run's
+    /// `[simulated_rater]` table, else RbRL's noiseless equal-width bins].
     #[arg(long, value_name = "FILE")]
     rater: Option<PathBuf>,
     /// The seed of its draws [default: the run's run.seed, or 0 with --segments].
@@ -237,19 +238,25 @@ fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
         None => options(&args.source, unused)?,
     };
     opts.follow = args.follow;
-    let config = match &args.rater {
-        Some(path) => {
+    let run_config = match &args.source.run_dir {
+        Some(run) => Some(Config::load(run.join(CONFIG), &[])?),
+        None => None,
+    };
+    let config = match (&args.rater, &run_config) {
+        (Some(path), _) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| input_error!("cannot read {}: {e}", path.display()))?;
             let config: RaterConfig =
                 toml::from_str(&text).map_err(|e| input_error!("{}: {e}", path.display()))?;
             config
         }
-        None => RaterConfig::new(opts.rating.classes),
+        // The run's own noise models (validated when the run was configured).
+        (None, Some(run)) => run.simulated_rater.for_run(run.rating.classes),
+        (None, None) => RaterConfig::new(opts.rating.classes),
     };
-    let seed = match (args.seed, &args.source.run_dir) {
+    let seed = match (args.seed, &run_config) {
         (Some(s), _) => s,
-        (None, Some(run)) => Config::load(run.join(CONFIG), &[])?.run.seed,
+        (None, Some(run)) => run.run.seed,
         (None, None) => 0,
     };
     let who = Identity {

@@ -58,6 +58,34 @@ fn base_toml_is_the_defaults() {
 }
 
 #[test]
+fn the_simulated_raters_noise_models_come_from_the_run_config() {
+    let text = format!(
+        "{WALKER}[simulated_rater]\nmistake = 0.1\nrationality = 2.0\n[simulated_rater.calibration]\nhistory = 300\nmin_count = 30\n"
+    );
+    let c = load_text("noisy", &text, &["rating.classes=5"]).unwrap();
+    let rater = c.simulated_rater.for_run(c.rating.classes);
+    assert_eq!(
+        rater,
+        RaterConfig {
+            classes: 5,
+            rationality: Some(2.0),
+            mistake: 0.1,
+            calibration: Some(Calibration {
+                history: 300,
+                min_count: 30
+            }),
+            ..RaterConfig::new(5)
+        }
+    );
+    // Written into the run directory and read back the same; a noiseless
+    // rater writes no table.
+    let back = load_text("back", &c.to_toml_string(), &[]).unwrap();
+    assert_eq!(back, c);
+    assert!(c.to_toml_string().contains("[simulated_rater]"));
+    assert!(!walker().to_toml_string().contains("simulated_rater"));
+}
+
+#[test]
 fn a_minimal_file_gets_the_defaults_and_a_derived_name() {
     let c = load_text("minimal", "[run]\ntask = \"finger-spin\"\nseed = 7\n", &[]).unwrap();
     let mut expected = Config::default();
@@ -143,6 +171,30 @@ fn every_validation_error_names_its_field_and_value() {
         ),
         ("eval.every_steps=0", "eval.every_steps = 0: expected"),
         ("eval.episodes=0", "eval.episodes = 0: expected"),
+        (
+            "simulated_rater.classes=4",
+            "simulated_rater.classes = 4: expected no value: the simulated rater rates in the run's rating.classes (= 4)",
+        ),
+        (
+            "simulated_rater.mistake=1.5",
+            "simulated_rater.mistake = 1.5: expected a number in [0, 1]",
+        ),
+        (
+            "simulated_rater.rationality=0",
+            "simulated_rater.rationality = 0: expected a finite number > 0",
+        ),
+        (
+            "simulated_rater.myopic_gamma=0",
+            "simulated_rater.myopic_gamma = 0: expected a number in (0, 1]",
+        ),
+        (
+            "simulated_rater.range=[5.0, 1.0]",
+            "simulated_rater.range = [5, 1]: expected [lo, hi] with finite lo < hi",
+        ),
+        (
+            "simulated_rater.calibration.min_count=1",
+            "simulated_rater.calibration.min_count = 1: expected an integer ≥ 2",
+        ),
     ];
     for (set, message) in cases {
         let e = load_text("validate", WALKER, &[set]).expect_err(set).0;

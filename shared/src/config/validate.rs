@@ -170,6 +170,9 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
     )?;
     positive("kl.target", kl.target)?;
     positive("kl.ridge", kl.ridge)?;
+
+    // [simulated_rater]
+    c.simulated_rater.validate_for_run(rating.classes)?;
     Ok(())
 }
 

@@ -1,8 +1,11 @@
-//! [`RaterConfig`]: what a simulated rater does, as a serde struct (a TOML
-//! table such as `[rater]`) with validation whose errors name the field.
+//! [`RaterConfig`]: what a simulated rater does, as a serde struct with
+//! validation whose errors name the field: the file of `mlrl rater simulated
+//! --rater FILE`, or a run config's `[simulated_rater]` table (which takes
+//! its classes from `rating.classes`, so it leaves `classes` out). It lives
+//! here, not in the raters crate, because the run config holds it.
 //!
 //! ```toml
-//! classes = 4              # required
+//! classes = 4              # required in a rater file; absent in [simulated_rater]
 //! range = [0.0, 30.0]      # optional; default [0, L] for segments of L steps
 //! rationality = 2.0        # optional β; absent: deterministic
 //! mistake = 0.1            # ε, default 0
@@ -13,12 +16,14 @@
 //! min_count = 100
 //! ```
 
-use mlrl_shared::InputError;
+use crate::InputError;
 use serde::{Deserialize, Serialize};
 use std::fmt::Display;
 
-/// The section name validation errors start with (`rater.classes = …`).
+/// The section name a rater file's errors start with (`rater.classes = …`).
 const SECTION: &str = "rater";
+/// The run config's table.
+pub const RUN_SECTION: &str = "simulated_rater";
 
 /// A simulated rater's configuration. Every noise model is off by default,
 /// which is RbRL's rater: `classes` equal-width bins of the true return over
@@ -26,7 +31,10 @@ const SECTION: &str = "rater";
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RaterConfig {
-    /// n: the number of rating classes, 2 to 10; class 0 is the lowest.
+    /// n: the number of rating classes, 2 to 10; class 0 is the lowest. In a
+    /// run config's `[simulated_rater]` it is left out (0 here): the run's
+    /// `rating.classes` is used.
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub classes: u32,
     /// `[lo, hi]`: the range of the true (undiscounted) segment return that
     /// the fixed bins divide; absent, `[0, L]` for a segment of L steps (DMC
@@ -80,6 +88,18 @@ fn one() -> f64 {
     1.0
 }
 
+fn is_zero(n: &u32) -> bool {
+    *n == 0
+}
+
+impl Default for RaterConfig {
+    /// A run config's `[simulated_rater]` when absent: no noise, classes
+    /// from the run.
+    fn default() -> Self {
+        RaterConfig::new(0)
+    }
+}
+
 impl RaterConfig {
     /// RbRL's rater: `classes` equal-width bins of the true return over
     /// [0, L], no noise.
@@ -95,10 +115,52 @@ impl RaterConfig {
         }
     }
 
+    /// Whether every noise model is off (RbRL's rater).
+    pub fn is_noiseless(&self) -> bool {
+        *self == RaterConfig::new(self.classes)
+    }
+
+    /// This config for a run of `classes` rating classes (a run config's
+    /// table, whose `classes` is left out).
+    pub fn for_run(&self, classes: u32) -> RaterConfig {
+        RaterConfig {
+            classes,
+            ..self.clone()
+        }
+    }
+
     /// Checks every range; the error reads `rater.field = value: expected …`.
     pub fn validate(&self) -> Result<(), InputError> {
+        self.validate_in(SECTION)
+    }
+
+    /// A run config's `[simulated_rater]` table, for a run of `classes`
+    /// classes: `classes` must be left out, the rest as [`Self::validate`]
+    /// with errors that read `simulated_rater.field = …`.
+    pub fn validate_for_run(&self, classes: u32) -> Result<(), InputError> {
+        check_in(
+            RUN_SECTION,
+            "classes",
+            self.classes,
+            self.classes == 0,
+            &format!(
+                "no value: the simulated rater rates in the run's rating.classes (= {classes})"
+            ),
+        )?;
+        self.for_run(classes).validate_in(RUN_SECTION)
+    }
+
+    fn validate_in(&self, section: &str) -> Result<(), InputError> {
+        let check = |field: &str, value: String, ok: bool, expected: &str| {
+            check_in(section, field, value, ok, expected)
+        };
         let n = self.classes;
-        mlrl_shared::config::check_classes(&format!("{SECTION}.classes"), n)?;
+        if n == 0 {
+            return Err(crate::input_error!(
+                "{section}.classes is not set: expected the number of rating classes"
+            ));
+        }
+        super::check_classes(&format!("{section}.classes"), n)?;
         if let Some([lo, hi]) = self.range {
             check(
                 "range",
@@ -110,7 +172,7 @@ impl RaterConfig {
         if let Some(beta) = self.rationality {
             check(
                 "rationality",
-                beta,
+                beta.to_string(),
                 beta.is_finite() && beta > 0.0,
                 "a finite number > 0 (leave it out for the deterministic rater)",
             )?;
@@ -118,33 +180,38 @@ impl RaterConfig {
         let eps = self.mistake;
         check(
             "mistake",
-            eps,
+            eps.to_string(),
             (0.0..=1.0).contains(&eps),
             "a number in [0, 1]",
         )?;
         let gamma = self.myopic_gamma;
         check(
             "myopic_gamma",
-            gamma,
+            gamma.to_string(),
             gamma > 0.0 && gamma <= 1.0,
             "a number in (0, 1]",
         )?;
         if let Some(t) = self.skip_below {
-            check("skip_below", t, t.is_finite(), "a finite number")?;
+            check(
+                "skip_below",
+                t.to_string(),
+                t.is_finite(),
+                "a finite number",
+            )?;
         }
         if let Some(c) = &self.calibration {
             check(
                 "calibration.min_count",
-                c.min_count,
+                c.min_count.to_string(),
                 c.min_count >= 2,
                 "an integer ≥ 2 (quantiles of one return are all equal)",
             )?;
             check(
                 "calibration.history",
-                c.history,
+                c.history.to_string(),
                 c.history >= c.min_count,
                 &format!(
-                    "an integer ≥ {SECTION}.calibration.min_count = {}",
+                    "an integer ≥ {section}.calibration.min_count = {}",
                     c.min_count
                 ),
             )?;
@@ -153,9 +220,15 @@ impl RaterConfig {
     }
 }
 
-/// `rater.field = value: expected what` unless `ok`.
-fn check(field: &str, value: impl Display, ok: bool, expected: &str) -> Result<(), InputError> {
-    mlrl_shared::config::check(&format!("{SECTION}.{field}"), value, ok, expected)
+/// `section.field = value: expected what` unless `ok`.
+fn check_in(
+    section: &str,
+    field: &str,
+    value: impl Display,
+    ok: bool,
+    expected: &str,
+) -> Result<(), InputError> {
+    super::check(&format!("{section}.{field}"), value, ok, expected)
 }
 
 #[cfg(test)]
@@ -210,8 +283,9 @@ mod tests {
         assert!(e.contains("mistakes"), "{e}");
         let e = parse("classes = 4\n[calibration]\nhistroy = 9").unwrap_err();
         assert!(e.contains("histroy"), "{e}");
-        let e = parse("mistake = 0.1").unwrap_err();
-        assert!(e.contains("classes"), "{e}");
+        // A rater file must say how many classes (a run config's table must not).
+        let e = parse("mistake = 0.1").unwrap().validate().unwrap_err().0;
+        assert!(e.starts_with("rater.classes is not set"), "{e}");
     }
 
     #[test]
