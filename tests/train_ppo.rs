@@ -7,7 +7,9 @@
 //! - SIGINT or SIGTERM mid-run: status `interrupted`, exit 3, nothing of the
 //!   run left in /dev/shm or /tmp/iceoryx2;
 //! - bad learner config: exit 2 naming the field;
-//! - cartpole-balance learns: an evaluation return ≥ 700 with a fixed seed.
+//! - cartpole-balance learns: an evaluation return ≥ 700 with a fixed seed,
+//!   also with gSDE's exploration (deterministic for its seed; its policy
+//!   rolls out stochastically).
 
 mod common;
 
@@ -249,4 +251,64 @@ fn cartpole_balance_learns_on_the_true_reward() {
         "eval returns: {:?}",
         rows.iter().map(|r| r.return_mean).collect::<Vec<_>>()
     );
+}
+
+/// gSDE (`ppo.gsde`, log-std −2 as rl-zoo's): the tiny run twice gives the
+/// same metrics; cartpole-balance at the settings above reaches ≥ 700 by 160k
+/// steps (measured: seeds 0, 1, 2 all ≥ 997 at 152k, plain PPO 426, 335,
+/// 1000); its saved policy says gSDE and rolls out with fresh noise.
+#[test]
+fn gsde_is_deterministic_learns_cartpole_balance_and_rolls_out() {
+    let dir = scratch("ppo-gsde");
+    let gsde = ["ppo.gsde=true", "ppo.log_std_init=-2"];
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    for runs in [&a, &b] {
+        let out = mlrl(&args(runs.to_str().unwrap(), TINY_PPO, &gsde));
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let metrics =
+        |d: &std::path::Path| metrics_without_time(&d.join("cartpole-balance-seed0/metrics.csv"));
+    assert_eq!(metrics(&a), metrics(&b));
+
+    let learn = dir.join("learn");
+    let sets = [
+        "run.algorithm=ppo",
+        "run.total_steps=160000",
+        "actors.processes=2",
+        "actors.envs_per_process=8",
+        "ppo.steps_per_env=250",
+        "ppo.epochs=10",
+        "ppo.minibatch=250",
+        "ppo.learning_rate=3e-4",
+        "ppo.lr_schedule=constant",
+        "ppo.clip_range=0.2",
+        "ppo.clip_schedule=constant",
+        "ppo.policy_hidden=[64,64]",
+        "ppo.value_hidden=[64,64]",
+        "eval.every_steps=40000",
+        "eval.episodes=5",
+        "learner.threads=1",
+    ];
+    let out = mlrl(&args(learn.to_str().unwrap(), &sets, &gsde));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run = RunDir::new(learn.join("cartpole-balance-seed0"));
+    let rows = run.eval_rows().unwrap();
+    let last = rows[rows.len() - 1];
+    assert!(
+        last.return_mean >= 700.0,
+        "eval returns: {:?}",
+        rows.iter().map(|r| r.return_mean).collect::<Vec<_>>()
+    );
+    let policy = mlrl_shared::policy_file::PolicyFile::read(&run.file("policy.json")).unwrap();
+    assert_eq!(policy.gsde_sample_freq, Some(4));
+    let out = mlrl(&[
+        "rollout",
+        "--policy",
+        run.path.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--stochastic",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 2);
 }

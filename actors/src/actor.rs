@@ -34,6 +34,9 @@ pub struct ActorSpec {
     pub policy_hidden: Vec<usize>,
     pub value_hidden: Vec<usize>,
     pub activation: Activation,
+    /// gSDE's exploration (`ppo.gsde`): its matrices are drawn anew every
+    /// this many steps of a chunk, from its first; `None`: the plain Gaussian.
+    pub gsde_sample_freq: Option<usize>,
 }
 
 /// An actor between two chunks ([`Actor::snapshot`]): what a checkpoint
@@ -99,6 +102,7 @@ impl ActorSpec {
             policy_hidden: config.ppo.policy_hidden.clone(),
             value_hidden: config.ppo.value_hidden.clone(),
             activation: config.ppo.activation,
+            gsde_sample_freq: config.ppo.gsde.then_some(config.ppo.gsde_sample_freq),
         }
     }
 }
@@ -118,8 +122,11 @@ impl Actor {
             .map(|i| rng(spec.seed, Purpose::EnvInit((first + i) as u32)))
             .collect();
         let (o, a) = (envs[0].obs_dim(), envs[0].action_dim());
-        let policy =
+        let mut policy =
             GaussianPolicy::for_env(&envs[0], &spec.policy_hidden, spec.activation, spec.envs);
+        if spec.gsde_sample_freq.is_some() {
+            policy = policy.with_gsde();
+        }
         let value_sizes: Vec<usize> = [o]
             .iter()
             .chain(&spec.value_hidden)
@@ -293,6 +300,12 @@ impl Actor {
         let (o, a) = (l.obs_dim, l.action_dim);
         let mut final_obs = vec![0.0; o];
         for t in 0..l.steps {
+            if let Some(freq) = self.spec.gsde_sample_freq {
+                // SB3: at the rollout's start and every `freq` steps of it.
+                if t % freq == 0 {
+                    self.policy.resample_noise(l.envs, &mut self.action_rng);
+                }
+            }
             self.policy.act(
                 &self.obs,
                 &mut self.action_rng,
@@ -364,6 +377,7 @@ mod tests {
             policy_hidden: vec![16, 16],
             value_hidden: vec![16],
             activation: Activation::Tanh,
+            gsde_sample_freq: None,
         }
     }
 

@@ -28,7 +28,8 @@
 //!
 //! ```text
 //! mean MLP [D, hidden..., A]   (the layout above)
-//! log_std  [A]                 state-independent, natural log of the std
+//! log_std  [A]                 state-independent, natural log of the std;
+//!          [H, A] with gSDE    row-major over the last hidden layer's H features
 //! obs_mean [D]                 the observation normaliser's running mean
 //! obs_var  [D]                 its running variance (≥ 0)
 //! ```
@@ -63,5 +64,5 @@ mod gaussian;
 mod kernel;
 mod mlp;
 
-pub use gaussian::{log_prob, GaussianPolicy, OBS_CLIP, OBS_EPS};
+pub use gaussian::{log_prob, GaussianPolicy, GSDE_EPS, OBS_CLIP, OBS_EPS};
 pub use mlp::{Activation, Mlp, Scratch};

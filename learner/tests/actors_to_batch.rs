@@ -21,6 +21,7 @@ fn two_actors_chunks_make_one_deterministic_batch() {
                 policy_hidden: vec![8],
                 value_hidden: vec![8],
                 activation: Activation::Tanh,
+                gsde_sample_freq: None,
             })
             .unwrap();
             let mut h = ChunkHeader::default();

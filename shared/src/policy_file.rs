@@ -27,6 +27,10 @@ pub struct PolicyFile {
     pub version: u64,
     /// Environment steps trained on.
     pub env_steps: u64,
+    /// gSDE's resampling period when the policy explores with gSDE (its
+    /// log-std is then a `[latent, A]` matrix); absent: the plain Gaussian.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gsde_sample_freq: Option<usize>,
     /// `GaussianPolicy::load_flat`'s layout.
     pub policy: Vec<f32>,
     /// `Mlp::load_flat`'s layout for the value MLP.

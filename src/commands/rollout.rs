@@ -65,11 +65,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     };
     let mut env = make_env(&task)?;
+    let gsde_freq = trained.as_ref().and_then(|p| p.gsde_sample_freq);
     let actor = match (args.policy.as_str(), trained) {
         ("random", _) => Actor::Random,
         ("zero", _) => Actor::Zero,
         (_, Some(p)) => {
             let mut g = GaussianPolicy::for_env(&env, &p.policy_hidden, p.activation, 1);
+            if p.gsde_sample_freq.is_some() {
+                g = g.with_gsde();
+            }
             g.load_flat(&p.policy)
                 .map_err(|e| input_error!("policy of {}: {e}", args.policy))?;
             Actor::Trained(Box::new(g))
@@ -93,14 +97,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     env.random_action(&mut action_rng, &mut action);
                 }
                 Actor::Zero => {}
-                Actor::Trained(p) => p.act(
-                    &obs,
-                    &mut action_rng,
-                    !args.stochastic,
-                    &mut action,
-                    &mut raw,
-                    &mut log_prob,
-                ),
+                Actor::Trained(p) => {
+                    if let Some(freq) = gsde_freq.filter(|_| args.stochastic) {
+                        if len % freq == 0 {
+                            p.resample_noise(1, &mut action_rng);
+                        }
+                    }
+                    p.act(
+                        &obs,
+                        &mut action_rng,
+                        !args.stochastic,
+                        &mut action,
+                        &mut raw,
+                        &mut log_prob,
+                    )
+                }
             }
             let step = env.step(&action, &mut obs);
             ret += step.reward;

@@ -1,5 +1,12 @@
 //! [`GaussianPolicy`]: observation normaliser, mean MLP and a state-independent
-//! log-std — PPO's diagonal Gaussian policy, sampled for E environments at once.
+//! log-std — PPO's diagonal Gaussian policy, sampled for E environments at once —
+//! or, with [`GaussianPolicy::with_gsde`], generalised state-dependent
+//! exploration (gSDE, Raffin et al. 2022, as Stable-Baselines3's
+//! `StateDependentNoiseDistribution` with `full_std`, no `expln`, features not
+//! learned): a log-std matrix σ `[latent, A]` over the mean MLP's last hidden
+//! layer h, an exploration matrix `M ~ N(0, exp(σ)²)` per environment, drawn by
+//! [`GaussianPolicy::resample_noise`] (every `ppo.gsde_sample_freq` steps), the
+//! action `mean + hᵀM` and its log-density under `N(mean, Σ_i h_i² exp(σ_ij)² + 1e-6)`.
 
 use super::mlp::{Activation, Mlp, Scratch};
 use crate::tasks::Env;
@@ -14,6 +21,9 @@ pub const OBS_CLIP: f64 = 10.0;
 
 /// ln √(2π).
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+
+/// SB3's `StateDependentNoiseDistribution.epsilon`, added to gSDE's variance.
+pub const GSDE_EPS: f64 = 1e-6;
 
 /// The log-density of `action` under N(mean, diag(exp(log_std))²), summed over
 /// the action dimensions (what `Normal(mean, log_std.exp()).log_prob(a).sum(-1)`
@@ -38,6 +48,11 @@ pub struct GaussianPolicy {
     obs_var: Vec<f32>,
     /// exp(log_std) and √(obs_var + OBS_EPS), kept current by `load_flat`.
     std: Vec<f64>,
+    /// gSDE: the width of the latent features (the last hidden layer); then
+    /// `log_std` and `std` are `[latent, A]` row-major.
+    gsde_latent: Option<usize>,
+    /// gSDE: one exploration matrix `[latent, A]` per environment.
+    noise: Vec<f64>,
     obs_std: Vec<f64>,
     low: Vec<f64>,
     high: Vec<f64>,
@@ -80,6 +95,8 @@ impl GaussianPolicy {
             obs_mean: vec![0.0; obs_dim],
             obs_var: vec![1.0; obs_dim],
             std: vec![1.0; a],
+            gsde_latent: None,
+            noise: Vec::new(),
             obs_std: vec![(1.0 + OBS_EPS).sqrt(); obs_dim],
             low: action_low.to_vec(),
             high: action_high.to_vec(),
@@ -99,15 +116,34 @@ impl GaussianPolicy {
         GaussianPolicy::new(env.obs_dim(), hidden, activation, low, high, max_batch)
     }
 
+    /// This policy with gSDE's exploration (module docs): its log-std becomes
+    /// a `[latent, A]` matrix of zeros over the last hidden layer of width
+    /// `latent`. Panics without a hidden layer.
+    pub fn with_gsde(mut self) -> GaussianPolicy {
+        let sizes = self.mlp.sizes();
+        assert!(sizes.len() >= 3, "gSDE needs a hidden layer");
+        let latent = sizes[sizes.len() - 2];
+        let a = self.action_dim();
+        self.gsde_latent = Some(latent);
+        self.log_std = vec![0.0; latent * a];
+        self.std = vec![1.0; latent * a];
+        self
+    }
+
+    /// The width of gSDE's latent features, or `None` without gSDE.
+    pub fn gsde_latent(&self) -> Option<usize> {
+        self.gsde_latent
+    }
+
     pub fn obs_dim(&self) -> usize {
         self.obs_mean.len()
     }
     pub fn action_dim(&self) -> usize {
-        self.log_std.len()
+        self.mlp.output_dim()
     }
     /// Length of the flat parameter vector.
     pub fn num_params(&self) -> usize {
-        self.mlp.num_params() + self.action_dim() + 2 * self.obs_dim()
+        self.mlp.num_params() + self.log_std.len() + 2 * self.obs_dim()
     }
     pub fn mlp(&self) -> &Mlp {
         &self.mlp
@@ -140,7 +176,7 @@ impl GaussianPolicy {
             ));
         }
         let (mlp, rest) = flat.split_at(self.mlp.num_params());
-        let (log_std, rest) = rest.split_at(self.action_dim());
+        let (log_std, rest) = rest.split_at(self.log_std.len());
         let (obs_mean, obs_var) = rest.split_at(self.obs_dim());
         for (name, part) in [
             ("log_std", log_std),
@@ -179,6 +215,22 @@ impl GaussianPolicy {
         normalize(&self.obs_mean, &self.obs_std, obs, out);
     }
 
+    /// gSDE: draws a fresh exploration matrix `M ~ N(0, exp(log_std)²)`
+    /// (`[latent, A]`) for each of `envs` environments, environment by
+    /// environment, row by row. A no-op without gSDE.
+    pub fn resample_noise(&mut self, envs: usize, rng: &mut Rng) {
+        if self.gsde_latent.is_none() {
+            return;
+        }
+        self.noise.clear();
+        for _ in 0..envs {
+            for &s in &self.std {
+                let z: f64 = rng.sample(StandardNormal);
+                self.noise.push(s * z);
+            }
+        }
+    }
+
     /// One action per environment for `obs` (E × obs_dim, row-major). Writes, per
     /// environment (E × action_dim, row-major for the actions):
     /// - `raw_actions_out`: the sample a ~ N(mean, exp(log_std)²), or the mean
@@ -187,7 +239,10 @@ impl GaussianPolicy {
     /// - `log_probs_out`: [`log_prob`] of the raw (unclipped) action.
     ///
     /// Draws E × action_dim standard normals from `rng`, environment by
-    /// environment (none when deterministic). NaN observations give NaN actions.
+    /// environment (none when deterministic). With gSDE the sample is
+    /// `mean + hᵀM` with each environment's matrix from the last
+    /// [`Self::resample_noise`] (which must have covered E environments) and
+    /// `rng` is not used. NaN observations give NaN actions.
     pub fn act(
         &mut self,
         obs: &[f64],
@@ -207,6 +262,12 @@ impl GaussianPolicy {
         assert_eq!(actions_out.len(), e * a, "actions_out length");
         assert_eq!(raw_actions_out.len(), e * a, "raw_actions_out length");
         assert_eq!(log_probs_out.len(), e, "log_probs_out length");
+        if let Some(latent) = self.gsde_latent {
+            assert!(
+                deterministic || self.noise.len() >= e * latent * a,
+                "gSDE: resample_noise for {e} environments first"
+            );
+        }
         let max_batch = self.scratch.max_batch();
         for start in (0..e).step_by(max_batch) {
             let n = max_batch.min(e - start);
@@ -218,6 +279,32 @@ impl GaussianPolicy {
                 norm,
             );
             self.mlp.forward_batch(norm, n, mean, &mut self.scratch);
+            if let Some(latent) = self.gsde_latent {
+                let h = self.mlp.last_hidden(&self.scratch, n);
+                for (k, m) in mean.chunks_exact(a).enumerate() {
+                    let env = start + k;
+                    let h = &h[k * latent..(k + 1) * latent];
+                    let noise = &self.noise[..];
+                    let raw = &mut raw_actions_out[env * a..(env + 1) * a];
+                    let mut lp = 0.0;
+                    for j in 0..a {
+                        let (mut x, mut var) = (0.0f64, GSDE_EPS);
+                        for (i, &hi) in h.iter().enumerate() {
+                            let hi = hi as f64;
+                            if !deterministic {
+                                x += hi * noise[(env * latent + i) * a + j];
+                            }
+                            var += hi * hi * self.std[i * a + j] * self.std[i * a + j];
+                        }
+                        raw[j] = (m[j] as f64 + x) as f32;
+                        let d = raw[j] as f64 - m[j] as f64;
+                        lp += -0.5 * d * d / var - 0.5 * var.ln() - HALF_LN_2PI;
+                        actions_out[env * a + j] = (raw[j] as f64).clamp(self.low[j], self.high[j]);
+                    }
+                    log_probs_out[env] = lp as f32;
+                }
+                continue;
+            }
             for (k, m) in mean.chunks_exact(a).enumerate() {
                 let env = start + k;
                 let raw = &mut raw_actions_out[env * a..(env + 1) * a];

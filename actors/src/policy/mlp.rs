@@ -204,6 +204,26 @@ impl Mlp {
         }
     }
 
+    /// The last hidden layer's activations (`batch` × its width) of the
+    /// latest [`Mlp::forward_batch`] of `batch` rows with `scratch`: gSDE's
+    /// latent features. The hidden layers alternate between the two buffers,
+    /// so with H hidden layers the last one wrote the first buffer when H is
+    /// odd. Panics for an MLP without hidden layers.
+    pub fn last_hidden<'s>(&self, scratch: &'s Scratch, batch: usize) -> &'s [f32] {
+        let hidden = self.sizes.len() - 2;
+        assert!(
+            hidden >= 1,
+            "an MLP without hidden layers has no latent features"
+        );
+        let width = self.sizes[self.sizes.len() - 2];
+        let buffer = if hidden % 2 == 1 {
+            &scratch.a
+        } else {
+            &scratch.b
+        };
+        &buffer[..batch * width]
+    }
+
     /// The plain textbook forward pass, one output at a time, accumulating in
     /// f64, with libm's tanh: the reference the tests and the benchmark compare
     /// against.

@@ -95,6 +95,7 @@ fn rollout(task: &str, k: usize, e: usize, budget: Duration) -> f64 {
                         policy_hidden: vec![256; 3],
                         value_hidden: vec![256; 3],
                         activation: Activation::Tanh,
+                        gsde_sample_freq: None,
                     };
                     let mut actor = Actor::new(spec).expect("actor");
                     let (p, v) = actor.num_params();

@@ -19,16 +19,22 @@ pub struct Evaluator {
     action_rng: Rng,
     episodes: usize,
     deterministic: bool,
+    /// gSDE's resampling period (stochastic evaluation only).
+    gsde_freq: Option<usize>,
 }
 
 impl Evaluator {
     pub fn new(config: &Config) -> anyhow::Result<Evaluator> {
         let env = Env::new(&config.run.task)?;
-        let policy =
+        let mut policy =
             GaussianPolicy::for_env(&env, &config.ppo.policy_hidden, config.ppo.activation, 1);
+        if config.ppo.gsde {
+            policy = policy.with_gsde();
+        }
         Ok(Evaluator {
             env,
             policy,
+            gsde_freq: config.ppo.gsde.then_some(config.ppo.gsde_sample_freq),
             init_rng: rng(config.run.seed, Purpose::EvalInit(0)),
             action_rng: rng(config.run.seed, Purpose::EvalActions(0)),
             episodes: config.eval.episodes,
@@ -59,7 +65,12 @@ impl Evaluator {
         for _ in 0..self.episodes {
             self.env.reset(&mut self.init_rng, &mut obs);
             let mut ret = 0.0;
-            loop {
+            for t in 0.. {
+                if let Some(freq) = self.gsde_freq.filter(|_| !self.deterministic) {
+                    if t % freq == 0 {
+                        self.policy.resample_noise(1, &mut self.action_rng);
+                    }
+                }
                 self.policy.act(
                     &obs,
                     &mut self.action_rng,

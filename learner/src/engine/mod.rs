@@ -636,6 +636,7 @@ fn save_policy(
         activation: config.ppo.activation,
         version,
         env_steps,
+        gsde_sample_freq: config.ppo.gsde.then_some(config.ppo.gsde_sample_freq),
         policy: ppo.policy_flat(&m, &v),
         value: ppo.value_flat(),
     };

@@ -20,7 +20,8 @@ pub struct PolicyBatch<'a> {
     pub obs: &'a Tensor,
     /// The policy's mean action `μθ(s)`, `[B, A]`, with grad.
     pub mean: &'a Tensor,
-    /// The policy's state-independent log standard deviation, `[A]`, with grad.
+    /// The policy's log standard deviation, with grad: state-independent
+    /// `[A]`, or each row's `[B, A]` (gSDE).
     pub log_std: &'a Tensor,
 }
 

@@ -48,8 +48,8 @@ pub struct MinibatchCtx<'a> {
     pub obs: &'a Tensor,
     /// The policy's mean for them, `[n, action_dim]`, with grad.
     pub mean: &'a Tensor,
-    /// The policy's log-std parameter, `[action_dim]` (the same for every row),
-    /// with grad.
+    /// The policy's log-std, with grad: the parameter `[action_dim]` (the same
+    /// for every row), or with gSDE each row's `[n, action_dim]`.
     pub log_std: &'a Tensor,
     /// The minibatch's rows of the batch, in minibatch order.
     pub rows: &'a [i64],
@@ -79,7 +79,7 @@ pub struct PpoStats {
     pub clip_range: f64,
     /// The last minibatch's total loss (the extra term included).
     pub loss: f64,
-    /// `mean(exp(log_std))` after the update.
+    /// `mean(exp(log_std))` after the update (with gSDE over the batch's rows).
     pub std: f64,
     /// The global gradient norm before clipping (not in SB3's log).
     pub grad_norm: f64,
@@ -104,7 +104,10 @@ pub struct Ppo {
     vs: nn::VarStore,
     pi: MlpVars,
     vf: MlpVars,
+    /// `[action_dim]`, or with gSDE the `[latent, action_dim]` matrix over
+    /// the policy's last hidden layer (`mlrl_actors::policy`'s module docs).
     log_std: Tensor,
+    gsde: bool,
     adam: Adam,
 }
 
@@ -145,10 +148,19 @@ impl BatchTensors {
     }
 }
 
-/// `Σ_j log N(a_j; mean_j, exp(log_std_j)²)` per row.
+/// `Σ_j log N(a_j; mean_j, exp(log_std_j)²)` per row; `log_std` `[A]` or
+/// per row `[n, A]`.
 fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, actions: &Tensor) -> Tensor {
     let z = (actions - mean) / log_std.exp();
     (z.square() * -0.5 - log_std - HALF_LN_2PI).sum_dim_intlist(1, false, Kind::Float)
+}
+
+/// The mean over rows of the entropy of N(mean, diag σ²), Σ_j (½ + ln √(2π)
+/// + ln σ_j); `log_std` `[A]` or per row `[n, A]`.
+fn gaussian_entropy(log_std: &Tensor) -> Tensor {
+    (log_std + (0.5 + HALF_LN_2PI))
+        .sum_dim_intlist(-1, false, Kind::Float)
+        .mean(Kind::Float)
 }
 
 impl Ppo {
@@ -183,10 +195,15 @@ impl Ppo {
             cfg.activation,
             1.0,
         );
+        // gSDE (SB3's full_std): one log-std per latent feature and action.
+        let shape: Vec<i64> = match (cfg.gsde, cfg.policy_hidden.last()) {
+            (true, Some(&latent)) => vec![latent as i64, action_dim as i64],
+            _ => vec![action_dim as i64],
+        };
         let log_std = root.var_copy(
             "log_std",
             &Tensor::full(
-                [action_dim as i64],
+                shape.as_slice(),
                 cfg.log_std_init,
                 (Kind::Float, Device::Cpu),
             ),
@@ -200,6 +217,7 @@ impl Ppo {
             pi,
             vf,
             log_std,
+            gsde: cfg.gsde,
             adam: Adam::new(&[], 0.9, 0.999, ADAM_EPS),
         };
         let params: Vec<Tensor> = ppo.named_params().into_iter().map(|(_, t)| t).collect();
@@ -249,9 +267,27 @@ impl Ppo {
     pub fn mean_tensor(&self, obs: &Tensor) -> Tensor {
         self.pi.forward(obs)
     }
-    /// The log-std parameter `[action_dim]`, with grad.
+    /// The log-std parameter `[action_dim]` (gSDE: `[latent, action_dim]`), with grad.
     pub fn log_std_tensor(&self) -> &Tensor {
         &self.log_std
+    }
+
+    /// The policy's mean and log-std at normalised observations `[n,
+    /// obs_dim]`, with grad: the log-std parameter `[action_dim]`, or with
+    /// gSDE each row's `½ ln(Σ_i h_i² exp(σ_ij)² + 1e-6)` `[n, action_dim]`
+    /// over the last hidden layer h, detached as SB3's (features not learned
+    /// through the noise).
+    fn distribution(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        if !self.gsde {
+            return (self.pi.forward(obs), self.log_std.shallow_clone());
+        }
+        let (mean, latent) = self.pi.forward_latent(obs);
+        let variance = latent
+            .detach()
+            .square()
+            .matmul(&(&self.log_std * 2.0).exp())
+            + mlrl_actors::policy::GSDE_EPS;
+        (mean, variance.log() * 0.5)
     }
 
     /// One PPO update on `batch` (SB3's `PPO.train`), at `progress_remaining`
@@ -320,7 +356,15 @@ impl Ppo {
                 sums[i] as f64 / steps as f64
             }
         };
-        let log_std = to_vec(&self.log_std);
+        let std = if self.gsde {
+            tch::no_grad(|| {
+                let (_, log_std) = self.distribution(&data.obs);
+                log_std.exp().mean(Kind::Double).double_value(&[])
+            })
+        } else {
+            let log_std = to_vec(&self.log_std);
+            log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>() / log_std.len() as f64
+        };
         PpoStats {
             policy_loss: mean(0),
             value_loss: mean(1),
@@ -336,7 +380,7 @@ impl Ppo {
             } else {
                 f64::try_from(&last_loss).expect("a scalar")
             },
-            std: log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>() / log_std.len() as f64,
+            std,
             minibatches: steps,
             extra: extra_sums
                 .into_iter()
@@ -375,11 +419,9 @@ impl Ppo {
         minibatch: usize,
         extra: &mut ExtraLoss,
     ) -> (Tensor, Tensor, Vec<(String, f64)>) {
-        let mean = self.pi.forward(&mb.obs);
-        let log_prob = gaussian_log_prob(&mean, &self.log_std, &mb.actions);
-        // The entropy of N(mean, diag σ²) is Σ_j (½ + ln √(2π) + ln σ_j) for
-        // every row.
-        let entropy = (&self.log_std + (0.5 + HALF_LN_2PI)).sum(Kind::Float);
+        let (mean, log_std) = self.distribution(&mb.obs);
+        let log_prob = gaussian_log_prob(&mean, &log_std, &mb.actions);
+        let entropy = gaussian_entropy(&log_std);
 
         let adv = &mb.advantages;
         let adv = if rows.len() > 1 {
@@ -400,7 +442,7 @@ impl Ppo {
         let ctx = MinibatchCtx {
             obs: &mb.obs,
             mean: &mean,
-            log_std: &self.log_std,
+            log_std: &log_std,
             rows,
             epoch,
             minibatch,
@@ -480,7 +522,10 @@ impl Ppo {
     pub fn log_prob(&self, obs_norm: &[f32], actions: &[f32], rows: usize) -> Vec<f32> {
         let x = self.rows_tensor(obs_norm, rows, self.obs_dim);
         let a = self.rows_tensor(actions, rows, self.action_dim);
-        tch::no_grad(|| to_vec(&gaussian_log_prob(&self.pi.forward(&x), &self.log_std, &a)))
+        tch::no_grad(|| {
+            let (mean, log_std) = self.distribution(&x);
+            to_vec(&gaussian_log_prob(&mean, &log_std, &a))
+        })
     }
 
     pub fn log_std(&self) -> Vec<f32> {

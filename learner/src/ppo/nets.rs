@@ -54,9 +54,19 @@ impl MlpVars {
     }
 
     pub(crate) fn forward(&self, x: &Tensor) -> Tensor {
+        self.forward_latent(x).0
+    }
+
+    /// The output and the last hidden layer's activations (gSDE's latent
+    /// features; the input for an MLP without hidden layers).
+    pub(crate) fn forward_latent(&self, x: &Tensor) -> (Tensor, Tensor) {
         let last = self.layers.len() - 1;
         let mut y = x.shallow_clone();
+        let mut latent = x.shallow_clone();
         for (l, (w, b)) in self.layers.iter().enumerate() {
+            if l == last {
+                latent = y.shallow_clone();
+            }
             y = y.linear(w, Some(b));
             if l < last {
                 y = match self.activation {
@@ -66,7 +76,7 @@ impl MlpVars {
                 };
             }
         }
-        y
+        (y, latent)
     }
 
     /// The parameters as `Mlp::load_flat` takes them: per layer the weight

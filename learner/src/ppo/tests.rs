@@ -108,6 +108,109 @@ fn initialisation_is_sb3s_orthogonal_with_gains_and_zero_biases() {
 }
 
 #[test]
+fn gsde_actions_and_log_probs_agree_between_actor_and_learner() {
+    // Odd (1) and even (2) numbers of hidden layers: the actor's latent
+    // features come from either of its two activation buffers.
+    let (d, a, n) = (7, 3, 40);
+    for hidden in [vec![12], vec![16, 12]] {
+        let cfg = PpoConfig {
+            gsde: true,
+            policy_hidden: hidden.clone(),
+            ..small_cfg(Activation::Tanh)
+        };
+        let ppo = new_ppo(3, d, a, &cfg);
+        randomise(&ppo, 8);
+        assert_eq!(ppo.log_std_tensor().size(), vec![12, a as i64]);
+        let mut r = rng(5, Purpose::EnvInit(2));
+        let obs_mean: Vec<f32> = (0..d).map(|_| r.gen_range(-1.0..1.0)).collect();
+        let obs_var: Vec<f32> = (0..d).map(|_| r.gen_range(0.2..3.0)).collect();
+        let raw_obs: Vec<f64> = (0..n * d).map(|_| r.gen_range(-3.0..3.0)).collect();
+        let mut actor =
+            GaussianPolicy::new(d, &hidden, Activation::Tanh, &[-1e9; 3], &[1e9; 3], 16)
+                .with_gsde();
+        actor
+            .load_flat(&ppo.policy_flat(&obs_mean, &obs_var))
+            .unwrap();
+        let mut norm = vec![0.0f32; n * d];
+        actor.normalize(&raw_obs, &mut norm);
+        let mut ar = rng(6, Purpose::Actions(0));
+        actor.resample_noise(n, &mut ar);
+        let (mut clipped, mut raw, mut lp) =
+            (vec![0.0; n * a], vec![0.0f32; n * a], vec![0.0f32; n]);
+        actor.act(&raw_obs, &mut ar, false, &mut clipped, &mut raw, &mut lp);
+        // The learner's log-density of the actor's actions, under its own
+        // state-dependent std.
+        let lp_tch = ppo.log_prob(&norm, &raw, n);
+        for k in 0..n {
+            assert!(
+                (lp_tch[k] - lp[k]).abs() < 1e-3 * (1.0 + lp[k].abs()),
+                "{hidden:?} row {k}: learner {} vs actor {}",
+                lp_tch[k],
+                lp[k]
+            );
+        }
+        // Between two draws of the exploration matrices the same observation
+        // gets the same action (gSDE's point), and a new draw changes it.
+        let (mut again, mut lp2) = (vec![0.0f32; n * a], vec![0.0f32; n]);
+        actor.act(&raw_obs, &mut ar, false, &mut clipped, &mut again, &mut lp2);
+        assert_eq!(raw, again);
+        actor.resample_noise(n, &mut ar);
+        actor.act(&raw_obs, &mut ar, false, &mut clipped, &mut again, &mut lp2);
+        assert!(raw.iter().zip(&again).all(|(x, y)| x != y));
+    }
+}
+
+#[test]
+fn gsde_noise_has_the_state_dependent_variance() {
+    // Var(a_j | s) = Σ_i h_i(s)² exp(σ_ij)² (+ 1e-6): Monte Carlo over 20000
+    // draws of the exploration matrix at one observation, against the
+    // learner's variance for that observation.
+    let (d, a) = (5, 2);
+    let cfg = PpoConfig {
+        gsde: true,
+        policy_hidden: vec![8],
+        ..small_cfg(Activation::Tanh)
+    };
+    let ppo = new_ppo(4, d, a, &cfg);
+    randomise(&ppo, 9);
+    let mut actor =
+        GaussianPolicy::new(d, &[8], Activation::Tanh, &[-1e9; 2], &[1e9; 2], 1).with_gsde();
+    actor
+        .load_flat(&ppo.policy_flat(&[0.0; 5], &[1.0; 5]))
+        .unwrap();
+    let obs = [0.3, -1.2, 0.8, 2.0, -0.4];
+    let mut norm = vec![0.0f32; d];
+    actor.normalize(&obs, &mut norm);
+    let x = Tensor::from_slice(&norm).view([1, d as i64]);
+    let (mean, log_std) = tch::no_grad(|| ppo.distribution(&x));
+    let (mean, std) = (to_vec(&mean), to_vec(&log_std.exp()));
+    let mut r = rng(10, Purpose::Actions(1));
+    let draws = 20_000;
+    let (mut sum, mut sq) = ([0.0f64; 2], [0.0f64; 2]);
+    let (mut clipped, mut raw, mut lp) = (vec![0.0; a], vec![0.0f32; a], vec![0.0f32; 1]);
+    for _ in 0..draws {
+        actor.resample_noise(1, &mut r);
+        actor.act(&obs, &mut r, false, &mut clipped, &mut raw, &mut lp);
+        for j in 0..a {
+            let dev = raw[j] as f64 - mean[j] as f64;
+            sum[j] += dev;
+            sq[j] += dev * dev;
+        }
+    }
+    for j in 0..a {
+        let var = sq[j] / draws as f64;
+        let want = (std[j] as f64).powi(2);
+        assert!(want > 0.05, "std {} too small to test", std[j]);
+        assert!((sum[j] / draws as f64).abs() < 4.0 * (want / draws as f64).sqrt());
+        // The sample variance's relative SE is √(2/N) ≈ 1%.
+        assert!(
+            (var / want - 1.0).abs() < 0.05,
+            "action {j}: {var} vs {want}"
+        );
+    }
+}
+
+#[test]
 fn exported_policy_and_value_match_the_actors_forward() {
     let (d, a, n) = (7, 3, 50);
     for activation in [Activation::Tanh, Activation::Relu, Activation::LeakyRelu] {
