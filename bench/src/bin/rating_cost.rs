@@ -8,7 +8,8 @@
 //!         --sweep configs/quick/sweep.toml --classes 4 --steps 500000]
 //!
 //! The settings are the `[set]` table of the sweep file (by default the quick
-//! protocol's: every rating round falls inside the run), with `run.total_steps`
+//! protocol's: every rating round falls inside the run; `configs/paper/sweep.toml`
+//! has none: the task files' paper settings), with `run.total_steps`
 //! replaced by --steps. The figure is steps per second over the whole run,
 //! evaluation time excluded: rating rounds (reward-model fits, waiting for
 //! the rater, query selection) and the per-step reward inference count.
@@ -104,11 +105,11 @@ fn sweep_sets(path: &Path) -> Vec<String> {
     let doc: toml::Value = text
         .parse()
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let set = doc
-        .get("set")
-        .and_then(|s| s.as_table())
-        .unwrap_or_else(|| panic!("{}: no [set] table", path.display()));
-    set.iter().map(|(k, v)| format!("{k}={v}")).collect()
+    // No [set] (configs/paper/): the task files' own settings.
+    match doc.get("set").and_then(|s| s.as_table()) {
+        Some(set) => set.iter().map(|(k, v)| format!("{k}={v}")).collect(),
+        None => Vec::new(),
+    }
 }
 
 /// Steps/s over the whole run (evaluation time excluded) and its wall time.
