@@ -393,6 +393,13 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                     "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
                     report.round, r.rated.len(), report.class_counts, report.fit_s, report.pearson
                 );
+                if let Some(only) = one_class(&report.class_counts) {
+                    eprintln!(
+                        "mlrl-learner: warning: every rating so far is class {only}: the reward model \
+                         has nothing to tell apart (with the simulated rater, [simulated_rater] range or \
+                         calibration bins the returns this policy reaches)"
+                    );
+                }
                 if let Some(log) = round_log.as_mut() {
                     log.write(env_steps, &report).with_context(|| {
                         format!("writing {}", run.file(ratings::ROUND_METRICS).display())
@@ -618,6 +625,15 @@ fn evaluate(
     Ok(mean)
 }
 
+/// The one class every rating so far fell in, if they all did.
+fn one_class(counts: &[usize]) -> Option<usize> {
+    let mut present = counts.iter().enumerate().filter(|(_, &c)| c > 0);
+    match (present.next(), present.next()) {
+        (Some((class, _)), None) => Some(class),
+        _ => None,
+    }
+}
+
 fn save_policy(
     run: &RunDir,
     config: &Config,
@@ -643,4 +659,15 @@ fn save_policy(
     let path = run.file(POLICY_FILE);
     file.write(&path)
         .with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn one_class_is_the_only_class_with_ratings() {
+        assert_eq!(super::one_class(&[500, 0, 0]), Some(0));
+        assert_eq!(super::one_class(&[0, 0, 7, 0]), Some(2));
+        assert_eq!(super::one_class(&[471, 29, 0, 0]), None);
+        assert_eq!(super::one_class(&[0, 0]), None);
+    }
 }
