@@ -495,8 +495,17 @@ fn the_protocol_sweep_files_expand_to_valid_configs() {
             let config = Config::load(r.run_dir(&dir).file("config.toml"), &[]).unwrap();
             assert!(config.run.algorithm.uses_ratings());
             assert!((3..=6).contains(&config.rating.classes));
-            let steps = if n == 480 { 4_000_000 } else { 200_000 };
+            let steps = if n == 480 { 4_000_000 } else { 500_000 };
             assert_eq!(config.run.total_steps, steps, "{file}: {}", r.name);
+            // Every rating round falls inside the run.
+            let rating = &config.rating;
+            let rounds = rating.budget.div_ceil(rating.round_size) as u64;
+            let last_round = rating.pretrain_steps + (rounds - 1) * rating.round_every_steps;
+            assert!(
+                last_round < steps,
+                "{file}: {}: last round at {last_round}",
+                r.name
+            );
         }
     }
 }
