@@ -255,7 +255,7 @@ fn cartpole_balance_learns_on_the_true_reward() {
 
 /// gSDE (`ppo.gsde`, log-std −2 as rl-zoo's): the tiny run twice gives the
 /// same metrics; cartpole-balance at the settings above reaches ≥ 700 by 160k
-/// steps (measured: seeds 0, 1, 2 all ≥ 997 at 152k, plain PPO 426, 335,
+/// steps (measured: seeds 0, 1, 2 all ≥ 997 at 152k, plain PPO 426, 334,
 /// 1000); its saved policy says gSDE and rolls out with fresh noise.
 #[test]
 fn gsde_is_deterministic_learns_cartpole_balance_and_rolls_out() {

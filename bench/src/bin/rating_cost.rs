@@ -48,6 +48,8 @@ fn main() {
         for algorithm in ["ppo", "rbrl", "rbrl-kl"] {
             let runs = root.join("target/bench-rating-cost");
             let name = format!("{task}-{algorithm}");
+            // A run directory of other settings is refused, --force or not.
+            let _ = std::fs::remove_dir_all(runs.join(&name));
             let mut cmd = Command::new(&mlrl);
             cmd.arg("train")
                 .arg("--config")
