@@ -223,23 +223,10 @@ fn cartpole_balance_learns_on_the_true_reward() {
     let sets = [
         "run.algorithm=ppo",
         "run.total_steps=200000",
-        "actors.processes=2",
-        "actors.envs_per_process=8",
-        "ppo.steps_per_env=250",
-        "ppo.epochs=10",
-        "ppo.minibatch=250",
-        "ppo.learning_rate=3e-4",
-        "ppo.lr_schedule=constant",
-        "ppo.clip_range=0.2",
-        "ppo.clip_schedule=constant",
-        "ppo.policy_hidden=[64,64]",
-        "ppo.value_hidden=[64,64]",
         "eval.every_steps=40000",
         "eval.episodes=5",
-        // Measured with one libtorch thread (another count rounds otherwise).
-        "learner.threads=1",
     ];
-    let out = mlrl(&args(runs, &sets, &[]));
+    let out = mlrl(&args(runs, &sets, common::FAST_PPO));
     assert!(out.status.success(), "{}", stderr(&out));
     let rows = RunDir::new(dir.join("cartpole-balance-seed0"))
         .eval_rows()
@@ -271,24 +258,13 @@ fn gsde_is_deterministic_learns_cartpole_balance_and_rolls_out() {
     assert_eq!(metrics(&a), metrics(&b));
 
     let learn = dir.join("learn");
-    let sets = [
+    let mut sets = vec![
         "run.algorithm=ppo",
         "run.total_steps=160000",
-        "actors.processes=2",
-        "actors.envs_per_process=8",
-        "ppo.steps_per_env=250",
-        "ppo.epochs=10",
-        "ppo.minibatch=250",
-        "ppo.learning_rate=3e-4",
-        "ppo.lr_schedule=constant",
-        "ppo.clip_range=0.2",
-        "ppo.clip_schedule=constant",
-        "ppo.policy_hidden=[64,64]",
-        "ppo.value_hidden=[64,64]",
         "eval.every_steps=40000",
         "eval.episodes=5",
-        "learner.threads=1",
     ];
+    sets.extend(common::FAST_PPO);
     let out = mlrl(&args(learn.to_str().unwrap(), &sets, &gsde));
     assert!(out.status.success(), "{}", stderr(&out));
     let run = RunDir::new(learn.join("cartpole-balance-seed0"));

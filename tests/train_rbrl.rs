@@ -304,20 +304,9 @@ fn learns_from_ratings(algorithm: &str) {
     let dir = scratch(&format!("{algorithm}-learns"));
     let runs = dir.to_str().unwrap();
     let alg = format!("run.algorithm={algorithm}");
-    let sets = [
+    let mut sets = vec![
         alg.as_str(),
         "run.total_steps=600000",
-        "actors.processes=2",
-        "actors.envs_per_process=8",
-        "ppo.steps_per_env=250",
-        "ppo.epochs=10",
-        "ppo.minibatch=250",
-        "ppo.learning_rate=3e-4",
-        "ppo.lr_schedule=constant",
-        "ppo.clip_range=0.2",
-        "ppo.clip_schedule=constant",
-        "ppo.policy_hidden=[64,64]",
-        "ppo.value_hidden=[64,64]",
         "eval.every_steps=100000",
         "eval.episodes=5",
         "rating.pretrain_steps=10000",
@@ -325,10 +314,10 @@ fn learns_from_ratings(algorithm: &str) {
         "rating.round_size=40",
         "rating.budget=400",
         "reward.hidden=[64,64]",
-        // The figures above were measured with one libtorch thread; another
-        // count gives other rounding and so another (as valid) trajectory.
-        "learner.threads=1",
     ];
+    // FAST_PPO has learner.threads = 1: the figures above were measured with
+    // one libtorch thread; another count gives another (as valid) trajectory.
+    sets.extend(common::FAST_PPO);
     let out = mlrl(&args(runs, &sets));
     assert!(out.status.success(), "{}", stderr(&out));
     let rows = RunDir::new(dir.join("cartpole-balance-seed0"))

@@ -9,6 +9,15 @@ pub fn arg(name: &str) -> Option<String> {
     std::env::args().skip_while(|a| a != name).nth(1)
 }
 
+/// The comma-separated list after `--name` (e.g. `--tasks a,b`), or `default`'s.
+pub fn list_arg(name: &str, default: &str) -> Vec<String> {
+    arg(name)
+        .unwrap_or_else(|| default.into())
+        .split(',')
+        .map(str::to_string)
+        .collect()
+}
+
 /// The number after `--name`, or `default`; panics with the flag named if it
 /// is not a number (benchmarks are tools for developers).
 pub fn num_arg(name: &str, default: f64) -> f64 {

@@ -55,6 +55,26 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// The main job's fast PPO settings (configs/demo/sweep.toml): 2 actors × 8
+/// envs × 250 steps, lr 3e-4 and clip 0.2 constant, 10 epochs of minibatches
+/// of 250, 64×64 networks, one libtorch thread (the learning tests' figures
+/// were measured with it; another count rounds otherwise). The learning
+/// tests add the algorithm, steps and evaluation.
+pub const FAST_PPO: &[&str] = &[
+    "actors.processes=2",
+    "actors.envs_per_process=8",
+    "ppo.steps_per_env=250",
+    "ppo.epochs=10",
+    "ppo.minibatch=250",
+    "ppo.learning_rate=3e-4",
+    "ppo.lr_schedule=constant",
+    "ppo.clip_range=0.2",
+    "ppo.clip_schedule=constant",
+    "ppo.policy_hidden=[64,64]",
+    "ppo.value_hidden=[64,64]",
+    "learner.threads=1",
+];
+
 /// A rating run of a few seconds (RbRL, the simulated rater): 2 actors ×
 /// 2 envs × 250 steps, rounds of 10 queries every 2000 steps after 2000, 40
 /// ratings in all.

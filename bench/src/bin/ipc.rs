@@ -11,7 +11,7 @@
 //! chunk. Each figure times the iterations after the first (actor start-up
 //! excluded). Prints a table, then one JSON line with the figures.
 
-use mlrl_bench::{arg, env_floor};
+use mlrl_bench::{arg, env_floor, list_arg};
 use mlrl_learner::engine::pool::{actor_binary, ActorPool};
 use mlrl_shared::config::Config;
 use mlrl_shared::wire::WeightsHeader;
@@ -21,11 +21,7 @@ use std::time::{Duration, Instant};
 const LAYOUTS: [(usize, usize); 4] = [(1, 16), (2, 8), (2, 16), (4, 8)];
 
 fn main() {
-    let tasks: Vec<String> = arg("--tasks")
-        .unwrap_or_else(|| "walker-walk,quadruped-walk,cheetah-run".into())
-        .split(',')
-        .map(str::to_string)
-        .collect();
+    let tasks = list_arg("--tasks", "walker-walk,quadruped-walk,cheetah-run");
     let iterations: usize = arg("--iterations").map_or(6, |s| s.parse().expect("--iterations N"));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");

@@ -15,16 +15,12 @@
 //! the rater, query selection) and the per-step reward inference count.
 //! Prints a table, then one JSON line with the figures.
 
-use mlrl_bench::arg;
+use mlrl_bench::{arg, list_arg};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 fn main() {
-    let tasks: Vec<String> = arg("--tasks")
-        .unwrap_or_else(|| "walker-walk".into())
-        .split(',')
-        .map(str::to_string)
-        .collect();
+    let tasks = list_arg("--tasks", "walker-walk");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let sweep = arg("--sweep").map_or(root.join("configs/quick/sweep.toml"), PathBuf::from);
     let classes = arg("--classes").unwrap_or_else(|| "4".into());

@@ -14,17 +14,13 @@
 //! `mlrl train` and all its descendants, sampled every 20 ms, peak.
 //! Prints a table, then one JSON line with the figures.
 
-use mlrl_bench::arg;
+use mlrl_bench::{arg, list_arg};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn main() {
-    let tasks: Vec<String> = arg("--tasks")
-        .unwrap_or_else(|| "walker-walk,cheetah-run".into())
-        .split(',')
-        .map(str::to_string)
-        .collect();
+    let tasks = list_arg("--tasks", "walker-walk,cheetah-run");
     let iterations: u64 = arg("--iterations").map_or(3, |s| s.parse().expect("--iterations N"));
     let peer_threads: Vec<u32> = arg("--peer-threads")
         .unwrap_or_else(|| "1,2".into())
