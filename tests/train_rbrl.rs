@@ -262,6 +262,50 @@ fn bad_ratings_are_refused_with_the_reason_and_the_run_goes_on() {
 }
 
 #[test]
+fn reward_normalize_changes_the_reward_ppo_trains_on_only_after_the_first_fit() {
+    // The same run with and without `reward.normalize`: the logged reward
+    // (what PPO trains on) is the same during PEBBLE's pre-training and
+    // differs from the first fitted round on, where the standardised one has
+    // a spread of order 1 rather than the raw tanh ensemble's.
+    let dir = scratch("rbrl-normalize");
+    let mut cols = Vec::new();
+    for (name, extra) in [
+        ("raw", "reward.normalize=false"),
+        ("std", "reward.normalize=true"),
+    ] {
+        let runs = dir.join(name);
+        let sets: Vec<&str> = TINY_RBRL.iter().copied().chain([extra]).collect();
+        let out = mlrl(&args(runs.to_str().unwrap(), &sets));
+        assert!(out.status.success(), "{}", stderr(&out));
+        let m = metrics_without_time(&runs.join("cartpole-balance-seed0/metrics.csv"));
+        let col = |n: &str| m[0].iter().position(|c| c == n).unwrap();
+        let (ratings, std) = (col("ratings"), col("reward_std"));
+        cols.push(
+            m[1..]
+                .iter()
+                .map(|r| {
+                    (
+                        r[ratings].parse::<u64>().unwrap(),
+                        r[std].parse::<f64>().unwrap(),
+                    )
+                })
+                .collect::<Vec<_>>(),
+        );
+    }
+    let (raw, std) = (&cols[0], &cols[1]);
+    assert_eq!(raw.len(), std.len());
+    for ((rated, a), (_, b)) in raw.iter().zip(std) {
+        if *rated == 0 {
+            assert_eq!(a, b, "pre-training rows differ");
+        } else {
+            assert_ne!(a, b, "a fitted row is the same with reward.normalize");
+            assert!(*b > 0.2 && *b < 5.0, "standardised reward's std {b}");
+        }
+    }
+    assert!(raw.iter().any(|r| r.0 > 0), "no round was fitted");
+}
+
+#[test]
 fn rbrl_kl_logs_its_terms() {
     let dir = scratch("rbrl-kl-terms");
     let runs = dir.to_str().unwrap();

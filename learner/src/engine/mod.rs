@@ -421,11 +421,9 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         if ratings.is_some() {
             let learned: Vec<f64> = rewards.iter().map(|&x| x as f64).collect();
             let truth: Vec<f64> = batch.rewards.iter().map(|&x| x as f64).collect();
-            let mean = learned.iter().sum::<f64>() / learned.len() as f64;
-            let var =
-                learned.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / learned.len() as f64;
+            let (mean, std) = ratings::mean_std(&learned);
             rating_row.insert("reward_mean".into(), mean);
-            rating_row.insert("reward_std".into(), var.sqrt());
+            rating_row.insert("reward_std".into(), std);
             // Diagnostics only: the true reward never reaches the update.
             rating_row.insert("reward_corr".into(), ratings::pearson(&learned, &truth));
         }

@@ -610,7 +610,9 @@ impl Ratings {
         }
         let started = Instant::now();
         let fit = self.model.fit(&self.rated, &mut self.fit_rng);
-        self.reward_norm = self.rated_reward_moments();
+        if self.normalize {
+            self.reward_norm = self.rated_reward_moments();
+        }
         let fit_s = started.elapsed().as_secs_f64();
         let (pearson, spearman) = self.correlation()?;
         Ok(RoundReport {
@@ -632,10 +634,7 @@ impl Ratings {
     pub fn reward(&self, obs: &[f32], actions: &[f32], rows: usize) -> Vec<f32> {
         let mut r = self.model.predict(obs, actions, rows);
         if self.normalize {
-            let [mu, sigma] = self.reward_norm;
-            for x in &mut r {
-                *x = ((*x as f64 - mu) / sigma) as f32;
-            }
+            standardize(&mut r, self.reward_norm);
         }
         r
     }
@@ -647,10 +646,8 @@ impl Ratings {
         let r = self
             .model
             .predict(rows.obs(), rows.actions(), rows.len() * rows.steps());
-        let n = r.len().max(1) as f64;
-        let mu = r.iter().map(|&x| x as f64).sum::<f64>() / n;
-        let var = r.iter().map(|&x| (x as f64 - mu).powi(2)).sum::<f64>() / n;
-        [mu, var.sqrt().max(1e-6)]
+        let (mu, sigma) = mean_std(&r.iter().map(|&x| x as f64).collect::<Vec<_>>());
+        [mu, sigma.max(1e-6)]
     }
 
     /// Pearson and Spearman correlation of predicted with true segment
@@ -762,6 +759,22 @@ fn mean(xs: &[f64]) -> f64 {
     }
 }
 
+/// `(x − μ) / σ` in place.
+fn standardize(xs: &mut [f32], [mu, sigma]: [f64; 2]) {
+    for x in xs {
+        *x = ((*x as f64 - mu) / sigma) as f32;
+    }
+}
+
+/// Mean and population standard deviation (NaN for nothing).
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let m = mean(xs);
+    (
+        m,
+        mean(&xs.iter().map(|x| (x - m).powi(2)).collect::<Vec<_>>()).sqrt(),
+    )
+}
+
 /// Pearson's r (NaN when either side is constant).
 pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
     let (mx, my) = (mean(x), mean(y));
@@ -861,6 +874,16 @@ impl RoundLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn standardised_by_their_own_moments_values_have_mean_0_and_std_1() {
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+        let mut r = [0.5f32, -0.25, 0.125, 0.75, -0.5];
+        let (mu, sigma) = mean_std(&r.map(|x| x as f64));
+        standardize(&mut r, [mu, sigma]);
+        let (m, s) = mean_std(&r.map(|x| x as f64));
+        assert!(m.abs() < 1e-7 && (s - 1.0).abs() < 1e-6, "{m} {s}");
+    }
 
     #[test]
     fn correlations_of_hand_made_data() {
