@@ -9,6 +9,28 @@ pub fn arg(name: &str) -> Option<String> {
     std::env::args().skip_while(|a| a != name).nth(1)
 }
 
+/// `target/release/mlrl train` of `configs/<task>.toml` into `runs` with
+/// `--set` overrides, its output discarded: the end-to-end benches' run.
+pub fn mlrl_train(
+    root: &std::path::Path,
+    task: &str,
+    runs: &std::path::Path,
+    sets: &[String],
+) -> std::process::Command {
+    let mut cmd = std::process::Command::new(root.join("target/release/mlrl"));
+    cmd.arg("train")
+        .arg("--config")
+        .arg(root.join(format!("configs/{task}.toml")))
+        .arg("--runs")
+        .arg(runs)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    for s in sets {
+        cmd.arg("--set").arg(s);
+    }
+    cmd
+}
+
 /// The comma-separated list after `--name` (e.g. `--tasks a,b`), or `default`'s.
 pub fn list_arg(name: &str, default: &str) -> Vec<String> {
     arg(name)

@@ -15,9 +15,8 @@
 //! the rater, query selection) and the per-step reward inference count.
 //! Prints a table, then one JSON line with the figures.
 
-use mlrl_bench::{arg, list_arg};
+use mlrl_bench::{arg, list_arg, mlrl_train};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 
 fn main() {
     let tasks = list_arg("--tasks", "walker-walk");
@@ -46,22 +45,17 @@ fn main() {
             let name = format!("{task}-{algorithm}");
             // A run directory of other settings is refused, --force or not.
             let _ = std::fs::remove_dir_all(runs.join(&name));
-            let mut cmd = Command::new(&mlrl);
-            cmd.arg("train")
-                .arg("--config")
-                .arg(root.join(format!("configs/{task}.toml")))
-                .arg("--runs")
-                .arg(&runs)
-                .arg("--force")
-                .stdout(Stdio::null())
-                .stderr(Stdio::null());
-            for s in sets.iter().cloned().chain([
-                format!("run.algorithm={algorithm}"),
-                format!("run.name={name}"),
-            ]) {
-                cmd.arg("--set").arg(s);
-            }
-            let status = cmd.status().expect("start mlrl train");
+            let run_sets: Vec<String> = sets
+                .iter()
+                .cloned()
+                .chain([
+                    format!("run.algorithm={algorithm}"),
+                    format!("run.name={name}"),
+                ])
+                .collect();
+            let status = mlrl_train(&root, task, &runs, &run_sets)
+                .status()
+                .expect("start mlrl train");
             assert!(status.success(), "mlrl train {name} failed: {status}");
             let run = runs.join(&name);
             let (sps, wall) = whole_run_sps(&run.join("metrics.csv"));
@@ -125,9 +119,10 @@ fn round_seconds(path: &Path) -> (f64, f64) {
         return (0.0, 0.0);
     }
     let rows = read_csv(path);
+    // `+ 0.0`: an empty f64 sum is −0.0.
     (
-        rows.iter().map(|r| r.get("fit_s")).sum(),
-        rows.iter().map(|r| r.get("wait_s")).sum(),
+        rows.iter().map(|r| r.get("fit_s")).sum::<f64>() + 0.0,
+        rows.iter().map(|r| r.get("wait_s")).sum::<f64>() + 0.0,
     )
 }
 

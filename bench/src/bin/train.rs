@@ -14,9 +14,9 @@
 //! `mlrl train` and all its descendants, sampled every 20 ms, peak.
 //! Prints a table, then one JSON line with the figures.
 
-use mlrl_bench::{arg, list_arg};
+use mlrl_bench::{arg, list_arg, mlrl_train};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn main() {
@@ -59,18 +59,9 @@ fn main() {
             "eval.episodes=1".into(),
             format!("run.name=bench-{task}"),
         ];
-        let mut cmd = Command::new(&mlrl);
-        cmd.arg("train")
-            .arg("--config")
-            .arg(root.join(format!("configs/{task}.toml")))
-            .arg("--runs")
-            .arg(&runs)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null());
-        for s in &sets {
-            cmd.arg("--set").arg(s);
-        }
-        let mut child = cmd.spawn().expect("start mlrl train");
+        let mut child = mlrl_train(&root, task, &runs, &sets)
+            .spawn()
+            .expect("start mlrl train");
         let mut peak_kb = 0u64;
         while child.try_wait().unwrap().is_none() {
             peak_kb = peak_kb.max(tree_rss_kb(child.id()));
