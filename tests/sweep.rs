@@ -509,3 +509,45 @@ fn the_protocol_sweep_files_expand_to_valid_configs() {
         }
     }
 }
+
+#[test]
+fn the_true_reward_reference_sweep_is_ppo_on_each_tasks_default_config() {
+    let scratch = scratch("sweep-protocol-ppo");
+    let dir = scratch.join("out");
+    let out = sweep(
+        &repo().join("configs/paper/ppo.toml"),
+        &dir,
+        &["--executor", "slurm", "--dry-run"],
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("\n#SBATCH --array=0-5\n"), "{stdout}");
+    let manifest = Manifest::read(&dir).unwrap();
+    let mut tasks = Vec::new();
+    for r in &manifest.runs {
+        let config = Config::load(r.run_dir(&dir).file("config.toml"), &[]).unwrap();
+        assert_eq!(config.run.algorithm, mlrl_shared::config::Algorithm::Ppo);
+        assert_eq!(config.run.total_steps, 4_000_000, "{}", r.name);
+        assert_eq!(config.learner.threads, 1, "{}", r.name);
+        // Otherwise the task's own file: walker-walk keeps the prior's minibatch.
+        let own = Config::load(
+            repo().join(format!("configs/{}.toml", config.run.task)),
+            &[],
+        )
+        .unwrap();
+        assert_eq!(config.ppo, own.ppo, "{}", r.name);
+        tasks.push(config.run.task.clone());
+    }
+    tasks.sort();
+    assert_eq!(
+        tasks,
+        [
+            "ball_in_cup-catch",
+            "cartpole-balance",
+            "cheetah-run",
+            "finger-spin",
+            "quadruped-walk",
+            "walker-walk"
+        ]
+    );
+}

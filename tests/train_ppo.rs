@@ -194,12 +194,28 @@ fn sigterm_mid_run_stops_everything_and_leaves_nothing_behind() {
     interrupted_by(libc::SIGTERM, "ppo-sigterm");
 }
 
+/// `learner.cpu_kernels = "avx2"` reaches the learner process as the pins
+/// of libtorch and MKL (the learner checks its environment and says so).
+#[test]
+fn pinned_cpu_kernels_reach_the_learner() {
+    let dir = scratch("ppo-kernels");
+    let runs = dir.to_str().unwrap();
+    let out = mlrl(&args(runs, TINY_PPO, &["learner.cpu_kernels=avx2"]));
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("CPU kernels pinned to Avx2"),
+        "{}",
+        stderr(&out)
+    );
+}
+
 #[test]
 fn bad_learner_config_exits_2_naming_the_field() {
     let dir = scratch("ppo-bad-config");
     let runs = dir.to_str().unwrap();
     for (set, field) in [
         ("learner.device=tpu", "learner.device"),
+        ("learner.cpu_kernels=sse", "learner.cpu_kernels"),
         ("kl.weights=[1.0, 0.5]", "kl.weights"),
         ("kl.weights=[1.0, -0.5, 0.25]", "kl.weights[1]"),
         ("reward.stop_accuracy=1.5", "reward.stop_accuracy"),
@@ -213,8 +229,11 @@ fn bad_learner_config_exits_2_naming_the_field() {
 /// The learning check of the engine: PPO on cartpole-balance's true reward,
 /// with settings that learn fast (CleanRL-like: lr 3e-4 and clip 0.2
 /// constant, 10 epochs, 64×64 networks; the paper's settings learn far more
-/// slowly: SB3 at configs/base.toml reaches 423 after 300k steps), 200k steps — about half a minute here. Seed 0
-/// ends at 999 (seeds 1 and 2: 998, 998); the policy's mean at step 0 scores
+/// slowly: SB3 at configs/base.toml reaches 423 after 300k steps), 200k
+/// steps — about half a minute here. Seed 0 on the AVX2 kernels ends at 995
+/// (646, 458, 365, 352, 999, 995 every 40k; 2-core EPYC VM, 2026-12-21; on
+/// another machine's native kernels seeds 0–2 ended at 999, 998, 998); the
+/// policy's mean at step 0 scores
 /// ≈ 650 and the random policy ≈ 350.
 #[test]
 fn cartpole_balance_learns_on_the_true_reward() {

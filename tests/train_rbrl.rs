@@ -336,31 +336,38 @@ fn rbrl_kl_logs_its_terms() {
 }
 
 /// RbRL and RbRL-KL learn cartpole-balance from the simulated rater's
-/// ratings alone (400 ratings in rounds of 40 every 10k steps after 10k of
-/// PEBBLE pre-training; fast PPO settings as in `train_ppo.rs`): within 600k
-/// steps an evaluation (after the first, at 0 steps, whose near-still policy
-/// scores ≈ 600) reaches 600; the random policy scores ≈ 350. Measured
-/// (RbRL-KL, one libtorch thread, 2-core VM, 2026-12-15): seeds 0, 1, 2 reach
-/// 999, 972 and 762 — seed 2 then falls back to 292 by 600k, which is why the
-/// test asks for the best evaluation, not the last. At 300k steps the same
-/// seeds end at 352, 954 and (target 1) 584: too few steps for a test.
+/// ratings alone: 300 ratings in rounds of 25 every 25k steps after 10k of
+/// PEBBLE pre-training (rounds until the end: a reward model fitted only
+/// early is exploited off its data), gSDE (log-std −2) and the fast PPO
+/// settings of `train_ppo.rs`. Within 300k steps an evaluation after the
+/// first (at 0 steps, whose near-still policy scores ≈ 650) reaches 600;
+/// the random policy scores ≈ 350. Measured (2-core AVX-512 EPYC VM,
+/// 2026-12-21, AVX2 kernels, one thread), evaluations at 100k/200k/300k:
+/// RbRL seeds 0–3: 539/1000/992, 273/970/998, 377/383/687, 299/929/998;
+/// RbRL-KL: 311/984/997, 240/354/948, 302/582/976, 473/468/1000. The test
+/// before (no gSDE, all 400 ratings within the first 100k steps, 600k
+/// steps) passed on another machine and failed here: seed 0 fell to 200–280
+/// and stayed there, on the AVX2 kernels RbRL-KL reached 997 and RbRL 218 —
+/// a coin flip per seed. Rounds until the end alone (RbRL-KL, AVX-512
+/// kernels, seeds 0–2: best 982, 997, 511 in 600k) and with gSDE made it
+/// this reliable.
 fn learns_from_ratings(algorithm: &str) {
     let dir = scratch(&format!("{algorithm}-learns"));
     let runs = dir.to_str().unwrap();
     let alg = format!("run.algorithm={algorithm}");
     let mut sets = vec![
         alg.as_str(),
-        "run.total_steps=600000",
+        "run.total_steps=300000",
         "eval.every_steps=100000",
         "eval.episodes=5",
         "rating.pretrain_steps=10000",
-        "rating.round_every_steps=10000",
-        "rating.round_size=40",
-        "rating.budget=400",
+        "rating.round_every_steps=25000",
+        "rating.round_size=25",
+        "rating.budget=300",
         "reward.hidden=[64,64]",
+        "ppo.gsde=true",
+        "ppo.log_std_init=-2",
     ];
-    // FAST_PPO has learner.threads = 1: the figures above were measured with
-    // one libtorch thread; another count gives another (as valid) trajectory.
     sets.extend(common::FAST_PPO);
     let out = mlrl(&args(runs, &sets));
     assert!(out.status.success(), "{}", stderr(&out));
@@ -368,7 +375,7 @@ fn learns_from_ratings(algorithm: &str) {
         .eval_rows()
         .unwrap();
     let last = rows[rows.len() - 1];
-    assert_eq!(last.env_steps, 600_000);
+    assert_eq!(last.env_steps, 300_000);
     let best = rows[1..]
         .iter()
         .map(|r| r.return_mean)

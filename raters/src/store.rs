@@ -57,7 +57,8 @@
 //! in `sessions`, so a copy of the database signs no one in. A rater may
 //! have several sessions (several devices); each expires after the store's
 //! session lifetime ([`Store::with_session_ttl`], [`DEFAULT_SESSION_TTL`])
-//! and [`Store::sign_out`] deletes it.
+//! and [`Store::sign_out`] deletes it. Times are whole unix seconds, so a
+//! session of lifetime `ttl` lives between `ttl − 1 s` and `ttl` of wall time.
 //!
 //! Over the web a name is claimed by its first sign-in
 //! ([`Store::sign_in_with_code`]), which returns a personal code (about 59

@@ -1076,22 +1076,23 @@ fn signing_out_revokes_the_token_on_the_server() {
 
 #[test]
 fn sessions_expire_after_their_lifetime() {
-    // 0.0004 h = 1.44 s.
-    let (_dir, s) = loopback_server("expiry", 1, &["--session-hours", "0.0004"]);
-    let lifetime = Duration::from_secs_f64(1.44);
+    // 0.001 h = 3.6 s, kept as 3 whole seconds: the store counts in unix
+    // seconds, so a session made at t lives until floor(t) + 3, at least 2 s
+    // and at most 3 s of wall time.
+    let (_dir, s) = loopback_server("expiry", 1, &["--session-hours", "0.001"]);
     let before = std::time::Instant::now();
     let ada = s.sign_in("Ada");
     let signed_in = std::time::Instant::now();
     let r = s.sign_in_raw(&json!({"name": "Bea"}));
     let cookie = r.header("set-cookie").unwrap();
-    assert!(cookie.ends_with("; Max-Age=1"), "{cookie}");
+    assert!(cookie.ends_with("; Max-Age=3"), "{cookie}");
     let status = s.get("/api/next", Some(&ada.cookie)).status;
-    // Alive within its lifetime (a loaded machine may take longer than that
-    // to get here: then only the expiry below is checked).
-    if before.elapsed() < lifetime {
+    // Alive within the lifetime it is sure to have (a loaded machine may take
+    // longer than that to get here: then only the expiry below is checked).
+    if before.elapsed() < Duration::from_secs(2) {
         assert_eq!(status, 200);
     }
-    std::thread::sleep((lifetime + Duration::from_millis(700)).saturating_sub(signed_in.elapsed()));
+    std::thread::sleep(Duration::from_millis(3300).saturating_sub(signed_in.elapsed()));
     assert_eq!(s.get("/api/next", Some(&ada.cookie)).status, 401);
 }
 

@@ -306,6 +306,37 @@ pub struct LearnerConfig {
     pub device: Device,
     /// libtorch's intra-op threads on the CPU; 0 = libtorch's own choice.
     pub threads: usize,
+    /// Which CPU kernels libtorch and MKL use ([`CpuKernels`]).
+    pub cpu_kernels: CpuKernels,
+}
+
+/// The CPU kernels of the learner's libtorch. A seed's run is the same run
+/// only on the same kernels: libtorch and MKL pick AVX2 or AVX-512 code by
+/// the CPU, the two round differently, and PPO turns an ulp into another
+/// trajectory. `Avx2` pins both to their AVX2 paths (the learner gets
+/// `ATEN_CPU_CAPABILITY=avx2`, `MKL_CBWR=AVX2`, `ONEDNN_MAX_CPU_ISA=AVX2`), so
+/// that runs of one seed agree across x86-64 machines that have AVX2 (a
+/// cluster of mixed nodes, CI): MKL's conditional numerical reproducibility
+/// at a fixed thread count. `Native` leaves the choice to them (fastest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CpuKernels {
+    Native,
+    Avx2,
+}
+
+impl CpuKernels {
+    /// The environment of a learner process that uses these kernels.
+    pub fn env(self) -> &'static [(&'static str, &'static str)] {
+        match self {
+            CpuKernels::Native => &[],
+            CpuKernels::Avx2 => &[
+                ("ATEN_CPU_CAPABILITY", "avx2"),
+                ("MKL_CBWR", "AVX2"),
+                ("ONEDNN_MAX_CPU_ISA", "AVX2"),
+            ],
+        }
+    }
 }
 
 /// The learner's device.
@@ -517,6 +548,7 @@ impl Default for LearnerConfig {
         LearnerConfig {
             device: Device::Cpu,
             threads: 0,
+            cpu_kernels: CpuKernels::Native,
         }
     }
 }

@@ -32,7 +32,7 @@
 
 use super::make_env;
 use anyhow::Context;
-use mlrl_shared::config::{Algorithm, Config};
+use mlrl_shared::config::{Algorithm, Config, CpuKernels};
 use mlrl_shared::run_dir::{self, mean_se, now_unix, EvalRow, RunDir, State, Status};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::{input_error, InputError};
@@ -103,7 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if attempt > 1 && !resume {
             set_aside_ratings(&run, attempt - 1)?;
         }
-        return learner(&run);
+        return learner(&run, &config);
     }
     let result = random_baseline(&run, &config);
     status.finished_unix = Some(now_unix());
@@ -141,6 +141,13 @@ fn set_aside_ratings(run: &RunDir, previous: u32) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// Exit status of `mlrl-learner` (and so of `mlrl train`) for an interrupted run.
 const EXIT_INTERRUPTED: i32 = 3;
 
@@ -150,7 +157,14 @@ const EXIT_INTERRUPTED: i32 = 3;
 /// process group; a SIGTERM to this process is passed on), and it stops its
 /// actors and marks the run interrupted. If it dies without ending the status
 /// (SIGKILL, a crash), the run is marked failed here.
-fn learner(run: &RunDir) -> anyhow::Result<()> {
+fn learner(run: &RunDir, config: &Config) -> anyhow::Result<()> {
+    let kernels = config.learner.cpu_kernels;
+    if kernels == CpuKernels::Avx2 && !has_avx2() {
+        return Err(input_error!(
+            "learner.cpu_kernels = \"avx2\": this CPU has no AVX2; use \"native\""
+        )
+        .into());
+    }
     let exe = super::sibling("mlrl-learner")?;
     if std::env::var_os("MLRL_ACTOR_BIN").is_none() {
         super::sibling("mlrl-actor")?; // the learner starts it from the same folder
@@ -158,6 +172,7 @@ fn learner(run: &RunDir) -> anyhow::Result<()> {
     let mut child = std::process::Command::new(&exe)
         .arg("--run-dir")
         .arg(&run.path)
+        .envs(kernels.env().iter().copied())
         .spawn()
         .with_context(|| format!("starting {}", exe.display()))?;
     let pid = child.id() as libc::pid_t;

@@ -57,9 +57,12 @@ pub fn read_json(path: &Path) -> serde_json::Value {
 
 /// The main job's fast PPO settings (configs/demo/sweep.toml): 2 actors × 8
 /// envs × 250 steps, lr 3e-4 and clip 0.2 constant, 10 epochs of minibatches
-/// of 250, 64×64 networks, one libtorch thread (the learning tests' figures
-/// were measured with it; another count rounds otherwise). The learning
-/// tests add the algorithm, steps and evaluation.
+/// of 250, 64×64 networks, one libtorch thread on its AVX2 kernels (the
+/// learning tests' figures were measured so; another thread count or the
+/// AVX-512 kernels round otherwise, and a learning run is chaotic enough that
+/// a seed's trajectory then differs: `learner.cpu_kernels` in
+/// configs/base.toml). The learning tests add the algorithm, steps and
+/// evaluation.
 pub const FAST_PPO: &[&str] = &[
     "actors.processes=2",
     "actors.envs_per_process=8",
@@ -73,6 +76,7 @@ pub const FAST_PPO: &[&str] = &[
     "ppo.policy_hidden=[64,64]",
     "ppo.value_hidden=[64,64]",
     "learner.threads=1",
+    "learner.cpu_kernels=avx2",
 ];
 
 /// A rating run of a few seconds (RbRL, the simulated rater): 2 actors ×

@@ -44,7 +44,7 @@ use episodes::EpisodeReturns;
 use eval::{mean_se, Evaluator};
 use metrics::MetricsWriter;
 use mlrl_actors::policy::{OBS_CLIP, OBS_EPS};
-use mlrl_shared::config::{Algorithm, Config, Device, RaterChoice};
+use mlrl_shared::config::{Algorithm, Config, CpuKernels, Device, RaterChoice};
 use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
 use mlrl_shared::run_dir::{self, EvalRow, RunDir};
 use mlrl_shared::seeding::{rng, Purpose};
@@ -77,6 +77,26 @@ pub fn device(choice: Device) -> anyhow::Result<tch::Device> {
     }
 }
 
+/// Checks that this process runs on the CPU kernels the config asks for.
+/// libtorch and MKL read their pins from the environment when they first
+/// dispatch, so `mlrl train` sets them when it starts this process
+/// ([`CpuKernels::env`]); a learner started otherwise without them would
+/// silently run other kernels, and so another trajectory.
+fn cpu_kernels(kernels: CpuKernels) -> anyhow::Result<()> {
+    for (key, value) in kernels.env() {
+        let got = std::env::var(key).ok();
+        anyhow::ensure!(
+            got.as_deref() == Some(*value),
+            "learner.cpu_kernels = {kernels:?} needs {key}={value} in the learner's \
+             environment (mlrl train sets it), found {got:?}"
+        );
+    }
+    if kernels != CpuKernels::Native {
+        eprintln!("mlrl-learner: CPU kernels pinned to {kernels:?} (learner.cpu_kernels)");
+    }
+    Ok(())
+}
+
 /// Trains the run in `run` until `run.total_steps` or until `stop` is set.
 pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
@@ -88,6 +108,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         checkpoint::clear(run)?; // actor snapshots of an attempt that never checkpointed
     }
     let dev = device(config.learner.device)?;
+    cpu_kernels(config.learner.cpu_kernels)?;
     if config.learner.threads > 0 {
         tch::set_num_threads(config.learner.threads as i32);
     }
