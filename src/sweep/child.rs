@@ -15,7 +15,7 @@ use std::io::Write;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::atomic::{AtomicI32, AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 /// Starts `exe train --run-dir RUN`, stdout and stderr appended to
@@ -102,9 +102,13 @@ pub fn settle(run: &RunDir, exit: ExitStatus) -> Outcome {
 }
 
 /// Stops runs and everything in their process groups: SIGTERM to all, then
-/// SIGKILL to what is left after `grace`. Their status is left as it is
+/// SIGKILL to what is left after `grace` or at a second stop signal (a
+/// second Ctrl-C). The grace should cover an iteration: the learner
+/// checkpoints when the update in flight ends, and a run killed before
+/// resumes from its previous checkpoint. Their status is left as it is
 /// (`running`).
 pub fn stop(children: &mut [&mut Child], grace: Duration) {
+    let stops_before = STOPS.load(Ordering::SeqCst);
     let signal_all = |children: &[&mut Child], signal| {
         for child in children {
             // SAFETY: kill(2) with a negative pid signals that process group;
@@ -114,7 +118,7 @@ pub fn stop(children: &mut [&mut Child], grace: Duration) {
     };
     signal_all(children, libc::SIGTERM);
     let deadline = Instant::now() + grace;
-    while Instant::now() < deadline {
+    while Instant::now() < deadline && STOPS.load(Ordering::SeqCst) == stops_before {
         if children
             .iter_mut()
             .all(|c| matches!(c.try_wait(), Ok(Some(_))))
@@ -132,10 +136,12 @@ pub fn stop(children: &mut [&mut Child], grace: Duration) {
 
 /// The signal that asked us to stop, 0 while none has.
 static STOP: AtomicI32 = AtomicI32::new(0);
+static STOPS: AtomicU32 = AtomicU32::new(0);
 
 extern "C" fn on_stop_signal(signal: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
+    // Only lock-free atomics: async-signal-safe.
     STOP.store(signal, Ordering::SeqCst);
+    STOPS.fetch_add(1, Ordering::SeqCst);
 }
 
 /// From now on SIGINT, SIGTERM and SIGHUP set the flag [`stop_signal`] reads

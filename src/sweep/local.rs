@@ -29,8 +29,12 @@ use std::path::Path;
 use std::process::Child;
 use std::time::{Duration, Instant};
 
-/// How long a stopped run gets between SIGTERM and SIGKILL.
-const GRACE: Duration = Duration::from_secs(5);
+/// How long a stopped run gets between SIGTERM and SIGKILL: the learner
+/// checkpoints once the update in flight ends, which at the paper's settings
+/// on 2 shared cores takes up to ~30 s (walker-walk; a reward fit longer), and
+/// 5 s lost every iteration since the last evaluation's checkpoint (issue 11
+/// note). A second stop signal kills at once.
+const GRACE: Duration = Duration::from_secs(120);
 
 /// How a local sweep ended.
 #[derive(Debug, Clone, PartialEq)]
@@ -138,10 +142,12 @@ pub fn run(
         if let Some(signal) = child::stop_signal() {
             let names: Vec<&str> = running.iter().map(|s| name_of(s.index)).collect();
             progress.event(&format!(
-                "{}: stopping {} runs ({}); their status stays running, so they rerun next time",
+                "{}: stopping {} runs ({}) — each checkpoints when its iteration ends (up to {} s; \
+                 a second Ctrl-C kills them now); their status stays running, so they rerun next time",
                 child::signal_name(signal),
                 running.len(),
-                some(&names)
+                some(&names),
+                GRACE.as_secs()
             ));
             let mut children: Vec<&mut Child> = running.iter_mut().map(|s| &mut s.child).collect();
             child::stop(&mut children, GRACE);

@@ -221,7 +221,9 @@ pub fn run_index(exe: &Path, sweep_dir: &Path, index: usize) -> anyhow::Result<F
     );
     let exit = loop {
         if let Some(signal) = child::stop_signal() {
-            child::stop(&mut [&mut child], Duration::from_secs(5));
+            // Under Slurm's default KillWait (30 s), after which it kills
+            // the step itself.
+            child::stop(&mut [&mut child], Duration::from_secs(25));
             println!(
                 "{} (run {index}): stopped by {}; its status stays running, so it reruns next time",
                 r.name,
