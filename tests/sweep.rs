@@ -551,3 +551,52 @@ fn the_true_reward_reference_sweep_is_ppo_on_each_tasks_default_config() {
         ]
     );
 }
+
+/// A stopped sweep lets a learned run checkpoint where it stands: the
+/// executor sends SIGINT (the actors ignore it; the learner takes its
+/// checkpoint from their snapshots), not a SIGTERM that kills the actors
+/// first — with which a stopped run lost everything since its last
+/// evaluation — and the rerun resumes from that checkpoint.
+#[test]
+fn a_stopped_sweep_checkpoints_its_learned_runs_where_they_stand() {
+    let scratch = scratch("sweep-stop-checkpoint");
+    let configs = repo().join("configs").display().to_string();
+    let spec = format!(
+        "name = \"stop\"\nbase = \"{configs}/{{run.task}}.toml\"\n[set]\n\
+         \"run.algorithm\" = \"ppo\"\n\"run.total_steps\" = 2_000_000\n\
+         \"eval.every_steps\" = 1_000_000\n\"eval.episodes\" = 1\n\
+         \"actors.envs_per_process\" = 2\n\"ppo.steps_per_env\" = 250\n\
+         \"ppo.epochs\" = 1\n\"ppo.minibatch\" = 250\n\"learner.threads\" = 1\n\
+         [axes]\n\"run.task\" = [\"cartpole-balance\"]\n\"run.seed\" = [0]\n"
+    );
+    let file = scratch.join("sweep.toml");
+    std::fs::write(&file, spec).unwrap();
+    let dir = scratch.join("out");
+    let child = Command::new(env!("CARGO_BIN_EXE_mlrl"))
+        .args(["sweep", &file.display().to_string(), "--dir"])
+        .arg(&dir)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for a few iterations.
+    let run = RunDir::new(dir.join("runs/cartpole-balance_s0"));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let rows = || std::fs::read_to_string(run.file("metrics.csv")).map_or(0, |t| t.lines().count());
+    while rows() < 4 {
+        assert!(Instant::now() < deadline, "the run made no progress");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", text(&out).1);
+    let log = std::fs::read_to_string(run.file("log.txt")).unwrap();
+    assert!(
+        log.contains("mlrl-learner: stopped; checkpoint at"),
+        "{log}"
+    );
+    assert!(run.has_checkpoint(), "{log}");
+}

@@ -4,7 +4,7 @@
 //! and what its status says when it exits.
 //!
 //! Also the stop signals: SIGINT, SIGTERM and SIGHUP set a flag that the
-//! executors poll; they then stop their runs (SIGTERM, on which the learner
+//! executors poll; they then stop their runs (SIGINT, on which the learner
 //! checkpoints the iteration in flight, then SIGKILL after a grace), whose
 //! status stays `running`, so the next invocation resumes them.
 
@@ -101,12 +101,15 @@ pub fn settle(run: &RunDir, exit: ExitStatus) -> Outcome {
     Outcome::Failed(why)
 }
 
-/// Stops runs and everything in their process groups: SIGTERM to all, then
-/// SIGKILL to what is left after `grace` or at a second stop signal (a
-/// second Ctrl-C). The grace should cover an iteration: the learner
-/// checkpoints when the update in flight ends, and a run killed before
-/// resumes from its previous checkpoint. Their status is left as it is
-/// (`running`).
+/// Stops runs and everything in their process groups: SIGINT to all, as a
+/// terminal's Ctrl-C would (the actors ignore it, `mlrl train` passes it to
+/// the learner, which checkpoints from the actors' snapshots and stops them;
+/// a SIGTERM would kill the actors first and leave the learner without the
+/// snapshots of the iteration it stops at), then SIGKILL to what is left
+/// after `grace` or at a second stop signal (a second Ctrl-C). The grace
+/// should cover an iteration: the learner checkpoints when the update in
+/// flight ends, and a run killed before resumes from its previous
+/// checkpoint. Their status is left as it is (`running`).
 pub fn stop(children: &mut [&mut Child], grace: Duration) {
     let stops_before = STOPS.load(Ordering::SeqCst);
     let signal_all = |children: &[&mut Child], signal| {
@@ -116,7 +119,7 @@ pub fn stop(children: &mut [&mut Child], grace: Duration) {
             unsafe { libc::kill(-(child.id() as libc::pid_t), signal) };
         }
     };
-    signal_all(children, libc::SIGTERM);
+    signal_all(children, libc::SIGINT);
     let deadline = Instant::now() + grace;
     while Instant::now() < deadline && STOPS.load(Ordering::SeqCst) == stops_before {
         if children

@@ -29,7 +29,7 @@ use std::path::Path;
 use std::process::Child;
 use std::time::{Duration, Instant};
 
-/// How long a stopped run gets between SIGTERM and SIGKILL: the learner
+/// How long a stopped run gets between SIGINT and SIGKILL: the learner
 /// checkpoints once the update in flight ends, which at the paper's settings
 /// on 2 shared cores takes up to ~30 s (walker-walk; a reward fit longer), and
 /// 5 s lost every iteration since the last evaluation's checkpoint (issue 11
