@@ -28,6 +28,16 @@ fn sweep(file: &Path, dir: &Path, args: &[&str]) -> Output {
     mlrl(&[&["sweep", &file, "--dir", &dir][..], args].concat())
 }
 
+/// A Ctrl-C to a running `mlrl sweep` (SIGINT with `kill`), and what it printed.
+fn interrupt(child: std::process::Child) -> Output {
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    child.wait_with_output().unwrap()
+}
+
 fn text(out: &Output) -> (String, String) {
     (
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -438,12 +448,7 @@ fn sigint_stops_the_runs_and_leaves_them_running_for_the_next_time() {
         stderr.contains("another `mlrl sweep` is running"),
         "{stderr}"
     );
-    let kill = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(kill.success());
-    let out = child.wait_with_output().unwrap();
+    let out = interrupt(child);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("SIGINT: stopping 2 runs"), "{stderr}");
@@ -586,12 +591,7 @@ fn a_stopped_sweep_checkpoints_its_learned_runs_where_they_stand() {
         assert!(Instant::now() < deadline, "the run made no progress");
         std::thread::sleep(Duration::from_millis(100));
     }
-    let kill = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(kill.success());
-    let out = child.wait_with_output().unwrap();
+    let out = interrupt(child);
     assert_eq!(out.status.code(), Some(130), "{}", text(&out).1);
     let log = std::fs::read_to_string(run.file("log.txt")).unwrap();
     assert!(
