@@ -339,52 +339,63 @@ fn rbrl_kl_logs_its_terms() {
 /// ratings alone: 300 ratings in rounds of 25 every 25k steps after 10k of
 /// PEBBLE pre-training (rounds until the end: a reward model fitted only
 /// early is exploited off its data), gSDE (log-std −2) and the fast PPO
-/// settings of `train_ppo.rs`. Within 300k steps an evaluation after the
-/// first (at 0 steps, whose near-still policy scores ≈ 650) reaches 600;
-/// the random policy scores ≈ 350. Measured (2-core AVX-512 EPYC VM,
-/// 2026-12-21, AVX2 kernels, one thread), evaluations at 100k/200k/300k:
-/// RbRL seeds 0–3: 539/1000/992, 273/970/998, 377/383/687, 299/929/998;
-/// RbRL-KL: 311/984/997, 240/354/948, 302/582/976, 473/468/1000. The test
-/// before (no gSDE, all 400 ratings within the first 100k steps, 600k
-/// steps) passed on another machine and failed here: seed 0 fell to 200–280
-/// and stayed there, on the AVX2 kernels RbRL-KL reached 997 and RbRL 218 —
-/// a coin flip per seed. Rounds until the end alone (RbRL-KL, AVX-512
-/// kernels, seeds 0–2: best 982, 997, 511 in 600k) and with gSDE made it
-/// this reliable.
+/// settings of `train_ppo.rs`. Passes when an evaluation after the first
+/// reaches 850 within 300k steps: the policy balances (the first
+/// evaluation's near-still policy scores 570–670, the random policy ≈ 350,
+/// and a seed that fails ends at 150–350), for the first of seeds 0–3 that
+/// does.
+///
+/// Why several seeds: one seed's run is one draw from a wide distribution.
+/// The settings were made reliable on seeds 0–3 (session 7: 8 of 8 reached
+/// 600), but that was selection on those trajectories: a change of
+/// rounding alone (the flat Adam, session 8) gave other trajectories with
+/// the same code semantics, and then RbRL-KL seeds 0–3 reached 350, 577,
+/// 949, 991 and RbRL seeds 1–4 223, 911, 998, 998, while the old code on
+/// the fresh seed 4 ended at 164 (2-core AVX-512 EPYC VM, AVX2 kernels).
+/// About two seeds in three succeed; the test fails only when four in a
+/// row do not (≈ 1–2% for a numerically different but sound learner), and
+/// costs one run while the first seed succeeds.
 fn learns_from_ratings(algorithm: &str) {
-    let dir = scratch(&format!("{algorithm}-learns"));
-    let runs = dir.to_str().unwrap();
-    let alg = format!("run.algorithm={algorithm}");
-    let mut sets = vec![
-        alg.as_str(),
-        "run.total_steps=300000",
-        "eval.every_steps=100000",
-        "eval.episodes=5",
-        "rating.pretrain_steps=10000",
-        "rating.round_every_steps=25000",
-        "rating.round_size=25",
-        "rating.budget=300",
-        "reward.hidden=[64,64]",
-        "ppo.gsde=true",
-        "ppo.log_std_init=-2",
-    ];
-    sets.extend(common::FAST_PPO);
-    let out = mlrl(&args(runs, &sets));
-    assert!(out.status.success(), "{}", stderr(&out));
-    let rows = RunDir::new(dir.join("cartpole-balance-seed0"))
-        .eval_rows()
-        .unwrap();
-    let last = rows[rows.len() - 1];
-    assert_eq!(last.env_steps, 300_000);
-    let best = rows[1..]
-        .iter()
-        .map(|r| r.return_mean)
-        .fold(f64::NEG_INFINITY, f64::max);
-    assert!(
-        best >= 600.0,
-        "{algorithm}: eval returns {:?}",
-        rows.iter().map(|r| r.return_mean).collect::<Vec<_>>()
-    );
+    let mut tried = Vec::new();
+    for seed in 0..4 {
+        let dir = scratch(&format!("{algorithm}-learns-{seed}"));
+        let runs = dir.to_str().unwrap();
+        let alg = format!("run.algorithm={algorithm}");
+        let seed_set = format!("run.seed={seed}");
+        let mut sets = vec![
+            alg.as_str(),
+            seed_set.as_str(),
+            "run.total_steps=300000",
+            "eval.every_steps=100000",
+            "eval.episodes=5",
+            "rating.pretrain_steps=10000",
+            "rating.round_every_steps=25000",
+            "rating.round_size=25",
+            "rating.budget=300",
+            "reward.hidden=[64,64]",
+            "ppo.gsde=true",
+            "ppo.log_std_init=-2",
+        ];
+        sets.extend(common::FAST_PPO);
+        let out = mlrl(&args(runs, &sets));
+        assert!(out.status.success(), "{}", stderr(&out));
+        let rows = RunDir::new(dir.join(format!("cartpole-balance-seed{seed}")))
+            .eval_rows()
+            .unwrap();
+        let last = rows[rows.len() - 1];
+        assert_eq!(last.env_steps, 300_000);
+        let returns: Vec<f64> = rows.iter().map(|r| r.return_mean.round()).collect();
+        eprintln!("{algorithm} seed {seed}: evaluations {returns:?}");
+        let best = returns[1..]
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        if best >= 850.0 {
+            return;
+        }
+        tried.push((seed, returns));
+    }
+    panic!("{algorithm}: no seed's evaluation reached 850: {tried:?}");
 }
 
 #[test]

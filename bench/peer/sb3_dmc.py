@@ -6,8 +6,13 @@ walker-walk: 32 envs, 500 steps per env per rollout, minibatch 64, GAE 0.92,
 3x256 separate policy/value MLPs, observations normalised, rewards not), so
 that mlrl's own PPO can later be quoted as a ratio of its steps per second.
 
-What it is not for: learning curves or returns. It runs a handful of PPO
-iterations on the true DMC reward and times them; it does not evaluate.
+By default it runs a handful of PPO iterations on the true DMC reward and
+times them, without evaluating. With `--total-steps N` it is the learning
+check instead: SB3 PPO trains for N steps (the schedules decaying over N, as
+`mlrl train` with `run.total_steps = N` does) and the final policy is
+evaluated deterministically for `--eval-episodes` episodes — the peer of
+`mlrl train` at equal settings (`--settings paper` is configs/base.toml's:
+minibatch 128, 20 epochs, GAE 0.95; `walker` the prior's walker values).
 
 Figures, measured over `--iterations` PPO iterations after one warm-up one:
   * steps_per_s          env steps / wall time, end to end (rollout + update)
@@ -33,7 +38,7 @@ import numpy as np
 import torch
 from dm_control import suite
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor, VecNormalize
 
 
 class DmcEnv(gym.Env):
@@ -126,6 +131,15 @@ def parse_args():
     p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     p.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
     p.add_argument("--use-sde", action="store_true", help="gSDE, resampled every 4 steps")
+    p.add_argument(
+        "--settings",
+        choices=["walker", "paper"],
+        default="walker",
+        help="walker: minibatch 64, GAE 0.92 (the prior's walker); paper: configs/base.toml's"
+        " minibatch 128, GAE 0.95 (pass --epochs 20 for its 20 epochs)",
+    )
+    p.add_argument("--total-steps", type=int, default=0, help="learn this many steps, then evaluate")
+    p.add_argument("--eval-episodes", type=int, default=10)
     a = p.parse_args()
     if "-" not in a.task:
         p.error(f"--task {a.task!r}: expected domain-task, e.g. walker-walk")
@@ -135,14 +149,56 @@ def parse_args():
     return a
 
 
+def learn_and_evaluate(model, venv, a, domain, task):
+    """The learning check: train for --total-steps, then evaluate the final
+    policy (its mean action, observations normalised by the frozen training
+    statistics) for --eval-episodes episodes of a task seeded apart from the
+    training environments."""
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=a.total_steps, progress_bar=False)
+    wall = time.perf_counter() - t0
+    venv.training = False
+    env = DmcEnv(domain, task, a.seed + 10_000)
+    returns = []
+    for _ in range(a.eval_episodes):
+        obs, _ = env.reset()
+        done, total = False, 0.0
+        while not done:
+            action, _ = model.predict(venv.normalize_obs(obs[None, :]), deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action[0])
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    train_returns = [e["r"] for e in model.ep_info_buffer]
+    res = OrderedDict(
+        bench="peer-sb3-learn",
+        task=a.task,
+        settings=a.settings,
+        epochs=a.epochs,
+        total_steps=model.num_timesteps,
+        seed=a.seed,
+        eval_return=round(float(np.mean(returns)), 1),
+        eval_se=round(float(np.std(returns, ddof=1) / math.sqrt(len(returns))), 1)
+        if len(returns) > 1
+        else 0.0,
+        train_return=round(float(np.mean(train_returns)), 1) if train_returns else None,
+        wall_s=round(wall, 1),
+        torch_threads=a.threads,
+    )
+    print(json.dumps(res))
+
+
 def main():
     a = parse_args()
     domain, task = a.task.split("-", 1)
     torch.set_num_threads(a.threads)
-    n_steps, batch_size = 500, 64
+    n_steps = 500
+    batch_size, gae_lambda = (64, 0.92) if a.settings == "walker" else (128, 0.95)
 
     fns = [make_env(domain, task, a.seed + i) for i in range(a.envs)]
     venv = SubprocVecEnv(fns) if a.vec_env == "subproc" else DummyVecEnv(fns)
+    if a.total_steps > 0:
+        venv = VecMonitor(venv)  # training episode returns for the learning check
     venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=0.99)
 
     model = TimedPPO(
@@ -152,7 +208,7 @@ def main():
         batch_size=batch_size,
         n_epochs=a.epochs,
         gamma=0.99,
-        gae_lambda=0.92,
+        gae_lambda=gae_lambda,
         clip_range=linear(0.4),
         learning_rate=linear(5e-5),
         ent_coef=0.0,
@@ -164,6 +220,9 @@ def main():
         verbose=0,
     )
     steps_per_iter = n_steps * a.envs
+    if a.total_steps > 0:
+        learn_and_evaluate(model, venv, a, domain, task)
+        return
     iters = a.iterations + 1  # the first one is warm-up, not timed
     t0 = time.perf_counter()
     model.learn(total_timesteps=iters * steps_per_iter, progress_bar=False)

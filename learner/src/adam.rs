@@ -1,16 +1,44 @@
-//! Adam written out over tch tensors, so that its state (moments and step
-//! count) can be saved in checkpoints: tch 0.26's `COptimizer` keeps libtorch's
-//! state out of reach. The update is `torch.optim.Adam`'s (no weight decay, no
-//! amsgrad), step for step.
+//! Adam over one flat buffer, written out by hand: its state (moments and step
+//! count) must go into checkpoints, which tch 0.26's `COptimizer` keeps out of
+//! reach, and tch binds neither libtorch's fused Adam (`_fused_adam_`) nor its
+//! multi-tensor `_foreach_*` kernels. The update is `torch.optim.Adam`'s (no
+//! weight decay, no amsgrad), step for step.
+//!
+//! Why flat: a minibatch of the learner's 3×256 networks is a few milliseconds
+//! of matrix products, and Adam written per parameter tensor adds ~9 libtorch
+//! calls per tensor (17 tensors for PPO), each allocating and sweeping its
+//! tensor, plus the per-tensor norms of gradient clipping and the per-tensor
+//! zeroing: about as much time again as the networks' forward and backward
+//! (`bench/src/bin/learner.rs`). So [`Adam::new`] moves every parameter into
+//! one contiguous buffer (each parameter's data becomes a view of it) and
+//! makes each parameter's `.grad` a view of a second one; autograd then
+//! accumulates into those views in place, zeroing is one call, the global
+//! gradient norm is one call, and on the CPU the step is one fused pass over
+//! parameters, gradients and moments in plain Rust (IEEE f32, no FMA: the same
+//! bits on every x86-64). On CUDA the step is the same formula in a handful
+//! of whole-buffer libtorch calls.
+//!
+//! The views are checked before each use: anything that gives a parameter a
+//! new gradient tensor (or new data) is noticed and the view restored, its
+//! values kept, so the flat buffers never silently go stale.
 
 use tch::{Device, Kind, Tensor};
 
 #[derive(Debug)]
 pub(crate) struct Adam {
     params: Vec<Tensor>,
-    /// First and second moments, one per parameter, on its device.
+    /// Every parameter's values, concatenated; parameter i is
+    /// `values[spans[i]]` viewed in its shape.
+    values: Tensor,
+    /// Every parameter's gradient, laid out as `values`.
+    grads: Tensor,
+    m_flat: Tensor,
+    v_flat: Tensor,
+    /// First and second moments per parameter: views of the flat moments.
     pub(crate) m: Vec<Tensor>,
     pub(crate) v: Vec<Tensor>,
+    /// (offset, length) of each parameter in the flat buffers.
+    spans: Vec<(i64, i64)>,
     /// Steps taken (torch's `state_steps`, shared by every parameter here).
     pub(crate) step: i64,
     beta1: f64,
@@ -18,47 +46,206 @@ pub(crate) struct Adam {
     eps: f64,
 }
 
+/// `flat[off..off + len]` viewed in `like`'s shape.
+fn view_of(flat: &Tensor, (off, len): (i64, i64), like: &Tensor) -> Tensor {
+    flat.narrow(0, off, len).view(like.size().as_slice())
+}
+
 impl Adam {
+    /// Adam over `params` (float tensors on one device, each requiring grad):
+    /// moves their values into one flat buffer and their gradients into
+    /// another (values unchanged; gradients accumulated so far are dropped).
     pub(crate) fn new(params: &[Tensor], beta1: f64, beta2: f64, eps: f64) -> Adam {
-        Adam {
-            params: params.iter().map(Tensor::shallow_clone).collect(),
-            m: params.iter().map(Tensor::zeros_like).collect(),
-            v: params.iter().map(Tensor::zeros_like).collect(),
+        let device = params.first().map_or(Device::Cpu, Tensor::device);
+        let mut spans = Vec::with_capacity(params.len());
+        let mut total = 0i64;
+        for p in params {
+            assert_eq!(p.kind(), Kind::Float, "Adam takes f32 parameters");
+            assert_eq!(p.device(), device, "Adam's parameters share one device");
+            assert!(p.requires_grad(), "Adam's parameters require grad");
+            spans.push((total, p.numel() as i64));
+            total += p.numel() as i64;
+        }
+        let zeros = || Tensor::zeros([total], (Kind::Float, device));
+        let (values, grads, m_flat, v_flat) = (zeros(), zeros(), zeros(), zeros());
+        let params: Vec<Tensor> = params.iter().map(Tensor::shallow_clone).collect();
+        tch::no_grad(|| {
+            for (p, &span) in params.iter().zip(&spans) {
+                let view = view_of(&values, span, p);
+                view.shallow_clone().copy_(p);
+                p.shallow_clone().set_data(&view);
+            }
+        });
+        let m = params
+            .iter()
+            .zip(&spans)
+            .map(|(p, &s)| view_of(&m_flat, s, p))
+            .collect();
+        let v = params
+            .iter()
+            .zip(&spans)
+            .map(|(p, &s)| view_of(&v_flat, s, p))
+            .collect();
+        let mut adam = Adam {
+            params,
+            values,
+            grads,
+            m_flat,
+            v_flat,
+            m,
+            v,
+            spans,
             step: 0,
             beta1,
             beta2,
             eps,
+        };
+        adam.give_grads();
+        adam
+    }
+
+    /// Makes every parameter's `.grad` a view of `grads` (zero): a backward
+    /// pass of zero through every parameter defines the gradients that are
+    /// not yet defined, then each is re-pointed at its span.
+    fn give_grads(&mut self) {
+        if self.params.is_empty() {
+            return;
+        }
+        let zero = self
+            .params
+            .iter()
+            .map(|p| p.sum(Kind::Float) * 0.0)
+            .reduce(|a, b| a + b)
+            .expect("at least one parameter");
+        zero.backward();
+        tch::no_grad(|| {
+            let _ = self.grads.zero_();
+            for (p, &span) in self.params.iter().zip(&self.spans) {
+                p.grad().set_data(&view_of(&self.grads, span, p));
+            }
+        });
+    }
+
+    /// Restores any view that something else replaced, keeping its values:
+    /// a parameter's data (e.g. a `set_data` elsewhere) or gradient (e.g. a
+    /// gradient set to undefined and recreated by the next backward pass).
+    fn check_views(&mut self) {
+        let elem = std::mem::size_of::<f32>();
+        let base_values = self.values.data_ptr() as usize;
+        let base_grads = self.grads.data_ptr() as usize;
+        let mut regive = false;
+        for (p, &(off, _)) in self.params.iter().zip(&self.spans) {
+            let at = off as usize * elem;
+            if p.data_ptr() as usize != base_values + at {
+                tch::no_grad(|| {
+                    let view = view_of(&self.values, (off, p.numel() as i64), p);
+                    view.shallow_clone().copy_(p);
+                    p.shallow_clone().set_data(&view);
+                });
+            }
+            let g = p.grad();
+            if !g.defined() || g.data_ptr() as usize != base_grads + at {
+                regive = true;
+            }
+        }
+        if regive {
+            // Keep the gradients that are there: copy them into their spans.
+            let kept: Vec<Option<Tensor>> = self
+                .params
+                .iter()
+                .map(|p| {
+                    let g = p.grad();
+                    g.defined().then(|| g.detach().copy())
+                })
+                .collect();
+            self.give_grads();
+            tch::no_grad(|| {
+                for ((p, &span), g) in self.params.iter().zip(&self.spans).zip(kept) {
+                    if let Some(g) = g {
+                        view_of(&self.grads, span, p).copy_(&g);
+                    }
+                }
+            });
         }
     }
 
+    /// Zeroes every gradient (one call over the flat buffer).
     pub(crate) fn zero_grad(&mut self) {
-        for p in &mut self.params {
-            p.zero_grad();
-        }
+        self.check_views();
+        let _ = self.grads.zero_();
+    }
+
+    /// Every gradient, flat: the buffer the parameters' `.grad` views share
+    /// (scale it in place to scale them all).
+    pub(crate) fn flat_grads(&mut self) -> &Tensor {
+        self.check_views();
+        &self.grads
     }
 
     /// One step with learning rate `lr` over every parameter's `.grad()`.
     /// A parameter whose gradient is zero does not move (its moments decay).
     pub(crate) fn step(&mut self, lr: f64) {
+        self.check_views();
         self.step += 1;
         let t = self.step as f64;
         let (b1, b2) = (self.beta1, self.beta2);
         let bias1 = 1.0 - b1.powf(t);
         let bias2_sqrt = (1.0 - b2.powf(t)).sqrt();
         let step_size = lr / bias1;
+        if self.params.is_empty() {
+            return;
+        }
+        if self.values.device() == Device::Cpu {
+            self.step_cpu(step_size, bias2_sqrt);
+            return;
+        }
         tch::no_grad(|| {
-            for ((p, m), v) in self.params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
-                let g = p.grad();
-                if !g.defined() {
-                    continue;
-                }
-                let _ = m.lerp_(&g, 1.0 - b1);
-                let _ = v.g_mul_scalar_(b2);
-                let _ = v.addcmul_(&(&g * (1.0 - b2)), &g);
-                let denom = v.sqrt() / bias2_sqrt + self.eps;
-                let _ = p.addcdiv_(&(&*m * -step_size), &denom);
-            }
+            let g = &self.grads;
+            let _ = self.m_flat.lerp_(g, 1.0 - b1);
+            let _ = self.v_flat.g_mul_scalar_(b2);
+            let _ = self.v_flat.addcmul_(&(g * (1.0 - b2)), g);
+            let mut denom = self.v_flat.sqrt();
+            let _ = denom.g_div_scalar_(bias2_sqrt).g_add_scalar_(self.eps);
+            let _ = self.values.addcdiv_(&(&self.m_flat * -step_size), &denom);
         });
+    }
+
+    /// The step as one pass over the four flat CPU buffers, element by
+    /// element as libtorch's calls above compute it.
+    fn step_cpu(&mut self, step_size: f64, bias2_sqrt: f64) {
+        let n = self.values.numel();
+        for t in [&self.values, &self.grads, &self.m_flat, &self.v_flat] {
+            assert!(
+                t.is_contiguous() && t.kind() == Kind::Float && t.numel() == n,
+                "Adam's flat buffers are contiguous f32 of one length"
+            );
+        }
+        // SAFETY: the four tensors are distinct allocations made by `new`
+        // (never resized or re-pointed: only their contents change), each
+        // contiguous f32 of `n` elements on the CPU (checked above), and
+        // nothing else reads or writes them during this call: libtorch runs
+        // nothing on them concurrently (the learner is one thread driving
+        // libtorch synchronously on the CPU).
+        let (p, g, m, v) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(self.values.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts(self.grads.data_ptr() as *const f32, n),
+                std::slice::from_raw_parts_mut(self.m_flat.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts_mut(self.v_flat.data_ptr() as *mut f32, n),
+            )
+        };
+        let w1 = (1.0 - self.beta1) as f32;
+        let b2 = self.beta2 as f32;
+        let w2 = (1.0 - self.beta2) as f32;
+        let bias2_sqrt = bias2_sqrt as f32;
+        let eps = self.eps as f32;
+        let neg_step = -step_size as f32;
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m += w1 * (g - *m); // lerp(m, g, 1 − β1), weight below ½
+            *v = *v * b2 + (g * w2) * g;
+            let denom = v.sqrt() / bias2_sqrt + eps;
+            *p += (*m * neg_step) / denom;
+        }
     }
 
     /// The step count as a tensor (for saving).
@@ -69,12 +256,13 @@ impl Adam {
     }
 
     /// The state under names `{prefix}m{i}`, `{prefix}v{i}` and
-    /// `{prefix}step`, on the CPU (libtorch's named-tensor format).
+    /// `{prefix}step`, on the CPU (libtorch's named-tensor format), each a
+    /// tensor of its own (not a view of the flat buffers).
     pub(crate) fn named_state(&self, prefix: &str) -> Vec<(String, Tensor)> {
         let mut out = Vec::with_capacity(2 * self.m.len() + 1);
         for (i, (m, v)) in self.m.iter().zip(&self.v).enumerate() {
-            out.push((format!("{prefix}m{i}"), m.to_device(Device::Cpu)));
-            out.push((format!("{prefix}v{i}"), v.to_device(Device::Cpu)));
+            out.push((format!("{prefix}m{i}"), owned_cpu(m)));
+            out.push((format!("{prefix}v{i}"), owned_cpu(v)));
         }
         out.push((format!("{prefix}step"), self.step_tensor()));
         out
@@ -119,5 +307,138 @@ impl Adam {
         })?;
         self.step = step;
         Ok(())
+    }
+}
+
+/// `t`'s values in a CPU tensor of their own: a view of a flat buffer would
+/// take the whole buffer into a saved file.
+pub(crate) fn owned_cpu(t: &Tensor) -> Tensor {
+    t.detach().to_device(Device::Cpu).copy()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `torch.optim.Adam`'s step per tensor, in libtorch calls: the reference
+    /// the fused pass must agree with.
+    fn reference_step(p: &Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, t: i64, lr: f64) {
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-5);
+        let step_size = lr / (1.0 - b1.powf(t as f64));
+        let bias2_sqrt = (1.0 - b2.powf(t as f64)).sqrt();
+        tch::no_grad(|| {
+            let _ = m.lerp_(g, 1.0 - b1);
+            let _ = v.g_mul_scalar_(b2);
+            let _ = v.addcmul_(&(g * (1.0 - b2)), g);
+            let denom = v.sqrt() / bias2_sqrt + eps;
+            let _ = p.shallow_clone().addcdiv_(&(&*m * -step_size), &denom);
+        });
+    }
+
+    fn params() -> Vec<Tensor> {
+        tch::manual_seed(3);
+        [vec![7, 5], vec![7], vec![3, 7], vec![1]]
+            .iter()
+            .map(|s| {
+                Tensor::randn(s.as_slice(), (Kind::Float, Device::Cpu)).set_requires_grad(true)
+            })
+            .collect()
+    }
+
+    fn loss(ps: &[Tensor], x: &Tensor) -> Tensor {
+        let h = x.linear(&ps[0], Some(&ps[1])).tanh();
+        (h.linear(&ps[2], None::<&Tensor>) * &ps[3])
+            .square()
+            .mean(Kind::Float)
+    }
+
+    #[test]
+    fn the_fused_step_agrees_with_torchs_adam_per_tensor() {
+        let ps = params();
+        let reference: Vec<Tensor> = ps.iter().map(|p| p.detach().copy()).collect();
+        let mut m: Vec<Tensor> = ps.iter().map(Tensor::zeros_like).collect();
+        let mut v: Vec<Tensor> = ps.iter().map(Tensor::zeros_like).collect();
+        let mut adam = Adam::new(&ps, 0.9, 0.999, 1e-5);
+        for (p, r) in ps.iter().zip(&reference) {
+            assert_eq!(
+                Vec::<f32>::try_from(&p.detach().view([-1])).unwrap(),
+                Vec::<f32>::try_from(&r.view([-1])).unwrap(),
+                "values kept"
+            );
+        }
+        for t in 1..=5 {
+            let x = Tensor::randn([4, 5], (Kind::Float, Device::Cpu));
+            adam.zero_grad();
+            loss(&ps, &x).backward();
+            // The reference's gradients, from its own copy of the parameters.
+            let rs: Vec<Tensor> = reference
+                .iter()
+                .map(|r| r.detach().set_requires_grad(true))
+                .collect();
+            loss(&rs, &x).backward();
+            let flat: Vec<f32> = Vec::try_from(adam.flat_grads()).unwrap();
+            let cat: Vec<f32> = rs
+                .iter()
+                .flat_map(|r| Vec::<f32>::try_from(&r.grad().view([-1])).unwrap())
+                .collect();
+            let d = flat
+                .iter()
+                .zip(&cat)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            // Bit for bit at step 1; later the parameters differ by rounding.
+            assert!(
+                flat.len() == cat.len() && (d == 0.0 || t > 1 && d < 1e-5),
+                "step {t}: the flat buffer holds every gradient (off by {d})"
+            );
+            adam.step(0.05);
+            for i in 0..ps.len() {
+                reference_step(&reference[i], &rs[i].grad(), &mut m[i], &mut v[i], t, 0.05);
+            }
+            for (p, r) in ps.iter().zip(&reference) {
+                let d = (p.detach() - r).abs().max().double_value(&[]);
+                assert!(
+                    d < 1e-6,
+                    "step {t}: fused and per-tensor Adam differ by {d}"
+                );
+            }
+        }
+        assert_eq!(adam.step, 5);
+    }
+
+    #[test]
+    fn a_replaced_gradient_or_parameter_is_taken_back_into_the_flat_buffers() {
+        let ps = params();
+        let mut adam = Adam::new(&ps, 0.9, 0.999, 1e-5);
+        let x = Tensor::randn([4, 5], (Kind::Float, Device::Cpu));
+        loss(&ps, &x).backward();
+        let before: Vec<f32> = Vec::try_from(adam.flat_grads()).unwrap();
+        // Something gives parameter 2 a gradient tensor of its own, and
+        // parameter 0 new values in a tensor of their own.
+        let own = ps[2].grad().detach().copy();
+        ps[2].grad().set_data(&own);
+        let fresh = Tensor::ones([7, 5], (Kind::Float, Device::Cpu));
+        ps[0].shallow_clone().set_data(&fresh);
+        let after: Vec<f32> = Vec::try_from(adam.flat_grads()).unwrap();
+        assert_eq!(before, after, "the replaced gradient's values are kept");
+        let values: Vec<f32> = Vec::try_from(&adam.values.narrow(0, 0, 35)).unwrap();
+        assert_eq!(
+            values,
+            vec![1.0; 35],
+            "the new parameter values are taken in"
+        );
+        // And the views hold again: a step moves the parameters themselves.
+        let p0: Vec<f32> = Vec::try_from(&ps[0].detach().view([-1])).unwrap();
+        adam.step(0.1);
+        let p1: Vec<f32> = Vec::try_from(&ps[0].detach().view([-1])).unwrap();
+        assert_ne!(p0, p1, "the step moved parameter 0");
+        adam.zero_grad();
+        loss(&ps, &x).backward();
+        let g2: Vec<f32> = Vec::try_from(&ps[2].grad().view([-1])).unwrap();
+        let flat: Vec<f32> = Vec::try_from(&adam.flat_grads().narrow(0, 42, 21)).unwrap();
+        assert_eq!(
+            g2, flat,
+            "parameter 2's gradient is a view of the flat buffer again"
+        );
     }
 }

@@ -15,7 +15,7 @@ mod nets;
 #[cfg(test)]
 mod tests;
 
-use crate::adam::Adam;
+use crate::adam::{owned_cpu, Adam};
 use crate::batch::Batch;
 use anyhow::{anyhow, bail, Context};
 use mlrl_shared::config::{PpoConfig, Schedule};
@@ -474,25 +474,16 @@ impl Ppo {
     }
 
     /// `torch.nn.utils.clip_grad_norm_` over every parameter together, to
-    /// `max_grad_norm`, on the device; returns the norm before clipping.
+    /// `max_grad_norm`, on the device; returns the norm before clipping. The
+    /// norm of the flat gradient buffer: the same global norm as torch's norm
+    /// of per-tensor norms, up to rounding.
     fn clip_grad_norm(&mut self) -> Tensor {
         let max = self.cfg.max_grad_norm;
+        let grads = self.adam.flat_grads().shallow_clone();
         tch::no_grad(|| {
-            let mut grads: Vec<Tensor> = self
-                .named_params()
-                .iter()
-                .map(|(_, p)| p.grad())
-                .filter(Tensor::defined)
-                .collect();
-            if grads.is_empty() {
-                return Tensor::zeros([], (Kind::Float, self.device));
-            }
-            let norms: Vec<Tensor> = grads.iter().map(Tensor::norm).collect();
-            let total = Tensor::stack(&norms, 0).norm();
+            let total = grads.norm();
             let coef = ((&total + 1e-6).reciprocal() * max).clamp_max(1.0);
-            for g in &mut grads {
-                let _ = g.g_mul_(&coef);
-            }
+            let _ = grads.shallow_clone().g_mul_(&coef);
             total
         })
     }
@@ -564,15 +555,9 @@ impl Ppo {
     pub fn save(&self, path: impl AsRef<Path>) -> anyhow::Result<()> {
         let mut named: Vec<(String, Tensor)> = Vec::new();
         for (i, (name, p)) in self.named_params().into_iter().enumerate() {
-            named.push((
-                format!("adam_m_{name}"),
-                self.adam.m[i].to_device(Device::Cpu),
-            ));
-            named.push((
-                format!("adam_v_{name}"),
-                self.adam.v[i].to_device(Device::Cpu),
-            ));
-            named.push((name, p.detach().to_device(Device::Cpu)));
+            named.push((format!("adam_m_{name}"), owned_cpu(&self.adam.m[i])));
+            named.push((format!("adam_v_{name}"), owned_cpu(&self.adam.v[i])));
+            named.push((name, owned_cpu(&p)));
         }
         named.push(("adam_step".to_string(), self.adam.step_tensor()));
         let path = path.as_ref();

@@ -10,7 +10,7 @@
 
 use super::data::{RatedSet, SegmentRows};
 use super::loss::{rating_terms, to_f64};
-use crate::adam::Adam;
+use crate::adam::{owned_cpu, Adam};
 use mlrl_shared::config::RewardConfig;
 use mlrl_shared::seeding::Rng;
 use rand::seq::SliceRandom;
@@ -310,7 +310,11 @@ impl RewardModel {
     /// Writes every member's weights and Adam state to one file (libtorch's
     /// named-tensor format): what a checkpoint keeps of the model.
     pub fn save(&self, path: &Path) -> Result<(), String> {
-        let mut named = self.named_variables();
+        let mut named: Vec<(String, Tensor)> = self
+            .named_variables()
+            .into_iter()
+            .map(|(name, t)| (name, owned_cpu(&t)))
+            .collect();
         for (i, m) in self.members.iter().enumerate() {
             named.extend(m.adam.named_state(&format!("adam{i}.")));
         }
