@@ -557,6 +557,40 @@ fn the_true_reward_reference_sweep_is_ppo_on_each_tasks_default_config() {
     );
 }
 
+#[test]
+fn the_gsde_reference_sweep_differs_from_the_plain_one_only_in_exploration() {
+    let scratch = scratch("sweep-protocol-ppo-gsde");
+    let dir = scratch.join("out");
+    let out = sweep(
+        &repo().join("configs/paper/ppo-gsde.toml"),
+        &dir,
+        &["--executor", "slurm", "--dry-run"],
+    );
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("\n#SBATCH --array=0-1\n"), "{stdout}");
+    let manifest = Manifest::read(&dir).unwrap();
+    let mut tasks = Vec::new();
+    for r in &manifest.runs {
+        let config = Config::load(r.run_dir(&dir).file("config.toml"), &[]).unwrap();
+        assert_eq!(config.run.algorithm, mlrl_shared::config::Algorithm::Ppo);
+        assert_eq!(config.run.total_steps, 4_000_000, "{}", r.name);
+        assert!(config.ppo.gsde, "{}", r.name);
+        assert_eq!(config.ppo.log_std_init, -2.0, "{}", r.name);
+        let mut own = Config::load(
+            repo().join(format!("configs/{}.toml", config.run.task)),
+            &[],
+        )
+        .unwrap();
+        own.ppo.gsde = true;
+        own.ppo.log_std_init = -2.0;
+        assert_eq!(config.ppo, own.ppo, "{}", r.name);
+        tasks.push(config.run.task.clone());
+    }
+    tasks.sort();
+    assert_eq!(tasks, ["quadruped-walk", "walker-walk"]);
+}
+
 /// A stopped sweep lets a learned run checkpoint where it stands: the
 /// executor sends SIGINT (the actors ignore it; the learner takes its
 /// checkpoint from their snapshots), not a SIGTERM that kills the actors

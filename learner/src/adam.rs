@@ -46,6 +46,61 @@ pub(crate) struct Adam {
     eps: f64,
 }
 
+/// One step's arguments ([`Adam::begin_step`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct StepArgs {
+    /// `lr / (1 − β1^t)`.
+    step_size: f64,
+    /// `√(1 − β2^t)`.
+    bias2_sqrt: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+/// Adam's step over CPU buffers `[values, grads, m, v]` ([`Adam::range`]) as
+/// one pass, element by element as the CUDA path's libtorch calls compute it.
+/// Ranges that do not overlap may be stepped on different threads at once.
+pub(crate) fn fused_step(bufs: &[Tensor; 4], args: &StepArgs) {
+    let n = bufs[0].numel();
+    for t in bufs {
+        assert!(
+            t.device() == Device::Cpu
+                && t.is_contiguous()
+                && t.kind() == Kind::Float
+                && t.numel() == n,
+            "Adam's flat buffers are contiguous f32 of one length on the CPU"
+        );
+    }
+    // SAFETY: the four tensors are views of distinct allocations made by
+    // `Adam::new` (never resized or re-pointed: only their contents change),
+    // each contiguous f32 of `n` elements on the CPU (checked above). Nothing
+    // else reads or writes these elements during this call: libtorch runs
+    // nothing on the flat buffers concurrently (the learner drives libtorch
+    // synchronously), and a concurrent `fused_step` on another thread has a
+    // range that does not overlap this one.
+    let (p, g, m, v) = unsafe {
+        (
+            std::slice::from_raw_parts_mut(bufs[0].data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts(bufs[1].data_ptr() as *const f32, n),
+            std::slice::from_raw_parts_mut(bufs[2].data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts_mut(bufs[3].data_ptr() as *mut f32, n),
+        )
+    };
+    let w1 = (1.0 - args.beta1) as f32;
+    let b2 = args.beta2 as f32;
+    let w2 = (1.0 - args.beta2) as f32;
+    let bias2_sqrt = args.bias2_sqrt as f32;
+    let eps = args.eps as f32;
+    let neg_step = -args.step_size as f32;
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        *m += w1 * (g - *m); // lerp(m, g, 1 − β1), weight below ½
+        *v = *v * b2 + (g * w2) * g;
+        let denom = v.sqrt() / bias2_sqrt + eps;
+        *p += (*m * neg_step) / denom;
+    }
+}
+
 /// `flat[off..off + len]` viewed in `like`'s shape.
 fn view_of(flat: &Tensor, (off, len): (i64, i64), like: &Tensor) -> Tensor {
     flat.narrow(0, off, len).view(like.size().as_slice())
@@ -185,69 +240,57 @@ impl Adam {
     /// One step with learning rate `lr` over every parameter's `.grad()`.
     /// A parameter whose gradient is zero does not move (its moments decay).
     pub(crate) fn step(&mut self, lr: f64) {
-        self.check_views();
-        self.step += 1;
-        let t = self.step as f64;
-        let (b1, b2) = (self.beta1, self.beta2);
-        let bias1 = 1.0 - b1.powf(t);
-        let bias2_sqrt = (1.0 - b2.powf(t)).sqrt();
-        let step_size = lr / bias1;
+        let args = self.begin_step(lr);
         if self.params.is_empty() {
             return;
         }
         if self.values.device() == Device::Cpu {
-            self.step_cpu(step_size, bias2_sqrt);
+            fused_step(&self.range(0, self.values.numel() as i64), &args);
             return;
         }
+        let (b1, b2) = (self.beta1, self.beta2);
         tch::no_grad(|| {
             let g = &self.grads;
             let _ = self.m_flat.lerp_(g, 1.0 - b1);
             let _ = self.v_flat.g_mul_scalar_(b2);
             let _ = self.v_flat.addcmul_(&(g * (1.0 - b2)), g);
             let mut denom = self.v_flat.sqrt();
-            let _ = denom.g_div_scalar_(bias2_sqrt).g_add_scalar_(self.eps);
-            let _ = self.values.addcdiv_(&(&self.m_flat * -step_size), &denom);
+            let _ = denom.g_div_scalar_(args.bias2_sqrt).g_add_scalar_(self.eps);
+            let _ = self
+                .values
+                .addcdiv_(&(&self.m_flat * -args.step_size), &denom);
         });
     }
 
-    /// The step as one pass over the four flat CPU buffers, element by
-    /// element as libtorch's calls above compute it.
-    fn step_cpu(&mut self, step_size: f64, bias2_sqrt: f64) {
-        let n = self.values.numel();
-        for t in [&self.values, &self.grads, &self.m_flat, &self.v_flat] {
-            assert!(
-                t.is_contiguous() && t.kind() == Kind::Float && t.numel() == n,
-                "Adam's flat buffers are contiguous f32 of one length"
-            );
-        }
-        // SAFETY: the four tensors are distinct allocations made by `new`
-        // (never resized or re-pointed: only their contents change), each
-        // contiguous f32 of `n` elements on the CPU (checked above), and
-        // nothing else reads or writes them during this call: libtorch runs
-        // nothing on them concurrently (the learner is one thread driving
-        // libtorch synchronously on the CPU).
-        let (p, g, m, v) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(self.values.data_ptr() as *mut f32, n),
-                std::slice::from_raw_parts(self.grads.data_ptr() as *const f32, n),
-                std::slice::from_raw_parts_mut(self.m_flat.data_ptr() as *mut f32, n),
-                std::slice::from_raw_parts_mut(self.v_flat.data_ptr() as *mut f32, n),
-            )
-        };
-        let w1 = (1.0 - self.beta1) as f32;
-        let b2 = self.beta2 as f32;
-        let w2 = (1.0 - self.beta2) as f32;
-        let bias2_sqrt = bias2_sqrt as f32;
-        let eps = self.eps as f32;
-        let neg_step = -step_size as f32;
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *m += w1 * (g - *m); // lerp(m, g, 1 − β1), weight below ½
-            *v = *v * b2 + (g * w2) * g;
-            let denom = v.sqrt() / bias2_sqrt + eps;
-            *p += (*m * neg_step) / denom;
+    /// Counts a step and returns its arguments, for a step taken in parts
+    /// ([`Adam::range`], [`fused_step`]) on several threads.
+    pub(crate) fn begin_step(&mut self, lr: f64) -> StepArgs {
+        self.check_views();
+        self.step += 1;
+        let t = self.step as f64;
+        StepArgs {
+            step_size: lr / (1.0 - self.beta1.powf(t)),
+            bias2_sqrt: (1.0 - self.beta2.powf(t)).sqrt(),
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
         }
     }
 
+    /// Values, gradients and moments of the flat elements `[from, to)`
+    /// (views of the flat buffers): a part of a step for [`fused_step`].
+    pub(crate) fn range(&self, from: i64, to: i64) -> [Tensor; 4] {
+        [&self.values, &self.grads, &self.m_flat, &self.v_flat]
+            .map(|t| t.narrow(0, from, to - from))
+    }
+
+    /// The flat offset where parameter `i` starts (the total for `i` = the
+    /// number of parameters).
+    pub(crate) fn offset(&self, i: usize) -> i64 {
+        self.spans
+            .get(i)
+            .map_or(self.values.numel() as i64, |s| s.0)
+    }
     /// The step count as a tensor (for saving).
     pub(crate) fn step_tensor(&self) -> Tensor {
         Tensor::from_slice(&[self.step])

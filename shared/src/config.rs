@@ -304,7 +304,10 @@ impl RatingConfig {
 pub struct LearnerConfig {
     /// `"cpu"`, `"cuda"` or `"auto"` (CUDA when present).
     pub device: Device,
-    /// libtorch's intra-op threads on the CPU; 0 = libtorch's own choice.
+    /// The CPU cores the learner computes on: libtorch's intra-op threads,
+    /// and from 2 on the PPO update runs the value network's half of each
+    /// minibatch on a thread of its own (`threads / 2` libtorch threads per
+    /// half); 0 = libtorch's own choice (one per core).
     pub threads: usize,
     /// Which CPU kernels libtorch and MKL use ([`CpuKernels`]).
     pub cpu_kernels: CpuKernels,

@@ -15,7 +15,11 @@
 //!   update's networks impose, so `update − fwd+bwd` is what the loss and the
 //!   optimiser add;
 //! - `gemm`: one `[minibatch, 256] × [256, 256]` matrix product, the
-//!   hidden layers' shape: the rate libtorch's GEMM reaches at this size.
+//!   hidden layers' shape: the rate libtorch's GEMM reaches at this size;
+//! - `split` (from 2 threads): `update` with the value network's half of each
+//!   minibatch on a thread of its own (`Ppo::set_threads`, what the learner
+//!   does with `learner.threads` ≥ 2), against `update`'s libtorch intra-op
+//!   threads.
 //!
 //! GFLOP/s counts 6 FLOPs per weight and sample for the two networks (2 for
 //! the forward, 4 for the backward's input and weight gradients), biases and
@@ -151,7 +155,7 @@ fn main() {
     let flop_per_sample = 6.0 * (weights(OBS, ACT) + weights(OBS, 1)) as f64;
 
     println!(
-        "{:>7} {:>9} {:>10} {:>11} {:>8} {:>11} {:>8} {:>10}",
+        "{:>7} {:>9} {:>10} {:>11} {:>8} {:>11} {:>8} {:>10} {:>9}",
         "threads",
         "minibatch",
         "updates/s",
@@ -159,7 +163,8 @@ fn main() {
         "GFLOP/s",
         "fwd+bwd ms",
         "update ms",
-        "gemm GF/s"
+        "gemm GF/s",
+        "split ms"
     );
     let mut json = Vec::new();
     for &t in &threads {
@@ -173,6 +178,15 @@ fn main() {
             let update = seconds(repeats, || {
                 ppo.update(&batch, 1.0, &mut order);
             }) / n_mb;
+            // From 2 threads: the value half of each minibatch on its own thread.
+            let split = (t >= 2).then(|| {
+                ppo.set_threads(t as usize);
+                let s = seconds(repeats, || {
+                    ppo.update(&batch, 1.0, &mut order);
+                }) / n_mb;
+                ppo.set_threads(1);
+                s
+            });
 
             let vs = nn::VarStore::new(Device::Cpu);
             let pi = mlp(&vs.root() / "pi", ACT);
@@ -200,7 +214,7 @@ fn main() {
 
             let gflops = flop_per_sample * mb as f64 / update / 1e9;
             println!(
-                "{:>7} {:>9} {:>10.0} {:>11.0} {:>8.1} {:>11.3} {:>8.3} {:>10.1}",
+                "{:>7} {:>9} {:>10.0} {:>11.0} {:>8.1} {:>11.3} {:>8.3} {:>10.1} {:>9}",
                 t,
                 mb,
                 1.0 / update,
@@ -208,7 +222,8 @@ fn main() {
                 gflops,
                 fwd_bwd * 1e3,
                 update * 1e3,
-                gemm_gflops
+                gemm_gflops,
+                split.map_or("-".into(), |s| format!("{:.3}", s * 1e3))
             );
             json.push(serde_json::json!({
                 "threads": t,
@@ -219,6 +234,7 @@ fn main() {
                 "update_ms": update * 1e3,
                 "fwd_bwd_ms": fwd_bwd * 1e3,
                 "gemm_gflops": gemm_gflops,
+                "split_update_ms": split.map(|s| s * 1e3),
             }));
         }
     }

@@ -5,10 +5,11 @@
 //! peak resident memory of the whole training (every process of it, summed).
 //!
 //!     cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins
-//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --peer-threads 1,2 --no-peer]
+//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --threads 1,2 --peer-threads 1,2 --no-peer]
 //!
 //! Our figure: steps per second over the iterations after the first (the
-//! warm-up), from metrics.csv's wall clock, evaluation time excluded. The
+//! warm-up), from metrics.csv's wall clock, evaluation time excluded, at the
+//! faster of the given `learner.threads` (`--threads`). The
 //! peer's: its own `steps_per_s` (timed after its warm-up iteration), at the
 //! faster of the given torch thread counts. Memory: the sum of VmRSS over
 //! `mlrl train` and all its descendants, sampled every 20 ms, peak.
@@ -27,7 +28,11 @@ fn main() {
         .split(',')
         .map(|s| s.parse().expect("--peer-threads 1,2"))
         .collect();
-    let threads: String = arg("--threads").unwrap_or_else(|| "1".into());
+    let threads: Vec<u32> = arg("--threads")
+        .unwrap_or_else(|| "1,2".into())
+        .split(',')
+        .map(|s| s.parse().expect("--threads 1,2"))
+        .collect();
     let no_peer = std::env::args().any(|a| a == "--no-peer");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let mlrl = root.join("target/release/mlrl");
@@ -41,34 +46,15 @@ fn main() {
     );
     let mut figures = serde_json::Map::new();
     for task in &tasks {
-        let runs = root.join("target/bench-train");
-        let _ = std::fs::remove_dir_all(&runs);
-        let rollout = 32 * 500;
-        let total = (iterations + 1) * rollout;
-        let sets = [
-            "run.algorithm=ppo".to_string(),
-            format!("run.total_steps={total}"),
-            "actors.processes=2".into(),
-            "actors.envs_per_process=16".into(),
-            "ppo.steps_per_env=500".into(),
-            "ppo.minibatch=64".into(),
-            "ppo.epochs=10".into(),
-            "ppo.gae_lambda=0.92".into(),
-            format!("learner.threads={threads}"),
-            format!("eval.every_steps={}", total * 10),
-            "eval.episodes=1".into(),
-            format!("run.name=bench-{task}"),
-        ];
-        let mut child = mlrl_train(&root, task, &runs, &sets)
-            .spawn()
-            .expect("start mlrl train");
-        let mut peak_kb = 0u64;
-        while child.try_wait().unwrap().is_none() {
-            peak_kb = peak_kb.max(tree_rss_kb(child.id()));
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let run = runs.join(format!("bench-{task}"));
-        let (sps, update_s) = steady_sps(&run.join("metrics.csv"));
+        // Ours at the faster of the learner thread counts, as the peer's.
+        let (sps, update_s, peak_kb, ours_threads) = threads
+            .iter()
+            .map(|&t| {
+                let (sps, update_s, peak_kb) = mlrl_sps(&root, task, iterations, t);
+                (sps, update_s, peak_kb, t)
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .expect("at least one --threads");
         let peer = if no_peer {
             None
         } else {
@@ -79,9 +65,9 @@ fn main() {
         };
         let ratio = peer.map(|(p, _)| sps / p);
         println!(
-            "{:<14} {:>10.0} {:>10} {:>8} {:>10.0} {:>12.2}",
+            "{:<14} {:>10} {:>10} {:>8} {:>10.0} {:>12.2}",
             task,
-            sps,
+            format!("{sps:.0} ({ours_threads}t)"),
             peer.map_or("-".into(), |(p, t)| format!("{p:.0} ({t}t)")),
             ratio.map_or("-".into(), |r| format!("{r:.2}×")),
             peak_kb as f64 / 1024.0,
@@ -91,6 +77,7 @@ fn main() {
             task.clone(),
             serde_json::json!({
                 "mlrl_steps_per_s": sps,
+                "mlrl_threads": ours_threads,
                 "peer_steps_per_s": peer.map(|p| p.0),
                 "peer_threads": peer.map(|p| p.1),
                 "ratio": ratio,
@@ -104,6 +91,40 @@ fn main() {
         "{}",
         serde_json::json!({"bench": "train", "figures": figures})
     );
+}
+
+/// `mlrl train` at the prior's walker settings with `learner.threads =
+/// threads`: its steps/s and update seconds per iteration ([`steady_sps`])
+/// and the peak summed resident memory (kB) of its processes.
+fn mlrl_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> (f64, f64, u64) {
+    let runs = root.join("target/bench-train");
+    let _ = std::fs::remove_dir_all(&runs);
+    let rollout = 32 * 500;
+    let total = (iterations + 1) * rollout;
+    let sets = [
+        "run.algorithm=ppo".to_string(),
+        format!("run.total_steps={total}"),
+        "actors.processes=2".into(),
+        "actors.envs_per_process=16".into(),
+        "ppo.steps_per_env=500".into(),
+        "ppo.minibatch=64".into(),
+        "ppo.epochs=10".into(),
+        "ppo.gae_lambda=0.92".into(),
+        format!("learner.threads={threads}"),
+        format!("eval.every_steps={}", total * 10),
+        "eval.episodes=1".into(),
+        format!("run.name=bench-{task}"),
+    ];
+    let mut child = mlrl_train(root, task, &runs, &sets)
+        .spawn()
+        .expect("start mlrl train");
+    let mut peak_kb = 0u64;
+    while child.try_wait().unwrap().is_none() {
+        peak_kb = peak_kb.max(tree_rss_kb(child.id()));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (sps, update_s) = steady_sps(&runs.join(format!("bench-{task}")).join("metrics.csv"));
+    (sps, update_s, peak_kb)
 }
 
 /// Steps/s over the rows after the first, evaluation time excluded, and the

@@ -127,6 +127,10 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     drop(probe);
     let k = config.actors.processes;
     let mut ppo = Ppo::new(obs_dim, action_dim, &config.ppo, dev);
+    ppo.set_threads(match config.learner.threads {
+        0 => tch::get_num_threads().max(1) as usize,
+        n => n,
+    });
     let mut normaliser = RunningMeanVar::new(obs_dim);
     let mut evaluator = Evaluator::new(config)?;
     if let Some(found) = &resume {

@@ -15,7 +15,7 @@ mod nets;
 #[cfg(test)]
 mod tests;
 
-use crate::adam::{owned_cpu, Adam};
+use crate::adam::{fused_step, owned_cpu, Adam, StepArgs};
 use crate::batch::Batch;
 use anyhow::{anyhow, bail, Context};
 use mlrl_shared::config::{PpoConfig, Schedule};
@@ -24,6 +24,7 @@ use nets::{to_vec, MlpVars};
 use rand::seq::SliceRandom;
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::mpsc::{Receiver, SyncSender};
 use tch::{nn, Device, Kind, Tensor};
 
 /// ln √(2π).
@@ -109,6 +110,10 @@ pub struct Ppo {
     log_std: Tensor,
     gsde: bool,
     adam: Adam,
+    /// libtorch threads of each branch when the value network's half of a
+    /// minibatch runs on a thread of its own ([`Ppo::set_threads`]), or
+    /// `None`: one thread drives both halves.
+    split: Option<i32>,
 }
 
 /// A batch's training columns on the device.
@@ -219,6 +224,7 @@ impl Ppo {
             log_std,
             gsde: cfg.gsde,
             adam: Adam::new(&[], 0.9, 0.999, ADAM_EPS),
+            split: None,
         };
         let params: Vec<Tensor> = ppo.named_params().into_iter().map(|(_, t)| t).collect();
         ppo.adam = Adam::new(&params, 0.9, 0.999, ADAM_EPS);
@@ -244,6 +250,24 @@ impl Ppo {
     /// Adam steps taken so far.
     pub fn optimizer_steps(&self) -> i64 {
         self.adam.step
+    }
+
+    /// How many CPU cores an update may use. With 2 or more on the CPU, each
+    /// minibatch's value-network half (forward, loss, backward) runs on a
+    /// thread of its own beside the policy half, each with `threads / 2`
+    /// libtorch threads: the two networks share no parameter, so their
+    /// gradients are the same bits as from one thread, and at the paper's
+    /// sizes (minibatches of 64–128 rows, 256-wide layers) two branches use
+    /// two cores far better than libtorch's intra-op threads, which gain
+    /// little on matrices this small. With 1, or on CUDA, one thread drives
+    /// both halves (the default).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.split = (threads >= 2 && self.device == Device::Cpu).then_some((threads / 2) as i32);
+    }
+
+    /// The index in [`Ppo::named_params`] of the value network's first tensor.
+    fn value_param_index(&self) -> usize {
+        2 * self.pi.layers.len() + 1
     }
 
     /// Every trainable tensor with its checkpoint name, in a fixed order:
@@ -316,37 +340,68 @@ impl Ppo {
         let data = BatchTensors::new(batch, self.device);
 
         // Sums over minibatches, kept on the device (one sync at the end):
-        // policy loss, value loss, entropy, approx KL, clip fraction, grad norm.
-        let mut sums = Tensor::zeros([6], (Kind::Float, self.device));
-        let mut last_loss = Tensor::zeros([], (Kind::Float, self.device));
+        // `policy_loss`'s six statistics, the value loss, the grad norm.
+        let mut sums = Tensor::zeros([8], (Kind::Float, self.device));
+        let mut last = None;
         let mut extra_sums: Vec<(String, f64, usize)> = Vec::new();
         let mut steps = 0;
         let mut order: Vec<i64> = (0..batch.rows as i64).collect();
-        for epoch in 0..epochs {
-            order.shuffle(rng);
-            for (k, rows) in order.chunks(minibatch).enumerate() {
-                let index = Tensor::from_slice(rows).to_device(self.device);
-                let mb = data.select(&index);
-                let (loss, stats, named) = self.minibatch_loss(&mb, clip, rows, epoch, k, extra);
-                self.adam.zero_grad();
-                loss.backward();
-                let norm = self.clip_grad_norm();
-                self.adam.step(lr);
-                tch::no_grad(|| {
-                    sums += Tensor::cat(&[stats, norm.view([1])], 0);
-                });
-                last_loss = loss.detach();
-                for (name, value) in named {
-                    match extra_sums.iter_mut().find(|(n, _, _)| *n == name) {
-                        Some((_, s, c)) => {
-                            *s += value;
-                            *c += 1;
-                        }
-                        None => extra_sums.push((name, value, 1)),
-                    }
+        let value_coef = self.cfg.value_coef;
+        let threads_before = tch::get_num_threads();
+        std::thread::scope(|scope| {
+            // The value parameters are the last in Adam's flat buffers.
+            let value_from = self.adam.offset(self.value_param_index());
+            let value_to = self.adam.offset(usize::MAX);
+            debug_assert_eq!((value_to - value_from) as usize, self.vf.num_params());
+            let mut value_half = match self.split {
+                Some(threads) => {
+                    tch::set_num_threads(threads);
+                    let range = self.adam.range(value_from, value_to);
+                    ValueHalf::spawn(scope, &self.vf, value_coef, threads, range)
                 }
-                steps += 1;
+                None => ValueHalf::inline(&self.vf, value_coef),
+            };
+            for epoch in 0..epochs {
+                order.shuffle(rng);
+                for (k, rows) in order.chunks(minibatch).enumerate() {
+                    let index = Tensor::from_slice(rows).to_device(self.device);
+                    let mb = data.select(&index);
+                    self.adam.zero_grad();
+                    // The value half's backward fills the value network's
+                    // gradients while this thread does the policy's.
+                    value_half.start(&mb.obs, &mb.returns);
+                    let (loss, stats, named) = self.policy_loss(&mb, clip, rows, epoch, k, extra);
+                    loss.backward();
+                    let value_loss = value_half.finish();
+                    let norm = self.clip_grad_norm();
+                    if self.split.is_some() {
+                        // Adam's step in two parts, each thread its network's.
+                        let args = self.adam.begin_step(lr);
+                        value_half.step(&args);
+                        fused_step(&self.adam.range(0, value_from), &args);
+                        value_half.wait_step();
+                    } else {
+                        self.adam.step(lr);
+                    }
+                    tch::no_grad(|| {
+                        sums += Tensor::cat(&[&stats, &value_loss.view([1]), &norm.view([1])], 0);
+                    });
+                    last = Some((stats, value_loss));
+                    for (name, value) in named {
+                        match extra_sums.iter_mut().find(|(n, _, _)| *n == name) {
+                            Some((_, s, c)) => {
+                                *s += value;
+                                *c += 1;
+                            }
+                            None => extra_sums.push((name, value, 1)),
+                        }
+                    }
+                    steps += 1;
+                }
             }
+        });
+        if self.split.is_some() {
+            tch::set_num_threads(threads_before);
         }
         let sums = to_vec(&sums);
         let mean = |i: usize| {
@@ -365,21 +420,23 @@ impl Ppo {
             let log_std = to_vec(&self.log_std);
             log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>() / log_std.len() as f64
         };
+        // The last minibatch's loss: policy half + value_coef · MSE + the hook's term.
+        let loss = last.map_or(f64::NAN, |(stats, mse): (Tensor, Tensor)| {
+            let stats = to_vec(&stats);
+            let mse = f64::try_from(&mse).expect("a scalar");
+            stats[4] as f64 + value_coef * mse + stats[5] as f64
+        });
         PpoStats {
             policy_loss: mean(0),
-            value_loss: mean(1),
-            entropy: mean(2),
-            approx_kl: mean(3),
-            clip_fraction: mean(4),
-            grad_norm: mean(5),
+            value_loss: mean(6),
+            entropy: mean(1),
+            approx_kl: mean(2),
+            clip_fraction: mean(3),
+            grad_norm: mean(7),
             explained_variance: explained_variance(&batch.values, &batch.returns),
             learning_rate: lr,
             clip_range: clip,
-            loss: if steps == 0 {
-                f64::NAN
-            } else {
-                f64::try_from(&last_loss).expect("a scalar")
-            },
+            loss,
             std,
             minibatches: steps,
             extra: extra_sums
@@ -408,9 +465,12 @@ impl Ppo {
         }
     }
 
-    /// One minibatch's loss (with grad), its detached statistics `[policy loss,
-    /// value loss, entropy, approx KL, clip fraction]` and the hook's scalars.
-    fn minibatch_loss(
+    /// One minibatch's policy half of the loss (with grad): the clipped
+    /// surrogate, the entropy bonus and the hook's term; its detached
+    /// statistics `[policy loss, entropy, approx KL, clip fraction, policy loss
+    /// − entropy_coef · entropy, the hook's term (0 without)]`; and the hook's
+    /// scalars. The value half is [`ValueHalf`]'s.
+    fn policy_loss(
         &self,
         mb: &BatchTensors,
         clip: f64,
@@ -434,11 +494,7 @@ impl Ppo {
         let surrogate = (&adv * &ratio).min_other(&(&adv * ratio.clamp(1.0 - clip, 1.0 + clip)));
         let policy_loss = -surrogate.mean(Kind::Float);
 
-        let values = self.vf.forward(&mb.obs).view([-1]);
-        let value_loss = (&mb.returns - values).square().mean(Kind::Float);
-
-        let mut loss = &policy_loss + value_loss.shallow_clone() * self.cfg.value_coef
-            - entropy.shallow_clone() * self.cfg.entropy_coef;
+        let base = &policy_loss - entropy.shallow_clone() * self.cfg.entropy_coef;
         let ctx = MinibatchCtx {
             obs: &mb.obs,
             mean: &mean,
@@ -447,11 +503,14 @@ impl Ppo {
             epoch,
             minibatch,
         };
-        let mut named = Vec::new();
-        if let Some((term, scalars)) = extra(&ctx) {
-            loss += term;
-            named = scalars;
-        }
+        let (loss, term, named) = match extra(&ctx) {
+            Some((term, scalars)) => (&base + &term, term.detach(), scalars),
+            None => (
+                base.shallow_clone(),
+                Tensor::zeros([], (Kind::Float, self.device)),
+                Vec::new(),
+            ),
+        };
         let stats = tch::no_grad(|| {
             let clip_fraction = (&ratio - 1.0)
                 .abs()
@@ -462,10 +521,11 @@ impl Ppo {
             Tensor::stack(
                 &[
                     policy_loss.detach(),
-                    value_loss.detach(),
                     entropy.detach(),
                     approx_kl,
                     clip_fraction,
+                    base.detach(),
+                    term,
                 ],
                 0,
             )
@@ -607,6 +667,130 @@ impl Ppo {
         })?;
         self.adam.step = step;
         Ok(())
+    }
+}
+
+/// The value network's half of a minibatch: `value_coef · MSE(returns,
+/// V(obs))`, forward and backward (its gradients accumulate into the value
+/// parameters' `.grad`, views of Adam's flat buffer that the policy half
+/// never touches). [`ValueHalf::start`] hands it the minibatch and
+/// [`ValueHalf::finish`] returns the detached MSE once its backward is done.
+/// On its own thread it also takes the value parameters' part of Adam's step
+/// ([`ValueHalf::step`]).
+enum ValueHalf {
+    /// On the calling thread, in `start`.
+    Inline {
+        vf: MlpVars,
+        coef: f64,
+        mse: Option<Tensor>,
+    },
+    /// On a thread of its own (scoped to one update), fed through channels.
+    Thread {
+        jobs: SyncSender<ValueJob>,
+        done: Receiver<Option<Tensor>>,
+    },
+}
+
+enum ValueJob {
+    /// A minibatch's observations and returns: answered with the MSE.
+    Minibatch(Tensor, Tensor),
+    /// Adam's step over the value parameters' flat range: answered with `None`.
+    Step(StepArgs),
+}
+
+impl ValueHalf {
+    fn inline(vf: &MlpVars, coef: f64) -> ValueHalf {
+        ValueHalf::Inline {
+            vf: vf.shallow_clone(),
+            coef,
+            mse: None,
+        }
+    }
+
+    /// A thread that computes each minibatch it is sent with `threads`
+    /// libtorch threads and steps Adam over `adam_range` (the value
+    /// parameters' flat elements) when told, until the update's end drops its
+    /// channel.
+    fn spawn<'s>(
+        scope: &'s std::thread::Scope<'s, '_>,
+        vf: &MlpVars,
+        coef: f64,
+        threads: i32,
+        adam_range: [Tensor; 4],
+    ) -> ValueHalf {
+        let (jobs, job_rx) = std::sync::mpsc::sync_channel::<ValueJob>(1);
+        let (done_tx, done) = std::sync::mpsc::sync_channel(1);
+        let vf = vf.shallow_clone();
+        scope.spawn(move || {
+            tch::set_num_threads(threads);
+            for job in job_rx {
+                let answer = match job {
+                    ValueJob::Minibatch(obs, returns) => {
+                        Some(Self::compute(&vf, coef, &obs, &returns))
+                    }
+                    ValueJob::Step(args) => {
+                        fused_step(&adam_range, &args);
+                        None
+                    }
+                };
+                if done_tx.send(answer).is_err() {
+                    return;
+                }
+            }
+        });
+        ValueHalf::Thread { jobs, done }
+    }
+
+    fn compute(vf: &MlpVars, coef: f64, obs: &Tensor, returns: &Tensor) -> Tensor {
+        let values = vf.forward(obs).view([-1]);
+        let mse = (returns - values).square().mean(Kind::Float);
+        (&mse * coef).backward();
+        mse.detach()
+    }
+
+    fn start(&mut self, obs: &Tensor, returns: &Tensor) {
+        match self {
+            ValueHalf::Inline { vf, coef, mse } => {
+                *mse = Some(Self::compute(vf, *coef, obs, returns));
+            }
+            ValueHalf::Thread { jobs, .. } => jobs
+                .send(ValueJob::Minibatch(
+                    obs.shallow_clone(),
+                    returns.shallow_clone(),
+                ))
+                .expect("the value thread takes jobs until the update ends"),
+        }
+    }
+
+    fn finish(&mut self) -> Tensor {
+        match self {
+            ValueHalf::Inline { mse, .. } => mse.take().expect("a value half started first"),
+            ValueHalf::Thread { done, .. } => done
+                .recv()
+                .expect("the value thread ended before its minibatch (it panicked)")
+                .expect("the value thread answers a minibatch with its MSE"),
+        }
+    }
+
+    /// Starts Adam's step over the value parameters (thread only).
+    fn step(&mut self, args: &StepArgs) {
+        if let ValueHalf::Thread { jobs, .. } = self {
+            jobs.send(ValueJob::Step(*args))
+                .expect("the value thread takes jobs until the update ends");
+        }
+    }
+
+    /// Waits for the step that [`ValueHalf::step`] started (thread only).
+    fn wait_step(&mut self) {
+        if let ValueHalf::Thread { done, .. } = self {
+            let answer = done
+                .recv()
+                .expect("the value thread ended before its step (it panicked)");
+            assert!(
+                answer.is_none(),
+                "the value thread answers a step with nothing"
+            );
+        }
     }
 }
 

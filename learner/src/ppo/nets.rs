@@ -53,6 +53,20 @@ impl MlpVars {
         }
     }
 
+    /// The same network: its tensors shallow-cloned (shared, not copied),
+    /// so that another thread may own a handle on it.
+    pub(crate) fn shallow_clone(&self) -> Self {
+        MlpVars {
+            sizes: self.sizes.clone(),
+            activation: self.activation,
+            layers: self
+                .layers
+                .iter()
+                .map(|(w, b)| (w.shallow_clone(), b.shallow_clone()))
+                .collect(),
+        }
+    }
+
     pub(crate) fn forward(&self, x: &Tensor) -> Tensor {
         self.forward_latent(x).0
     }

@@ -300,6 +300,51 @@ fn same_seeds_give_identical_bits_and_different_seeds_do_not() {
     assert_ne!(bits(&init(11)), bits(&init(12)));
 }
 
+#[test]
+fn the_value_half_on_its_own_thread_gives_the_same_bits_as_one_thread() {
+    // Each branch then runs on one libtorch thread, as the serial update here.
+    tch::set_num_threads(1);
+    for gsde in [false, true] {
+        let mut cfg = small_cfg(Activation::Tanh);
+        cfg.policy_hidden = vec![64, 64];
+        cfg.value_hidden = vec![64, 64];
+        cfg.gsde = gsde;
+        cfg.entropy_coef = 0.01;
+        let run = |threads: usize| {
+            let mut ppo = new_ppo(23, 5, 3, &cfg);
+            ppo.set_threads(threads);
+            let batch = random_batch(&ppo, 300, 4);
+            let mut order = rng(3, Purpose::Minibatches);
+            let mut stats = Vec::new();
+            for _ in 0..2 {
+                // A hook on the policy's side, as RbRL-KL's push-away.
+                stats.push(ppo.update_with(&batch, 0.7, &mut order, &mut |ctx| {
+                    let term =
+                        (ctx.mean.square().mean(Kind::Float) + ctx.log_std.mean(Kind::Float)) * 0.1;
+                    let v = f64::try_from(&term.detach()).unwrap();
+                    Some((term, vec![("term".into(), v)]))
+                }));
+            }
+            (ppo.all_params_flat(), stats, ppo.optimizer_steps())
+        };
+        let (one, one_stats, one_steps) = run(1);
+        let (two, two_stats, two_steps) = run(2);
+        assert_eq!(bits(&one), bits(&two), "gsde {gsde}: parameters");
+        assert_eq!(one_stats, two_stats, "gsde {gsde}: statistics");
+        assert_eq!(
+            (one_steps, two_steps),
+            (20, 20),
+            "2 updates × 2 epochs × 5 minibatches"
+        );
+        assert!(one_stats[1].value_loss > 0.0 && one_stats[1].loss.is_finite());
+        assert_ne!(
+            bits(&one),
+            bits(&new_ppo(23, 5, 3, &cfg).all_params_flat()),
+            "it trained"
+        );
+    }
+}
+
 /// Actions 0.5 above the mean get advantage +1, 0.5 below get −1.
 fn above_below_batch(ppo: &Ppo, rows: usize) -> Batch {
     let mut b = random_batch(ppo, rows, 8);
@@ -515,9 +560,12 @@ fn grad_norm_clipping_scales_all_gradients_to_the_bound() {
     let norm = |g: &[f64]| g.iter().map(|x| x * x).sum::<f64>().sqrt();
     for max in [0.01, 1e6] {
         ppo.cfg.max_grad_norm = max;
-        let (loss, _, _) = ppo.minibatch_loss(&data, 0.2, &rows, 0, 0, &mut |_| None);
+        let (loss, _, _) = ppo.policy_loss(&data, 0.2, &rows, 0, 0, &mut |_| None);
         ppo.adam.zero_grad();
         loss.backward();
+        let mut value_half = ValueHalf::inline(&ppo.vf, ppo.cfg.value_coef);
+        value_half.start(&data.obs, &data.returns);
+        let _ = value_half.finish();
         let g0 = grads(&ppo);
         let reported = f64::try_from(&ppo.clip_grad_norm()).unwrap();
         let g1 = grads(&ppo);
