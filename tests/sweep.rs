@@ -515,35 +515,52 @@ fn the_protocol_sweep_files_expand_to_valid_configs() {
     }
 }
 
-#[test]
-fn the_true_reward_reference_sweep_is_ppo_on_each_tasks_default_config() {
-    let scratch = scratch("sweep-protocol-ppo");
+/// The resolved configs of a reference sweep (`configs/paper/FILE`, a SLURM
+/// dry run of `array` tasks), each checked to be PPO for 4M steps, with the
+/// task's own config file loaded beside it; sorted by task.
+fn reference_sweep(file: &str, array: &str) -> Vec<(Config, Config)> {
+    let scratch = scratch(&format!("sweep-protocol-{file}"));
     let dir = scratch.join("out");
     let out = sweep(
-        &repo().join("configs/paper/ppo.toml"),
+        &repo().join("configs/paper").join(file),
         &dir,
         &["--executor", "slurm", "--dry-run"],
     );
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
-    assert!(stdout.contains("\n#SBATCH --array=0-5\n"), "{stdout}");
+    assert!(
+        stdout.contains(&format!("\n#SBATCH --array={array}\n")),
+        "{stdout}"
+    );
     let manifest = Manifest::read(&dir).unwrap();
-    let mut tasks = Vec::new();
-    for r in &manifest.runs {
-        let config = Config::load(r.run_dir(&dir).file("config.toml"), &[]).unwrap();
-        assert_eq!(config.run.algorithm, mlrl_shared::config::Algorithm::Ppo);
-        assert_eq!(config.run.total_steps, 4_000_000, "{}", r.name);
-        assert_eq!(config.learner.threads, 1, "{}", r.name);
+    let mut configs: Vec<(Config, Config)> = manifest
+        .runs
+        .iter()
+        .map(|r| {
+            let config = Config::load(r.run_dir(&dir).file("config.toml"), &[]).unwrap();
+            assert_eq!(config.run.algorithm, mlrl_shared::config::Algorithm::Ppo);
+            assert_eq!(config.run.total_steps, 4_000_000, "{}", r.name);
+            let own = Config::load(
+                repo().join(format!("configs/{}.toml", config.run.task)),
+                &[],
+            )
+            .unwrap();
+            (config, own)
+        })
+        .collect();
+    configs.sort_by(|a, b| a.0.run.task.cmp(&b.0.run.task));
+    configs
+}
+
+#[test]
+fn the_true_reward_reference_sweep_is_ppo_on_each_tasks_default_config() {
+    let configs = reference_sweep("ppo.toml", "0-5");
+    for (config, own) in &configs {
+        assert_eq!(config.learner.threads, 1, "{}", config.run.task);
         // Otherwise the task's own file: walker-walk keeps the prior's minibatch.
-        let own = Config::load(
-            repo().join(format!("configs/{}.toml", config.run.task)),
-            &[],
-        )
-        .unwrap();
-        assert_eq!(config.ppo, own.ppo, "{}", r.name);
-        tasks.push(config.run.task.clone());
+        assert_eq!(config.ppo, own.ppo, "{}", config.run.task);
     }
-    tasks.sort();
+    let tasks: Vec<&str> = configs.iter().map(|(c, _)| c.run.task.as_str()).collect();
     assert_eq!(
         tasks,
         [
@@ -559,35 +576,14 @@ fn the_true_reward_reference_sweep_is_ppo_on_each_tasks_default_config() {
 
 #[test]
 fn the_gsde_reference_sweep_differs_from_the_plain_one_only_in_exploration() {
-    let scratch = scratch("sweep-protocol-ppo-gsde");
-    let dir = scratch.join("out");
-    let out = sweep(
-        &repo().join("configs/paper/ppo-gsde.toml"),
-        &dir,
-        &["--executor", "slurm", "--dry-run"],
-    );
-    let (stdout, stderr) = text(&out);
-    assert!(out.status.success(), "{stderr}");
-    assert!(stdout.contains("\n#SBATCH --array=0-1\n"), "{stdout}");
-    let manifest = Manifest::read(&dir).unwrap();
-    let mut tasks = Vec::new();
-    for r in &manifest.runs {
-        let config = Config::load(r.run_dir(&dir).file("config.toml"), &[]).unwrap();
-        assert_eq!(config.run.algorithm, mlrl_shared::config::Algorithm::Ppo);
-        assert_eq!(config.run.total_steps, 4_000_000, "{}", r.name);
-        assert!(config.ppo.gsde, "{}", r.name);
-        assert_eq!(config.ppo.log_std_init, -2.0, "{}", r.name);
-        let mut own = Config::load(
-            repo().join(format!("configs/{}.toml", config.run.task)),
-            &[],
-        )
-        .unwrap();
-        own.ppo.gsde = true;
-        own.ppo.log_std_init = -2.0;
-        assert_eq!(config.ppo, own.ppo, "{}", r.name);
-        tasks.push(config.run.task.clone());
+    let configs = reference_sweep("ppo-gsde.toml", "0-1");
+    for (config, own) in &configs {
+        let mut want = own.ppo.clone();
+        want.gsde = true;
+        want.log_std_init = -2.0;
+        assert_eq!(config.ppo, want, "{}", config.run.task);
     }
-    tasks.sort();
+    let tasks: Vec<&str> = configs.iter().map(|(c, _)| c.run.task.as_str()).collect();
     assert_eq!(tasks, ["quadruped-walk", "walker-walk"]);
 }
 
