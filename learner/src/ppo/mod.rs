@@ -353,6 +353,8 @@ impl Ppo {
             let value_from = self.adam.offset(self.value_param_index());
             let value_to = self.adam.offset(usize::MAX);
             debug_assert_eq!((value_to - value_from) as usize, self.vf.num_params());
+            // Views of the flat buffers, which never move: made once per update.
+            let policy_range = self.adam.range(0, value_from);
             let mut value_half = match self.split {
                 Some(threads) => {
                     tch::set_num_threads(threads);
@@ -378,7 +380,7 @@ impl Ppo {
                         // Adam's step in two parts, each thread its network's.
                         let args = self.adam.begin_step(lr);
                         value_half.step(&args);
-                        fused_step(&self.adam.range(0, value_from), &args);
+                        fused_step(&policy_range, &args);
                         value_half.wait_step();
                     } else {
                         self.adam.step(lr);
