@@ -60,8 +60,13 @@ pub(crate) struct StepArgs {
 
 /// Adam's step over CPU buffers `[values, grads, m, v]` ([`Adam::range`]) as
 /// one pass, element by element as the CUDA path's libtorch calls compute it.
-/// Ranges that do not overlap may be stepped on different threads at once.
-pub(crate) fn fused_step(bufs: &[Tensor; 4], args: &StepArgs) {
+///
+/// # Safety
+/// `bufs` must be one [`Adam::range`] of live flat buffers, and nothing may
+/// read or write those elements during the call: no libtorch call on them
+/// and no other `fused_step` over an overlapping range (ranges that do not
+/// overlap may be stepped on different threads at once).
+pub(crate) unsafe fn fused_step(bufs: &[Tensor; 4], args: &StepArgs) {
     let n = bufs[0].numel();
     for t in bufs {
         assert!(
@@ -74,11 +79,8 @@ pub(crate) fn fused_step(bufs: &[Tensor; 4], args: &StepArgs) {
     }
     // SAFETY: the four tensors are views of distinct allocations made by
     // `Adam::new` (never resized or re-pointed: only their contents change),
-    // each contiguous f32 of `n` elements on the CPU (checked above). Nothing
-    // else reads or writes these elements during this call: libtorch runs
-    // nothing on the flat buffers concurrently (the learner drives libtorch
-    // synchronously), and a concurrent `fused_step` on another thread has a
-    // range that does not overlap this one.
+    // each contiguous f32 of `n` elements on the CPU (checked above); the
+    // caller guarantees that nothing else touches these elements meanwhile.
     let (p, g, m, v) = unsafe {
         (
             std::slice::from_raw_parts_mut(bufs[0].data_ptr() as *mut f32, n),
@@ -245,7 +247,8 @@ impl Adam {
             return;
         }
         if self.values.device() == Device::Cpu {
-            fused_step(&self.range(0, self.values.numel() as i64), &args);
+            // SAFETY: the whole buffers, on this thread, between libtorch calls.
+            unsafe { fused_step(&self.range(0, self.values.numel() as i64), &args) };
             return;
         }
         let (b1, b2) = (self.beta1, self.beta2);

@@ -380,7 +380,10 @@ impl Ppo {
                         // Adam's step in two parts, each thread its network's.
                         let args = self.adam.begin_step(lr);
                         value_half.step(&args);
-                        fused_step(&policy_range, &args);
+                        // SAFETY: the policy's range; the value thread steps
+                        // only the value range, and no libtorch call runs on
+                        // either until `wait_step` returns.
+                        unsafe { fused_step(&policy_range, &args) };
                         value_half.wait_step();
                     } else {
                         self.adam.step(lr);
@@ -731,7 +734,10 @@ impl ValueHalf {
                         Some(Self::compute(&vf, coef, &obs, &returns))
                     }
                     ValueJob::Step(args) => {
-                        fused_step(&adam_range, &args);
+                        // SAFETY: the value range; the update's thread steps
+                        // only the policy's and waits for this answer before
+                        // any libtorch call.
+                        unsafe { fused_step(&adam_range, &args) };
                         None
                     }
                 };
