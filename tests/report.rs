@@ -188,7 +188,7 @@ fn unfinished_sweep_gives_tables_missing_runs_and_figures() {
     let t2 = read(&out.join("table2.csv"));
     assert_eq!(
         t2.lines().next().unwrap(),
-        "task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z"
+        "task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z,protocol"
     );
     let se = 100.0 / 3f64.sqrt();
     for (algorithm, mean, paper_mean, paper_se) in [
@@ -211,7 +211,19 @@ fn unfinished_sweep_gives_tables_missing_runs_and_figures() {
     // PPO: a baseline row, no n, no paper number; one seed counted, so no mean.
     assert_eq!(
         csv_row(&t2, &["cartpole-balance", "ppo"]),
-        ["cartpole-balance", "ppo", "", "1", "", "", "", "", "", ""]
+        [
+            "cartpole-balance",
+            "ppo",
+            "",
+            "1",
+            "",
+            "",
+            "",
+            "",
+            "",
+            "",
+            ""
+        ]
     );
 
     // Table 3: +100 %, Welch t = +√6 (RbRL-KL − RbRL), df 4, p = 1 − 0.6 √2.4.
@@ -229,6 +241,7 @@ fn unfinished_sweep_gives_tables_missing_runs_and_figures() {
     for needle in [
         "Runs from `",
         "sweep `cartpole` (10 runs planned in manifest.json)",
+        "\nRater protocols: paper (8 runs).\n",
         "| cartpole-balance | RbRL | 3 | 3 | 200.00 ± 57.74 | 341.50 ± 47.77 | -141.50 | -1.89 |",
         "| cartpole-balance | RbRL-KL | 3 | 3 | 400.00 ± 57.74 | 394.62 ± 41.30 | +5.38 | +0.08 |",
         "| cartpole-balance | PPO | — | 1 | — | — | — | — |",
@@ -450,4 +463,183 @@ fn bad_arguments_are_input_errors() {
         &[root.to_str().unwrap(), "--paper", paper.to_str().unwrap()],
         "paper.csv:1: expected the header",
     );
+}
+
+const ROUND_HEADER: &str = "round,env_steps,ratings_total,ratings_round,class_0,class_1,class_2,\
+                            class_3,fit_epochs,fit_loss,fit_accuracy,fit_balanced_accuracy,learned,\
+                            fit_s,wait_s,pearson,spearman,selection_score";
+
+/// A `rating_metrics.csv` of two rounds, the last with these cumulative
+/// class counts and `learned`; the first round's counts are half of them.
+fn write_rounds(dir: &Path, classes: [u64; 4], learned: u8) {
+    let row = |round: u32, c: [u64; 4], learned: u8| {
+        let total: u64 = c.iter().sum();
+        format!(
+            "{round},{},{total},{total},{},{},{},{},10,0.5,0.6,0.5,{learned},1.0,0.1,0.3,0.2,0.1\n",
+            round * 1000,
+            c[0],
+            c[1],
+            c[2],
+            c[3]
+        )
+    };
+    let text = format!(
+        "{ROUND_HEADER}\n{}{}",
+        row(1, classes.map(|c| c / 2), 0),
+        row(2, classes, learned)
+    );
+    std::fs::write(dir.join("rating_metrics.csv"), text).unwrap();
+}
+
+/// The CSV row whose first fields are `key` and whose last field is `last`.
+fn csv_row_ending(text: &str, key: &[&str], last: &str) -> Vec<String> {
+    text.lines()
+        .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+        .find(|f| {
+            f.iter().zip(key).all(|(a, b)| a == b) && f.last().map(String::as_str) == Some(last)
+        })
+        .unwrap_or_else(|| panic!("no row {key:?} ending {last:?} in\n{text}"))
+}
+
+/// cheetah-run n = 4: RbRL with the paper's rater (100, 200, 300; ratings
+/// 710/200/60/30 summed over the seeds), its floor (0, 50, 100; uniform
+/// ratings, one run's reward model never fitted), RbRL with the calibrated
+/// rater (500, 700; older rating files without `learned`, 97/3/0/0) and PPO
+/// (490, 510).
+#[test]
+fn floor_runs_form_their_own_cells_beside_the_ceiling() {
+    let root = scratch("report-floor");
+    let rbrl = |seed| config("cheetah-run", "rbrl", 4, seed);
+    let paper = [
+        (100.0, [300, 100, 30, 10]),
+        (200.0, [210, 50, 20, 10]),
+        (300.0, [200, 50, 10, 10]),
+    ];
+    for (seed, (last, classes)) in paper.into_iter().enumerate() {
+        let dir = root.join(format!("paper/s{seed}"));
+        write_run(&dir, &rbrl(seed as u64), Some("done"), &curve(last));
+        write_rounds(&dir, classes, 1);
+    }
+    for (seed, last) in [0.0, 50.0, 100.0].into_iter().enumerate() {
+        let dir = root.join(format!("floor/s{seed}"));
+        let text = format!(
+            "{}[simulated_rater]\nrandom_classes = true\n",
+            rbrl(seed as u64)
+        );
+        write_run(&dir, &text, Some("done"), &[(0, 10.0), (100_000, last)]);
+        write_rounds(&dir, [80, 80, 80, 80], u8::from(seed != 1));
+    }
+    let old_header = "round,env_steps,ratings_total,ratings_round,class_0,class_1,class_2,class_3,\
+                      fit_epochs,fit_loss,fit_accuracy,fit_s,wait_s,pearson,spearman,selection_score";
+    for (seed, (last, row)) in [
+        (500.0, "1,1000,50,50,48,2,0,0"),
+        (700.0, "1,1000,50,50,49,1,0,0"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let dir = root.join(format!("calibrated/s{seed}"));
+        let text = format!(
+            "{}[simulated_rater.calibration]\nhistory = 100\nmin_count = 10\n",
+            rbrl(seed as u64)
+        );
+        write_run(&dir, &text, Some("done"), &curve(last));
+        std::fs::write(
+            dir.join("rating_metrics.csv"),
+            format!("{old_header}\n{row},10,0.5,0.6,1.0,0.1,,,\n"),
+        )
+        .unwrap();
+    }
+    for (seed, last) in [490.0, 510.0].into_iter().enumerate() {
+        let dir = root.join(format!("ppo/s{seed}"));
+        write_run(
+            &dir,
+            &config("cheetah-run", "ppo", 4, seed as u64),
+            Some("done"),
+            &curve(last),
+        );
+    }
+
+    let (stdout, _) = ok(&report(&[root.to_str().unwrap()], None));
+    assert!(
+        stdout.contains("runs: 10 counted of 10, 0 missing"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("rater protocols: paper (3 runs), calibrated (2 runs), floor (3 runs)\n"),
+        "{stdout}"
+    );
+    let out = root.join("report");
+
+    // Table 2: the paper cell has its own three seeds (mean 200, not the 125 of
+    // all six), the floor its own, with no paper number.
+    let t2 = read(&out.join("table2.csv"));
+    let r = csv_row_ending(&t2, &["cheetah-run", "rbrl", "4"], "paper");
+    assert_eq!((r[3].as_str(), num(&r[4])), ("3", 200.0));
+    assert_eq!(r[6], "238.99", "the paper's number");
+    let r = csv_row_ending(&t2, &["cheetah-run", "rbrl", "4"], "floor");
+    assert_eq!((r[3].as_str(), num(&r[4])), ("3", 50.0));
+    assert_eq!((r[6].as_str(), r[7].as_str()), ("", ""));
+    let r = csv_row_ending(&t2, &["cheetah-run", "rbrl", "4"], "calibrated");
+    assert_eq!((r[3].as_str(), num(&r[4])), ("2", 600.0));
+
+    // Floor and ceiling: share (200 − 50)/(500 − 50) = 1/3; one-sided Welch p
+    // of scipy.stats.ttest_ind([100, 200, 300], [0, 50, 100], equal_var=False,
+    // alternative="greater") = 0.05223944334236094; calibrated: (600 − 50)/450,
+    // p 0.04659722798016211 (t 5.284229075567875, df 1.1695501730103808).
+    let fc = read(&out.join("floor_ceiling.csv"));
+    let r = csv_row(&fc, &["cheetah-run", "rbrl", "4", "paper"]);
+    assert_eq!(r[4], "3");
+    assert_eq!((num(&r[8]), num(&r[11]), num(&r[12])), (50.0, 500.0, 10.0));
+    assert_eq!(r[13], "0.3333333333333333");
+    assert_eq!(r[16], "5.223944e-2");
+    assert_eq!(r[17..].join(","), "3,1000,710/200/60/30,71/20/6/3,3,0,3,0");
+    let r = csv_row(&fc, &["cheetah-run", "rbrl", "4", "floor"]);
+    assert_eq!(r[7..10].join(","), ",,", "a floor has no floor");
+    assert_eq!(
+        r[17..].join(","),
+        "3,960,240/240/240/240,25/25/25/25,4,0,3,1"
+    );
+    let r = csv_row(&fc, &["cheetah-run", "rbrl", "4", "calibrated"]);
+    assert_eq!(r[13], "1.2222222222222223");
+    close(num(&r[14]), 5.284229075567875, 1e-12);
+    close(num(&r[15]), 1.1695501730103808, 1e-12);
+    assert_eq!(r[16], "4.659723e-2");
+    assert_eq!(r[17..].join(","), "2,100,97/3/0/0,97/3/0/0,1,1,0,");
+
+    let md = read(&out.join("report.md"));
+    for needle in [
+        "\nRater protocols: paper (3 runs), calibrated (2 runs), floor (3 runs).\n",
+        "| cheetah-run | RbRL | 4 | 3 | 200.00 ± 57.74 | 238.99 ± ",
+        "| cheetah-run | RbRL (floor) | 4 | 3 | 50.00 ± 28.87 | — | — | — |\n",
+        "| cheetah-run | RbRL (calibrated) | 4 | 2 | 600.00 ± 100.00 | 238.99 ± ",
+        "| cheetah-run | RbRL | 4 | 3 | 200.00 ± 57.74 | 50.00 ± 28.87 | 500.00 ± 10.00 | 33 % \
+         | 0.052 | 71/20/6/3 |  |\n",
+        "| cheetah-run | RbRL (floor) | 4 | 3 | 50.00 ± 28.87 | — | 500.00 ± 10.00 | — | — \
+         | 25/25/25/25 | reward model never fitted (1 of 3 runs) |\n",
+        "| cheetah-run | RbRL (calibrated) | 4 | 2 | 600.00 ± 100.00 | 50.00 ± 28.87 \
+         | 500.00 ± 10.00 | 122 % | 0.047 | 97/3/0/0 | no multi-level information |\n",
+        "| cheetah-run (calibrated) | 4 | — | — |",
+    ] {
+        assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
+    }
+
+    // Figures: the paper's panel with the floor dashed beside it; the
+    // calibrated rater's panel apart, with the same floor.
+    let svg = read(&out.join("curves/cheetah-run_n4.svg"));
+    assert_eq!(
+        svg.matches("<polyline class=\"mean\" data-algorithm=\"rbrl\"")
+            .count(),
+        1
+    );
+    assert_eq!(
+        svg.matches("<polyline class=\"mean floor\" data-algorithm=\"rbrl\"")
+            .count(),
+        1
+    );
+    assert!(svg.contains(">RbRL floor (3 seeds)</text>"), "{svg}");
+    let cal = read(&out.join("curves/cheetah-run_n4_calibrated.svg"));
+    assert!(cal.contains(">cheetah-run, n = 4, calibrated rater</text>"));
+    assert!(cal.contains(">RbRL (2 seeds)</text>") && cal.contains(">RbRL floor (3 seeds)</text>"));
+    assert!(out.join("curves/overview.svg").is_file());
 }

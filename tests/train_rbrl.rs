@@ -305,6 +305,50 @@ fn reward_normalize_changes_the_reward_ppo_trains_on_only_after_the_first_fit() 
     assert!(raw.iter().any(|r| r.0 > 0), "no round was fitted");
 }
 
+/// A run whose every rating is one class (the simulated rater's bins far
+/// above any return) says so: on stderr, in metrics.csv (`reward_learned`
+/// 0 on every row) and in rating_metrics.csv (`learned` 0, no epoch fitted),
+/// and PPO keeps PEBBLE's pre-training reward instead of the untrained model.
+/// The same run with the paper's bins fits its model and says `learned` 1.
+#[test]
+fn a_run_whose_ratings_are_all_one_class_reports_it() {
+    let dir = scratch("rbrl-one-class");
+    let column = |path: &Path, name: &str| -> Vec<String> {
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let i = header.iter().position(|h| *h == name).unwrap();
+        lines
+            .map(|l| l.split(',').nth(i).unwrap().to_string())
+            .collect()
+    };
+    for (name, extra, learned) in [
+        ("one", "simulated_rater.range=[1000.0,2000.0]", "0"),
+        ("paper", "simulated_rater.mistake=0.0", "1"),
+    ] {
+        let runs = dir.join(name);
+        let sets: Vec<&str> = TINY_RBRL.iter().copied().chain([extra]).collect();
+        let out = mlrl(&args(runs.to_str().unwrap(), &sets));
+        assert!(out.status.success(), "{}", stderr(&out));
+        let run = runs.join("cartpole-balance-seed0");
+        let rounds = run.join("rating_metrics.csv");
+        let flags = column(&rounds, "learned");
+        assert_eq!(flags.len(), 4, "{flags:?}");
+        let metrics = column(&run.join("metrics.csv"), "reward_learned");
+        let warned = stderr(&out).contains("every rating so far is class 0");
+        if learned == "0" {
+            assert!(flags.iter().all(|f| f == "0"), "{flags:?}");
+            assert!(column(&rounds, "fit_epochs").iter().all(|e| e == "0"));
+            assert!(metrics.iter().all(|f| f == "0"), "{metrics:?}");
+            assert!(warned, "{}", stderr(&out));
+        } else {
+            assert_eq!(flags.last().unwrap(), "1", "{flags:?}");
+            assert_eq!(metrics.last().unwrap(), "1", "{metrics:?}");
+            assert!(!warned);
+        }
+    }
+}
+
 #[test]
 fn rbrl_kl_logs_its_terms() {
     let dir = scratch("rbrl-kl-terms");

@@ -18,17 +18,23 @@
 //! alignment at the new chunk's first step, since a segment must be
 //! contiguous.
 //!
-//! The pool holds at most `capacity` segments; when full, the oldest (first
-//! pushed) is evicted, so the candidates are always the most recent
-//! behaviour — what the current policy does. Within one chunk, segments are
+//! The pool holds at most `capacity` segments. When full, either the oldest
+//! (first pushed) is evicted, so the candidates are always the most recent
+//! behaviour — what the current policy does — or, with a reservoir
+//! ([`Segmenter::with_reservoir`]), the k-th segment ever finished replaces a
+//! uniformly drawn pool entry with probability capacity / k (Vitter's
+//! Algorithm R, less what was taken out to be rated), so the pool is a
+//! uniform sample of the run's whole history. Within one chunk, segments are
 //! pushed in (env, start step) order. A segment holds `length × (O + A + 1 +
 //! S)` f64s (quadruped-walk, length 50: about 60 kB), which is what sizes the
 //! capacity.
 
+use mlrl_shared::seeding::Rng;
 use mlrl_shared::wire::{
     ChunkHeader, ChunkLayout, CHUNK_VERSION, END_CONTINUE, END_TERMINATED, END_TRUNCATED,
 };
 use mlrl_shared::{input_error, InputError};
+use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -95,6 +101,11 @@ pub struct Segmenter {
     carry: BTreeMap<(u32, u32), Carry>,
     pool: VecDeque<Segment>,
     evicted: u64,
+    /// The reservoir's generator, and how many segments were finished.
+    #[serde(default)]
+    reservoir: Option<Rng>,
+    #[serde(default)]
+    finished: u64,
 }
 
 impl Segmenter {
@@ -124,7 +135,16 @@ impl Segmenter {
             carry: BTreeMap::new(),
             pool: VecDeque::new(),
             evicted: 0,
+            reservoir: None,
+            finished: 0,
         })
+    }
+
+    /// The pool as a uniform sample of every segment so far (module doc),
+    /// drawn with `rng`.
+    pub fn with_reservoir(mut self, rng: Rng) -> Segmenter {
+        self.reservoir = Some(rng);
+        self
     }
 
     /// Cuts one chunk; returns how many segments it finished. Chunks of one
@@ -221,16 +241,29 @@ impl Segmenter {
         }
         let count = finished.len();
         for segment in finished {
-            if self.pool.len() == self.capacity {
-                self.pool.pop_front();
-                self.evicted += 1;
+            self.finished += 1;
+            if self.pool.len() < self.capacity {
+                self.pool.push_back(segment);
+                continue;
             }
-            self.pool.push_back(segment);
+            self.evicted += 1;
+            match self.reservoir.as_mut() {
+                None => {
+                    self.pool.pop_front();
+                    self.pool.push_back(segment);
+                }
+                Some(rng) => {
+                    let j = rng.gen_range(0..self.finished);
+                    if (j as usize) < self.capacity {
+                        self.pool[j as usize] = segment;
+                    }
+                }
+            }
         }
         Ok(count)
     }
 
-    /// The unrated candidates, oldest first.
+    /// The unrated candidates (oldest first without a reservoir).
     pub fn pool(&self) -> &VecDeque<Segment> {
         &self.pool
     }

@@ -27,6 +27,9 @@
 //! adapted from preferences to ratings, each off by default. One call of
 //! [`SimulatedRater::rate`] composes them in this order:
 //!
+//! 0. **random classes** ([`RaterConfig::random_classes`], the floor of a
+//!    learning claim): the class is drawn uniformly from 0..n with the first
+//!    of the two draws, and none of the steps below runs.
 //! 1. **skip** ([`RaterConfig::skip_below`]): no rating (`None`) when the true,
 //!    undiscounted return is below the threshold.
 //! 2. **myopic** ([`RaterConfig::myopic_gamma`] = γ): the return the rater

@@ -61,6 +61,10 @@ impl SimulatedRater {
         let u_mistake: f64 = self.rng.gen();
         let c = &self.config;
 
+        // 0. The floor's rater: a uniform class, whatever the segment.
+        if c.random_classes {
+            return Some(((u_class * c.classes as f64) as u32).min(c.classes - 1));
+        }
         // 1. Skip, on the true return.
         if let Some(threshold) = c.skip_below {
             if segment_return(rewards) < threshold {

@@ -168,6 +168,29 @@ pub struct RatingConfig {
     /// `"external"` (people or scripts attach: `mlrl rater web|simulated
     /// --run-dir`, the Python example).
     pub rater: RaterChoice,
+    /// The simulated rater's protocol ([`Protocol`]).
+    pub protocol: Protocol,
+}
+
+/// `rating.protocol`: how the simulated rater bins and when it is asked.
+///
+/// - `"paper"`: the prior's: equal-width bins of the true segment return
+///   over `[simulated_rater] range` (default [0, L]), and the schedule as
+///   `[rating]` sets it (the prior's: a round every 32k steps after 32k of
+///   pre-training, the whole budget spent by ~350k steps).
+/// - `"calibrated"`: bins at the quantiles of the returns the rater has
+///   judged so far, as a person rates against what they have seen
+///   (`[simulated_rater.calibration]`, when the table is absent: `history`
+///   = the budget, `min_count` = one round), and the budget spread over the
+///   run: `rating.round_every_steps` is replaced by the interval that puts
+///   the last round at three quarters of `run.total_steps` (at least one
+///   rollout). [`Config::load`] expands it, so the run directory's
+///   `config.toml` holds the values the run used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    Paper,
+    Calibrated,
 }
 
 /// Who rates a run's queries.
@@ -365,8 +388,12 @@ pub struct RewardConfig {
     pub batch: usize,
     /// Epochs per round at most.
     pub max_epochs: usize,
+    /// Epochs per round at least, whatever the accuracy.
+    pub min_epochs: usize,
     /// Stop a round's training once the training accuracy reaches this.
     pub stop_accuracy: f64,
+    /// Which training accuracy `stop_accuracy` is checked against.
+    pub stop_metric: StopMetric,
     /// The likelihood's sharpness k (RbRL: 30).
     pub sharpness: f64,
     /// How queries are chosen from the candidate segments.
@@ -374,6 +401,8 @@ pub struct RewardConfig {
     /// Disagreement and entropy selection score this many times the round's
     /// size of candidates.
     pub candidates_factor: usize,
+    /// Which unrated segments are candidates ([`QueryPool`]).
+    pub query_pool: QueryPool,
     /// PEBBLE's state-entropy reward during `rating.pretrain_steps`; off: the
     /// (untrained) reward model's reward.
     pub pretrain_entropy: bool,
@@ -389,6 +418,48 @@ pub struct RewardConfig {
     /// PPO is not indifferent to the offset); false: the raw ensemble mean
     /// r̂, as the prior.
     pub normalize: bool,
+    /// What r̂ is a function of: the step's observation and action, or the
+    /// observation only.
+    pub inputs: RewardInputs,
+    /// Observations enter r̂ standardised with the learner's observation
+    /// statistics as they were at the last fit (clipped to ±10, as PPO's);
+    /// false: raw observations.
+    pub standardize_obs: bool,
+    /// Actions enter r̂ clipped to the task's bounds (what the environment
+    /// stepped with); false: the policy's raw Gaussian sample.
+    pub clip_actions: bool,
+}
+
+/// `reward.inputs`: `"obs_action"` (r̂(s, a), the paper's and the prior's) or
+/// `"obs"` (r̂(s)).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardInputs {
+    ObsAction,
+    Obs,
+}
+
+/// `reward.stop_metric`: `"plain"` (the fraction of rated segments whose most
+/// probable class is their rating, the prior's) or `"balanced"` (that
+/// fraction per class present, averaged over the classes, so that a dominant
+/// class cannot pass the stop alone).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopMetric {
+    Plain,
+    Balanced,
+}
+
+/// `reward.query_pool`: the unrated segments that queries are drawn from, at
+/// most max(1000, round size × candidates factor) of them: `"recent"` (the
+/// newest, what the current policy does) or `"history"` (a uniform sample of
+/// every segment since step 0, pre-training included, kept by reservoir
+/// sampling: the prior draws its candidates from every stored trajectory).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QueryPool {
+    Recent,
+    History,
 }
 
 /// Query selection: `"uniform"`, `"disagreement"` (largest ensemble std of
@@ -507,6 +578,7 @@ impl Default for RatingConfig {
             aggregate: Aggregate::Median,
             labels: None,
             rater: RaterChoice::Simulated,
+            protocol: Protocol::Paper,
         }
     }
 }
@@ -564,14 +636,20 @@ impl Default for RewardConfig {
             learning_rate: 3e-4,
             batch: 128,
             max_epochs: 100,
+            min_epochs: 1,
             stop_accuracy: 0.97,
+            stop_metric: StopMetric::Plain,
             sharpness: 30.0,
             query_selection: QuerySelection::Disagreement,
             candidates_factor: 10,
+            query_pool: QueryPool::Recent,
             pretrain_entropy: true,
             pretrain_knn: 5,
             wait_for_ratings: true,
             normalize: false,
+            inputs: RewardInputs::ObsAction,
+            standardize_obs: false,
+            clip_actions: false,
         }
     }
 }
@@ -622,6 +700,7 @@ impl Config {
         if config.run.name.is_none() {
             config.run.name = Some(config.run.default_name());
         }
+        config.expand_protocol();
         let with = if overrides.is_empty() {
             ""
         } else {
@@ -631,6 +710,28 @@ impl Config {
             .validate()
             .map_err(|e| input_error!("{}{with}: {e}", path.display()))?;
         Ok(config)
+    }
+
+    /// Writes out what `rating.protocol = "calibrated"` implies ([`Protocol`]);
+    /// a config already expanded is left as it is.
+    pub fn expand_protocol(&mut self) {
+        if self.rating.protocol != Protocol::Calibrated {
+            return;
+        }
+        let rollout = self.rollout_steps().min(u64::MAX as u128) as u64;
+        let r = &mut self.rating;
+        if self.simulated_rater.calibration.is_none() {
+            self.simulated_rater.calibration = Some(rater::Calibration {
+                history: r.budget.max(2),
+                min_count: r.round_size.clamp(2, r.budget.max(2)),
+            });
+        }
+        let rounds = r.budget.div_ceil(r.round_size.max(1)) as u64;
+        let last = self.run.total_steps * 3 / 4;
+        r.round_every_steps = match rounds {
+            0 | 1 => r.round_every_steps,
+            _ => (last.saturating_sub(r.pretrain_steps) / (rounds - 1)).max(rollout.max(1)),
+        };
     }
 
     /// Checks every value's range (and the few that depend on each other).

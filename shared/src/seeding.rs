@@ -32,6 +32,9 @@ pub enum Purpose {
     /// reparameterised actions), seeded afresh each iteration: tch cannot read
     /// libtorch's generator state, so a checkpoint could not hold it.
     TorchUpdate(u32),
+    /// The query pool's reservoir (which segments of the run's history stay
+    /// candidates, `reward.query_pool = "history"`).
+    QueryPool,
 }
 
 impl Purpose {
@@ -47,6 +50,7 @@ impl Purpose {
             Purpose::RewardModel(i) => (8 << 32) | i as u64,
             Purpose::Queries => 9 << 32,
             Purpose::TorchUpdate(i) => (10 << 32) | i as u64,
+            Purpose::QueryPool => 11 << 32,
         }
     }
 }
@@ -79,6 +83,7 @@ mod tests {
                 Purpose::RewardModel(i),
                 Purpose::Queries,
                 Purpose::TorchUpdate(i),
+                Purpose::QueryPool,
             ]
         };
         let mut seen = std::collections::HashMap::new();
@@ -92,7 +97,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(seen.len(), 2 * (2 * 10 - 3));
+        assert_eq!(seen.len(), 2 * (2 * 11 - 4));
     }
 
     #[test]

@@ -11,9 +11,12 @@
 //! table2.csv table3.csv           full precision
 //! table2.tex table3.tex           booktabs tables
 //! tables.tex                      both, and the cells short of seeds
+//! floor_ceiling.csv               every rating cell's floor, ceiling and ratings
 //! missing.csv                     the runs not counted, with why
 //! missing_cells.csv               the cells short of seeds
 //! curves/<task>_n<k>.svg, .png    Figure 2, one per task × n with a finished run
+//! curves/<task>_n<k>_<p>.svg      the same for rater protocol p (calibrated,
+//!                                 external) beside the paper's
 //! curves/<task>.svg, .png         a task with baselines only
 //! curves/overview.svg, .png       all of them in a grid (when more than one)
 //! ```
@@ -31,7 +34,7 @@ use crate::report::gather::{self, CellKey, Outcome};
 use crate::report::paper::{self, PaperTable};
 use crate::report::plot::{self, Line, Panel};
 use crate::report::tables::{build, Cell, Grid};
-use crate::report::{curves, render, BASELINES, PAPER_ALGORITHMS};
+use crate::report::{curves, render, Protocol, BASELINES, PAPER_ALGORITHMS};
 use anyhow::Context;
 use mlrl_shared::input_error;
 use std::collections::BTreeMap;
@@ -92,6 +95,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     write("table2.tex", &render::latex_table2(&tables))?;
     write("table3.tex", &render::latex_table3(&tables))?;
     write("tables.tex", &render::latex(&tables))?;
+    write("floor_ceiling.csv", &render::floor_ceiling_csv(&tables))?;
     write("missing_cells.csv", &render::missing_csv(&tables))?;
     write(
         "missing.csv",
@@ -126,6 +130,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "SVG and PNG"
     };
     println!("report: {}", out.join("report.md").display());
+    let protocols = document::protocols_line(&gathered);
+    println!(
+        "{}",
+        protocols
+            .trim_end_matches('.')
+            .replacen("Rater protocols", "rater protocols", 1)
+    );
     println!(
         "runs: {} counted of {}, {} missing{}",
         gathered.finished(),
@@ -152,36 +163,57 @@ struct Figures {
     png_skipped: Option<String>,
 }
 
-/// The panels: per task, one per n at which it has RbRL or RbRL-KL runs
-/// (planned or finished), with those curves and the task's baselines'; a
-/// task with baselines only gets one panel. Laid out as the overview's rows,
-/// with a column per n of the grid (`None`: no runs there).
+/// The panels: per task, one per n and rater protocol (other than the
+/// floor) at which it has RbRL or RbRL-KL runs (planned or finished), with
+/// those curves, the floors of the same n and the task's baselines'; floors
+/// without a cell of another protocol at their n go into the grid's first
+/// protocol's panel; a task with baselines only gets one panel. Laid out as
+/// the overview's rows, with a column per n × protocol of the grid (`None`:
+/// no runs there). Panels of the paper's protocol are named `<task>_n<k>`,
+/// others `<task>_n<k>_<protocol>`.
 fn panels(
     grid: &Grid,
     cells: &[Cell],
     gathered: &gather::Gathered,
 ) -> Vec<Vec<Option<(String, Panel)>>> {
     let seeds = gathered.curves();
-    let line = |task: &str, algorithm, n| {
+    let line = |task: &str, algorithm, n, protocol: Option<Protocol>| {
         let key = CellKey {
             task: task.to_string(),
             algorithm,
             n,
+            protocol,
         };
         seeds.get(&key).map(|runs| Line {
             algorithm,
+            floor: protocol == Some(Protocol::Floor),
             seeds: runs.len(),
             points: curves::mean_curve(runs),
         })
     };
+    let columns: Vec<(u32, Protocol)> = grid
+        .ns
+        .iter()
+        .flat_map(|&n| grid.protocols.iter().map(move |&p| (n, p)))
+        .collect();
     let mut rows = Vec::new();
     for task in &grid.tasks {
         let baselines: Vec<Line> = BASELINES
             .iter()
-            .filter_map(|&b| line(task, b, None))
+            .filter_map(|&b| line(task, b, None, None))
             .collect();
-        let has_n = |n: u32| cells.iter().any(|c| &c.task == task && c.n == Some(n));
-        if !grid.ns.iter().any(|&n| has_n(n)) {
+        let has = |n: u32, p: Protocol| {
+            cells
+                .iter()
+                .any(|c| &c.task == task && c.n == Some(n) && c.protocol == Some(p))
+        };
+        let shown = |n: u32, p: Protocol| {
+            has(n, p)
+                || (Some(&p) == grid.protocols.first()
+                    && has(n, Protocol::Floor)
+                    && !grid.protocols.iter().any(|&q| has(n, q)))
+        };
+        if !columns.iter().any(|&(n, p)| shown(n, p)) {
             let panel = Panel {
                 title: task.clone(),
                 lines: baselines,
@@ -189,18 +221,29 @@ fn panels(
             rows.push(vec![Some((task.clone(), panel))]);
             continue;
         }
-        let row = grid
-            .ns
+        let row = columns
             .iter()
-            .map(|&n| {
-                has_n(n).then(|| {
+            .map(|&(n, p)| {
+                shown(n, p).then(|| {
                     let mut lines: Vec<Line> = PAPER_ALGORITHMS
                         .iter()
-                        .filter_map(|&a| line(task, a, Some(n)))
+                        .filter_map(|&a| line(task, a, Some(n), Some(p)))
                         .collect();
+                    lines.extend(
+                        PAPER_ALGORITHMS
+                            .iter()
+                            .filter_map(|&a| line(task, a, Some(n), Some(Protocol::Floor))),
+                    );
                     lines.extend(baselines.iter().cloned());
-                    let title = format!("{task}, n = {n}");
-                    (format!("{task}_n{n}"), Panel { title, lines })
+                    let (title, name) = if p == Protocol::Paper {
+                        (format!("{task}, n = {n}"), format!("{task}_n{n}"))
+                    } else {
+                        (
+                            format!("{task}, n = {n}, {p} rater"),
+                            format!("{task}_n{n}_{p}"),
+                        )
+                    };
+                    (name, Panel { title, lines })
                 })
             })
             .collect();

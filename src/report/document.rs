@@ -36,6 +36,23 @@ pub struct Document<'a> {
     pub png_skipped: Option<&'a str>,
 }
 
+/// The header's line naming the rater protocols of the runs, e.g.
+/// `Rater protocols: paper (24 runs), calibrated (24 runs), floor (12 runs).`
+pub fn protocols_line(g: &Gathered) -> String {
+    let counts = g.protocol_counts();
+    if counts.is_empty() {
+        return "Rater protocols: none (no RbRL or RbRL-KL runs).".to_string();
+    }
+    let parts: Vec<String> = counts
+        .iter()
+        .map(|(p, k)| {
+            let s = if *k == 1 { "" } else { "s" };
+            format!("{p} ({k} run{s})")
+        })
+        .collect();
+    format!("Rater protocols: {}.", parts.join(", "))
+}
+
 /// One line: newlines (multi-line parse errors) become spaces.
 fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
@@ -125,6 +142,7 @@ pub fn markdown(doc: &Document) -> String {
         Source::Folder => format!("a folder of {} run directories", g.runs.len()),
     };
     let _ = writeln!(out, "Runs from `{}`: {what}.", esc(doc.dir));
+    let _ = writeln!(out, "{}", protocols_line(g));
     let _ = writeln!(
         out,
         "Counted: {} of {} runs (finished, with an evaluation); {} not counted (see Missing \
@@ -141,6 +159,8 @@ pub fn markdown(doc: &Document) -> String {
     out += "\n";
     out += &render::markdown_table3(doc.tables);
     out += &table3_caveat(doc);
+    out += "\n";
+    out += &render::markdown_floor_ceiling(doc.tables);
     out += "\n## Missing runs\n\n";
     let _ = writeln!(out, "### Runs not counted ({})\n", missing.len());
     if missing.is_empty() {
@@ -189,6 +209,7 @@ pub fn markdown(doc: &Document) -> String {
     out += "## Files\n\n";
     out += "table2.csv, table3.csv (full precision; Welch's t is RbRL-KL minus RbRL), \
             table2.tex, table3.tex (booktabs; tables.tex has both and the cells short of seeds), missing.csv (the runs not counted), \
+            floor_ceiling.csv (every rating cell's floor, ceiling and class histogram), \
             missing_cells.csv (the cells short of seeds), curves/ (the figures).\n";
     out
 }
@@ -199,7 +220,7 @@ mod tests {
     use crate::report::gather::{Outcome, RunKey};
     use crate::report::paper::PaperTable;
     use crate::report::tables::{build, Grid};
-    use crate::report::Algorithm;
+    use crate::report::{Algorithm, Protocol};
 
     fn run(dir: &str, key: Option<(Algorithm, Option<u32>, u64)>, outcome: Outcome) -> Run {
         Run {
@@ -208,9 +229,11 @@ mod tests {
                 task: "walker-walk".into(),
                 algorithm,
                 n,
+                protocol: algorithm.uses_ratings().then_some(Protocol::Paper),
                 seed,
             }),
             outcome,
+            ratings: None,
         }
     }
 
@@ -273,6 +296,7 @@ mod tests {
         });
         assert!(md.starts_with(
             "# mlrl report\n\nRuns from `sweep`: sweep `s\\|1` (3 runs planned in manifest.json).\n\
+             Rater protocols: paper (1 run).\n\
              Counted: 1 of 3 runs (finished, with an evaluation); 2 not counted (see Missing \
              runs). Seeds per full cell: 1."
         ));
@@ -285,8 +309,53 @@ mod tests {
         ));
         let t2 = md.find("## Table 2").unwrap();
         let t3 = md.find("## Table 3").unwrap();
+        let fc = md.find("## Floor and ceiling").unwrap();
         let m = md.find("## Missing runs").unwrap();
         let f = md.find("## Figure 2").unwrap();
-        assert!(t2 < t3 && t3 < m && m < f);
+        assert!(t2 < t3 && t3 < fc && fc < m && m < f);
+    }
+
+    #[test]
+    fn the_header_names_the_rater_protocols() {
+        let key = |algorithm, protocol: Option<Protocol>, seed| RunKey {
+            task: "walker-walk".into(),
+            algorithm,
+            n: protocol.map(|_| 3),
+            protocol,
+            seed,
+        };
+        let mut runs = Vec::new();
+        for (i, (a, p)) in [
+            (Algorithm::Rbrl, Some(Protocol::Paper)),
+            (Algorithm::RbrlKl, Some(Protocol::Paper)),
+            (Algorithm::Rbrl, Some(Protocol::Floor)),
+            (Algorithm::Rbrl, Some(Protocol::Calibrated)),
+            (Algorithm::Ppo, None),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            runs.push(Run {
+                dir: format!("r{i}"),
+                key: Some(key(a, p, 0)),
+                outcome: Outcome::NotStarted,
+                ratings: None,
+            });
+        }
+        let mut g = Gathered {
+            root: "x".into(),
+            source: Source::Folder,
+            runs,
+        };
+        assert_eq!(
+            protocols_line(&g),
+            "Rater protocols: paper (2 runs), calibrated (1 run), floor (1 run)."
+        );
+        g.runs
+            .retain(|r| r.key.as_ref().unwrap().protocol.is_none());
+        assert_eq!(
+            protocols_line(&g),
+            "Rater protocols: none (no RbRL or RbRL-KL runs)."
+        );
     }
 }

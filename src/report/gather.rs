@@ -15,22 +15,29 @@
 //!    (not looking inside runs, hidden folders, symbolic links or the
 //!    report's own output folder), in path order.
 //!
-//! A run's task, algorithm, n (`rating.classes`, RbRL and RbRL-KL only) and
-//! seed come from its `config.toml`; a sweep's run without one yet takes
-//! them from its manifest point (`run.task`, `run.algorithm`,
-//! `rating.classes`, `run.seed`), and is unplaced if the point lacks one.
+//! A run's task, algorithm, n (`rating.classes`, RbRL and RbRL-KL only),
+//! rater protocol ([`Protocol::of`], RbRL and RbRL-KL only) and seed come
+//! from its `config.toml`; a sweep's run without one yet takes them from
+//! its manifest point (`run.task`, `run.algorithm`, `rating.classes`,
+//! `run.seed`; the protocol from `rating.rater`,
+//! `simulated_rater.random_classes`, `rating.protocol` and
+//! `simulated_rater.calibration.*`, paper if it names none), and is unplaced if the point lacks one.
 //! The final return of a run is the last `eval.csv` row's `return_mean`,
-//! counted only when `status.json` says `done`.
+//! counted only when `status.json` says `done`; a finished rating run's
+//! ratings are the last row of its `rating_metrics.csv` ([`ratings`]), if
+//! it has one.
 //!
-//! A file that does not parse (config, status, evaluations) makes its run
+//! A file that does not parse (config, status, evaluations, rating
+//! metrics of a finished run) makes its run
 //! [`Outcome::Broken`] with the error naming the file, and the report lists
 //! it with the other missing runs: one bad file in a long sweep should not
 //! hide the rest (`mlrl report --strict` makes it an error instead). Only a
 //! folder that is none of the three above, or a `manifest.json` that does
 //! not parse, is an error here.
 
+use super::ratings::{self, RunRatings, Tally};
 use super::tables::Cell;
-use super::Algorithm;
+use super::{Algorithm, Protocol};
 use mlrl_shared::config::Config;
 use mlrl_shared::run_dir::{self, EvalRow, Manifest, RunDir, State};
 use mlrl_shared::{input_error, InputError};
@@ -45,6 +52,8 @@ pub struct RunKey {
     /// Rating classes; `None` for a baseline (PPO, random), whose config's
     /// `rating.classes` means nothing.
     pub n: Option<u32>,
+    /// The rater protocol; `None` for a baseline.
+    pub protocol: Option<Protocol>,
     pub seed: u64,
 }
 
@@ -55,16 +64,18 @@ impl RunKey {
             task: self.task.clone(),
             algorithm: self.algorithm,
             n: self.n,
+            protocol: self.protocol,
         }
     }
 }
 
-/// A cell: task × algorithm × n.
+/// A cell: task × algorithm × n × rater protocol.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct CellKey {
     pub task: String,
     pub algorithm: Algorithm,
     pub n: Option<u32>,
+    pub protocol: Option<Protocol>,
 }
 
 /// Where a run stands, as far as the report is concerned.
@@ -122,7 +133,10 @@ impl Outcome {
             Outcome::NoEvaluation => "no evaluation (done, but eval.csv has no rows)".into(),
             Outcome::Broken { error } => format!("broken: {error}"),
             Outcome::Duplicate { of } => {
-                format!("duplicate of {of} (same task, algorithm, n and seed; not counted)")
+                format!(
+                    "duplicate of {of} (same task, algorithm, n, rater protocol and seed; not \
+                     counted)"
+                )
             }
         })
     }
@@ -136,6 +150,8 @@ pub struct Run {
     /// `None` if unknown (no readable config and no manifest point saying).
     pub key: Option<RunKey>,
     pub outcome: Outcome,
+    /// The last `rating_metrics.csv` row of a finished run that has one.
+    pub ratings: Option<RunRatings>,
 }
 
 impl Run {
@@ -258,16 +274,26 @@ fn read_run(root: &Path, path: &Path, point: Option<&Vec<(String, String)>>) -> 
                     dir,
                     key: from_point,
                     outcome: Outcome::Broken { error: e.0 },
+                    ratings: None,
                 }
             }
         }
     } else {
         from_point
     };
+    let mut outcome = outcome_of(&run);
+    let mut ratings = None;
+    if matches!(outcome, Outcome::Finished { .. }) {
+        match ratings::read(path) {
+            Ok(r) => ratings = r,
+            Err(e) => outcome = Outcome::Broken { error: e.0 },
+        }
+    }
     Run {
         dir,
         key,
-        outcome: outcome_of(&run),
+        outcome,
+        ratings,
     }
 }
 
@@ -293,12 +319,13 @@ fn outcome_of(run: &RunDir) -> Outcome {
     }
 }
 
-/// The key a config gives: baselines have no n.
+/// The key a config gives: baselines have no n and no protocol.
 pub fn key_of(c: &Config) -> RunKey {
     RunKey {
         task: c.run.task.clone(),
         algorithm: c.run.algorithm,
         n: c.run.algorithm.uses_ratings().then_some(c.rating.classes),
+        protocol: Protocol::of(c),
         seed: c.run.seed,
     }
 }
@@ -313,15 +340,29 @@ fn key_from_point(point: &[(String, String)]) -> Option<RunKey> {
             .map(|(_, v)| toml_scalar(v))
     };
     let algorithm: Algorithm = get("run.algorithm")?.parse().ok()?;
-    let n = if algorithm.uses_ratings() {
-        Some(get("rating.classes")?.parse().ok()?)
+    let (n, protocol) = if algorithm.uses_ratings() {
+        let calibrated = get("rating.protocol").as_deref() == Some("calibrated")
+            || point
+                .iter()
+                .any(|(k, _)| k.starts_with("simulated_rater.calibration"));
+        let protocol = if get("rating.rater").as_deref() == Some("external") {
+            Protocol::External
+        } else if get("simulated_rater.random_classes").as_deref() == Some("true") {
+            Protocol::Floor
+        } else if calibrated {
+            Protocol::Calibrated
+        } else {
+            Protocol::Paper
+        };
+        (Some(get("rating.classes")?.parse().ok()?), Some(protocol))
     } else {
-        None
+        (None, None)
     };
     Some(RunKey {
         task: get("run.task")?,
         algorithm,
         n,
+        protocol,
         seed: get("run.seed")?.parse().ok()?,
     })
 }
@@ -358,26 +399,47 @@ fn mark_duplicates(runs: &mut [Run]) {
 
 impl Gathered {
     /// One cell per key of the placed runs (finished or not, duplicates
-    /// aside), with the final returns of its finished runs; in key order.
+    /// aside), with the final returns of its finished runs and the sum of
+    /// their ratings; in key order.
     pub fn cells(&self) -> Vec<Cell> {
-        let mut cells: BTreeMap<CellKey, Vec<f64>> = BTreeMap::new();
+        let mut cells: BTreeMap<CellKey, (Vec<f64>, Tally)> = BTreeMap::new();
         for run in &self.runs {
             let Some(key) = &run.key else { continue };
             if matches!(run.outcome, Outcome::Duplicate { .. }) {
                 continue;
             }
-            let returns = cells.entry(key.cell()).or_default();
+            let (returns, tally) = cells.entry(key.cell()).or_default();
             returns.extend(run.final_return());
+            if let (Some(r), Some(_)) = (&run.ratings, run.final_return()) {
+                tally.add(r);
+            }
         }
         cells
             .into_iter()
-            .map(|(k, final_returns)| Cell {
+            .map(|(k, (final_returns, ratings))| Cell {
                 task: k.task,
                 algorithm: k.algorithm,
                 n: k.n,
+                protocol: k.protocol,
                 final_returns,
+                ratings,
             })
             .collect()
+    }
+
+    /// How many placed rating runs (duplicates aside) each rater protocol
+    /// has, in [`Protocol`] order, protocols without runs left out.
+    pub fn protocol_counts(&self) -> Vec<(Protocol, usize)> {
+        let mut counts: BTreeMap<Protocol, usize> = BTreeMap::new();
+        for run in &self.runs {
+            if let (Some(p), false) = (
+                run.key.as_ref().and_then(|k| k.protocol),
+                matches!(run.outcome, Outcome::Duplicate { .. }),
+            ) {
+                *counts.entry(p).or_default() += 1;
+            }
+        }
+        counts.into_iter().collect()
     }
 
     /// The seeds a cell should have: the most runs (planned or found,

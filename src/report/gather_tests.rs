@@ -55,8 +55,34 @@ fn point_values_are_toml_text() {
             task: "walker-walk".into(),
             algorithm: Algorithm::RbrlKl,
             n: Some(5),
+            protocol: Some(Protocol::Paper),
             seed: 10
         }
+    );
+    let with = |k: &str, v: &str| {
+        let mut p = point.clone();
+        p.push((k.to_string(), v.to_string()));
+        key_from_point(&p).unwrap().protocol
+    };
+    assert_eq!(
+        with("simulated_rater.random_classes", "true"),
+        Some(Protocol::Floor)
+    );
+    assert_eq!(
+        with("simulated_rater.random_classes", "false"),
+        Some(Protocol::Paper)
+    );
+    assert_eq!(
+        with("simulated_rater.calibration.history", "500"),
+        Some(Protocol::Calibrated)
+    );
+    assert_eq!(
+        with("rating.protocol", "\"calibrated\""),
+        Some(Protocol::Calibrated)
+    );
+    assert_eq!(
+        with("rating.rater", "\"external\""),
+        Some(Protocol::External)
     );
     assert_eq!(key_from_point(&point[1..]), None, "no task: unplaced");
     let ppo = [
@@ -65,6 +91,7 @@ fn point_values_are_toml_text() {
         ("run.seed".to_string(), "2".to_string()),
     ];
     assert_eq!(key_from_point(&ppo).unwrap().n, None);
+    assert_eq!(key_from_point(&ppo).unwrap().protocol, None);
 }
 
 #[test]
@@ -140,7 +167,7 @@ fn a_folder_of_runs_in_every_state() {
     );
     assert_eq!(
         why[5],
-        "duplicate of a/s0 (same task, algorithm, n and seed; not counted)"
+        "duplicate of a/s0 (same task, algorithm, n, rater protocol and seed; not counted)"
     );
     assert_eq!((g.finished(), g.expected_seeds()), (2, 6));
     let cells = g.cells();
@@ -152,6 +179,7 @@ fn a_folder_of_runs_in_every_state() {
         task: "cartpole-balance".into(),
         algorithm: Algorithm::Rbrl,
         n: Some(3),
+        protocol: Some(Protocol::Paper),
     };
     assert_eq!(g.curves()[&rbrl].len(), 1);
 }
@@ -191,4 +219,90 @@ fn a_bad_config_is_a_broken_run_and_an_empty_folder_an_error() {
     fs::write(root.join("empty/manifest.json"), "{\"sweep\": 1}").unwrap();
     let e = gather(&root.join("empty"), &root.join("x")).unwrap_err().0;
     assert!(e.contains("empty/manifest.json: "), "{e}");
+}
+
+const ROUNDS: &str = "round,env_steps,ratings_total,ratings_round,class_0,class_1,class_2,\
+                      fit_epochs,fit_loss,fit_accuracy,fit_balanced_accuracy,learned,fit_s,wait_s,\
+                      pearson,spearman,selection_score";
+
+#[test]
+fn a_floor_run_is_a_cell_of_its_own_with_its_ratings() {
+    let root = scratch("floor");
+    let c = |seed| config("walker-walk", "rbrl", 3, seed);
+    let floor = |seed| format!("{}[simulated_rater]\nrandom_classes = true\n", c(seed));
+    let rounds = |dir: &str, last: &str| {
+        let text = format!("{ROUNDS}\n1,10,3,3,1,1,1,1,1,1,1,0,1,1,,,\n{last}\n");
+        fs::write(root.join(dir).join(ratings::RATING_METRICS), text).unwrap();
+    };
+    // Paper: seeds 0 and 1; floor: seeds 0 and 1 (the same seeds: no
+    // duplicates), and a floor run still running, whose ratings are not read.
+    for (dir, text, ret) in [
+        ("p0", c(0), "100"),
+        ("p1", c(1), "300"),
+        ("f0", floor(0), "10"),
+        ("f1", floor(1), "30"),
+    ] {
+        let rows = format!("0,10,5,1\n100,10,{ret},1\n");
+        write_run(&root.join(dir), &text, Some(State::Done), Some(&rows));
+    }
+    write_run(&root.join("f2"), &floor(2), Some(State::Running), None);
+    rounds("p0", "2,20,100,97,90,8,2,1,1,1,1,1,1,1,,,");
+    rounds("p1", "2,20,100,97,60,30,10,1,1,1,1,1,1,1,,,");
+    rounds("f0", "2,20,90,87,30,30,30,1,1,1,1,0,1,1,,,");
+    rounds("f2", "garbage");
+    // f1 has no rating_metrics.csv: it counts, without ratings.
+    let g = gather(&root, &root.join("report")).unwrap();
+    let states: Vec<&str> = g.runs.iter().map(|r| r.outcome.state()).collect();
+    assert_eq!(
+        states,
+        ["finished", "finished", "running", "finished", "finished"]
+    );
+    assert_eq!(
+        g.protocol_counts(),
+        [(Protocol::Paper, 2), (Protocol::Floor, 3)]
+    );
+    let cells = g.cells();
+    type Summary = (Option<Protocol>, Vec<f64>, usize, Vec<u64>, usize);
+    let summary: Vec<Summary> = cells
+        .iter()
+        .map(|c| {
+            (
+                c.protocol,
+                c.final_returns.clone(),
+                c.ratings.runs,
+                c.ratings.classes.clone(),
+                c.ratings.never_fitted,
+            )
+        })
+        .collect();
+    assert_eq!(
+        summary,
+        [
+            (
+                Some(Protocol::Paper),
+                vec![100.0, 300.0],
+                2,
+                vec![150, 38, 12],
+                0
+            ),
+            (
+                Some(Protocol::Floor),
+                vec![10.0, 30.0],
+                1,
+                vec![30, 30, 30],
+                1
+            ),
+        ]
+    );
+    assert_eq!(cells[0].ratings.shares_text().as_deref(), Some("75/19/6"));
+    // A finished run whose rating_metrics.csv does not parse is broken.
+    rounds("p1", "2,20,100,97,60,x,10,1,1,1,1,1,1,1,,,");
+    let g = gather(&root, &root.join("report")).unwrap();
+    let Outcome::Broken { error } = &g.runs[4].outcome else {
+        panic!("{:?}", g.runs[4])
+    };
+    assert!(
+        error.ends_with("p1/rating_metrics.csv: line 3: class_1 is \"x\", not a count"),
+        "{error}"
+    );
 }

@@ -9,7 +9,10 @@
 //! Each algorithm has one colour from the Okabe–Ito palette, which readers
 //! with any common colour-vision deficiency tell apart (RbRL vermillion,
 //! RbRL-KL blue, PPO bluish green, random black), and the baselines are
-//! dashed as well, so the figure also reads in grey. Lines are
+//! dashed as well, so the figure also reads in grey. The floor of RbRL or
+//! RbRL-KL (its runs rated by uniformly random classes) is drawn in its
+//! algorithm's colour, dashed ([`FLOOR_DASH`]), as `class="mean floor"` and
+//! `class="band floor"`, and its legend says "floor". Lines are
 //! `<polyline class="mean">`, bands `<polygon class="band">`, both with
 //! `data-algorithm="rbrl"` etc.; a line of one point is a dot. Axes start at
 //! 0 unless the data go below it, and carry ticks at 1, 2 or 5 × 10^k;
@@ -34,6 +37,8 @@ use std::fmt::Write;
 #[derive(Clone, Debug, PartialEq)]
 pub struct Line {
     pub algorithm: Algorithm,
+    /// The algorithm's floor (its runs rated by uniformly random classes).
+    pub floor: bool,
     /// Finished seeds behind it (the legend says how many).
     pub seeds: usize,
     pub points: Vec<CurvePoint>,
@@ -61,6 +66,19 @@ pub fn style(a: Algorithm) -> (&'static str, Option<&'static str>) {
         Algorithm::RbrlKl => ("#0072B2", None),
         Algorithm::Ppo => ("#009E73", Some("8 4")),
         Algorithm::Random => ("#000000", Some("2 3")),
+    }
+}
+
+/// The dash pattern of a floor line.
+pub const FLOOR_DASH: &str = "5 3";
+
+/// A line's colour, dash pattern and class suffix (` floor` for a floor).
+fn line_style(a: Algorithm, floor: bool) -> (&'static str, Option<&'static str>, &'static str) {
+    let (colour, dash) = style(a);
+    if floor {
+        (colour, Some(FLOOR_DASH), " floor")
+    } else {
+        (colour, dash, "")
     }
 }
 
@@ -110,14 +128,16 @@ pub fn figure(panel: &Panel) -> Svg {
         X_LABEL,
     );
     y_label(&mut out, 20.0, plot.y + plot.h / 2.0, 14.0);
-    let entries: Vec<(Algorithm, String)> = panel
-        .lines
-        .iter()
-        .map(|l| (l.algorithm, legend_text(l)))
-        .collect();
-    for (i, (a, label)) in entries.iter().enumerate() {
+    for (i, l) in panel.lines.iter().enumerate() {
         let (x, y) = (plot.x + plot.w + 18.0, plot.y + 14.0 + 24.0 * i as f64);
-        legend_entry(&mut out, x, y, *a, label, 13.0);
+        legend_entry(
+            &mut out,
+            x,
+            y,
+            (l.algorithm, l.floor),
+            &legend_text(l),
+            13.0,
+        );
     }
     out += "</svg>\n";
     Svg {
@@ -138,23 +158,28 @@ pub fn overview(title: &str, rows: &[Vec<Option<Panel>>]) -> Svg {
     let height = (top + rows.len() as f64 * cell_h + bottom) as u32;
     let mut out = header(width, height);
     text(&mut out, width as f64 / 2.0, 24.0, 17.0, "middle", title);
-    let mut present: Vec<Algorithm> = rows
+    let mut present: Vec<(Algorithm, bool)> = rows
         .iter()
         .flatten()
         .flatten()
-        .flat_map(|p| p.lines.iter().map(|l| l.algorithm))
+        .flat_map(|p| p.lines.iter().map(|l| (l.algorithm, l.floor)))
         .collect();
     present.sort();
     present.dedup();
     let legend_w = 120.0;
     let x0 = width as f64 / 2.0 - legend_w * present.len() as f64 / 2.0;
-    for (i, a) in present.iter().enumerate() {
+    for (i, &(a, floor)) in present.iter().enumerate() {
+        let label = if floor {
+            format!("{} floor", a.label())
+        } else {
+            a.label().to_string()
+        };
         legend_entry(
             &mut out,
             x0 + legend_w * i as f64,
             50.0,
-            *a,
-            a.label(),
+            (a, floor),
+            &label,
             13.0,
         );
     }
@@ -197,7 +222,8 @@ pub fn overview(title: &str, rows: &[Vec<Option<Panel>>]) -> Svg {
 
 fn legend_text(l: &Line) -> String {
     let s = if l.seeds == 1 { "" } else { "s" };
-    format!("{} ({} seed{s})", l.algorithm.label(), l.seeds)
+    let floor = if l.floor { " floor" } else { "" };
+    format!("{}{floor} ({} seed{s})", l.algorithm.label(), l.seeds)
 }
 
 fn header(width: u32, height: u32) -> String {
@@ -239,11 +265,18 @@ fn dash_attr(dash: Option<&str>) -> String {
 }
 
 /// A legend entry: a short band swatch with the line across it, then the label.
-fn legend_entry(out: &mut String, x: f64, y: f64, a: Algorithm, label: &str, size: f64) {
-    let (colour, dash) = style(a);
+fn legend_entry(
+    out: &mut String,
+    x: f64,
+    y: f64,
+    (a, floor): (Algorithm, bool),
+    label: &str,
+    size: f64,
+) {
+    let (colour, dash, class) = line_style(a, floor);
     let _ = writeln!(
         out,
-        "<g class=\"legend\" data-algorithm=\"{}\">\
+        "<g class=\"legend{class}\" data-algorithm=\"{}\">\
          <rect x=\"{x:.1}\" y=\"{:.1}\" width=\"28\" height=\"10\" fill=\"{colour}\" fill-opacity=\"0.2\"/>\
          <line x1=\"{x:.1}\" y1=\"{y:.1}\" x2=\"{:.1}\" y2=\"{y:.1}\" stroke=\"{colour}\" stroke-width=\"2.5\"{}/>\
          </g>",
@@ -396,7 +429,7 @@ fn draw_panel(out: &mut String, plot: Rect, panel: &Panel, fonts: Fonts) {
         .iter()
         .filter(|l| l.points.iter().any(|p| p.se.is_some()))
     {
-        let (colour, _) = style(l.algorithm);
+        let (colour, _, class) = line_style(l.algorithm, l.floor);
         let upper = l
             .points
             .iter()
@@ -409,17 +442,17 @@ fn draw_panel(out: &mut String, plot: Rect, panel: &Panel, fonts: Fonts) {
         let pts = coords(upper.chain(lower), &sx, &sy);
         let _ = writeln!(
             out,
-            "<polygon class=\"band\" data-algorithm=\"{}\" points=\"{pts}\" fill=\"{colour}\" \
+            "<polygon class=\"band{class}\" data-algorithm=\"{}\" points=\"{pts}\" fill=\"{colour}\" \
              fill-opacity=\"0.2\" stroke=\"none\"/>",
             l.algorithm.name()
         );
     }
     for l in &panel.lines {
-        let (colour, dash) = style(l.algorithm);
+        let (colour, dash, class) = line_style(l.algorithm, l.floor);
         if let [p] = l.points.as_slice() {
             let _ = writeln!(
                 out,
-                "<circle class=\"mean\" data-algorithm=\"{}\" cx=\"{:.1}\" cy=\"{:.1}\" r=\"3.5\" fill=\"{colour}\"/>",
+                "<circle class=\"mean{class}\" data-algorithm=\"{}\" cx=\"{:.1}\" cy=\"{:.1}\" r=\"3.5\" fill=\"{colour}\"/>",
                 l.algorithm.name(),
                 sx(p.env_steps as f64),
                 sy(p.mean)
@@ -429,7 +462,7 @@ fn draw_panel(out: &mut String, plot: Rect, panel: &Panel, fonts: Fonts) {
         let pts = coords(l.points.iter().map(|p| (p.env_steps, p.mean)), &sx, &sy);
         let _ = writeln!(
             out,
-            "<polyline class=\"mean\" data-algorithm=\"{}\" points=\"{pts}\" fill=\"none\" \
+            "<polyline class=\"mean{class}\" data-algorithm=\"{}\" points=\"{pts}\" fill=\"none\" \
              stroke=\"{colour}\" stroke-width=\"2\" stroke-linejoin=\"round\"{}/>",
             l.algorithm.name(),
             dash_attr(dash)

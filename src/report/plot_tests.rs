@@ -39,16 +39,19 @@ fn one_polyline_and_band_per_algorithm() {
         lines: vec![
             Line {
                 algorithm: Algorithm::Rbrl,
+                floor: false,
                 seeds: 3,
                 points: vec![point(0, 10.0, Some(2.0)), point(100, 50.0, Some(5.0))],
             },
             Line {
                 algorithm: Algorithm::Ppo,
+                floor: false,
                 seeds: 1,
                 points: vec![point(0, 20.0, None), point(100, 90.0, None)],
             },
             Line {
                 algorithm: Algorithm::Random,
+                floor: false,
                 seeds: 2,
                 points: vec![point(100, 5.0, Some(1.0))],
             },
@@ -92,6 +95,7 @@ fn empty_panels_and_the_overview() {
         title: "t, n = 3".into(),
         lines: vec![Line {
             algorithm: Algorithm::RbrlKl,
+            floor: false,
             seeds: 2,
             points: vec![point(0, 1.0, Some(0.5)), point(10, 2.0, Some(0.5))],
         }],
@@ -117,4 +121,41 @@ fn empty_panels_and_the_overview() {
         2
     );
     assert_eq!(svg.text.matches("<g class=\"legend\"").count(), 1);
+}
+
+#[test]
+fn a_floor_line_is_dashed_in_its_algorithms_colour() {
+    let line = |floor, seeds| Line {
+        algorithm: Algorithm::Rbrl,
+        floor,
+        seeds,
+        points: vec![point(0, 1.0, Some(0.5)), point(10, 2.0, Some(0.5))],
+    };
+    let panel = Panel {
+        title: "t, n = 3".into(),
+        lines: vec![line(false, 3), line(true, 2)],
+    };
+    let t = figure(&panel).text;
+    assert_eq!(
+        t.matches("<polyline class=\"mean\" data-algorithm=\"rbrl\"")
+            .count(),
+        1
+    );
+    assert_eq!(
+        t.matches("<polyline class=\"mean floor\" data-algorithm=\"rbrl\"")
+            .count(),
+        1
+    );
+    assert_eq!(
+        t.matches("<polygon class=\"band floor\" data-algorithm=\"rbrl\"")
+            .count(),
+        1
+    );
+    assert!(t.contains(
+        "stroke=\"#D55E00\" stroke-width=\"2\" stroke-linejoin=\"round\" stroke-dasharray=\"5 3\""
+    ));
+    assert!(t.contains(">RbRL (3 seeds)</text>") && t.contains(">RbRL floor (2 seeds)</text>"));
+    let o = overview("x", &[vec![Some(panel)]]).text;
+    assert!(o.contains("<g class=\"legend floor\" data-algorithm=\"rbrl\">"));
+    assert!(o.contains(">RbRL floor</text>"));
 }

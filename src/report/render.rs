@@ -13,8 +13,17 @@
 //! that every field is a number or nothing; it prints numbers in Rust's
 //! shortest round-trip form, except p-values: seven significant digits in
 //! exponent form (`5.653840e-2`), which tiny ones need.
+//!
+//! A rating row of another rater protocol than the paper's says so after
+//! its algorithm (`RbRL (floor)`, Table 3: after its task); the CSV files
+//! have a `protocol` column (empty for a baseline), last, so that the
+//! columns before it stay where they were. The floor and ceiling table
+//! ([`markdown_floor_ceiling`], `floor_ceiling.csv`) prints the class
+//! shares of the ratings as whole percent joined by `/` (`71/20/6/3`),
+//! and its CSV the counts as well (`710/200/60/30`).
 
-use super::tables::{MissingRun, Tables};
+use super::tables::{FloorCeilingRow, MissingRun, Tables};
+use super::{Algorithm, Protocol};
 use std::fmt::Write;
 
 const DASH: &str = "—";
@@ -42,11 +51,29 @@ fn mean_se(s: Option<super::stats::Summary>, pm: &str) -> Option<String> {
     s.map(|s| format!("{:.2}{pm}{:.2}", s.mean, s.se))
 }
 
-fn missing_line(m: &MissingRun) -> String {
-    match m.n {
-        Some(n) => format!("{} {} n={n}: {}", m.task, m.algorithm.label(), m.reason),
-        None => format!("{} {}: {}", m.task, m.algorithm.label(), m.reason),
+/// ` (calibrated)` after a name for a protocol other than the paper's.
+fn protocol_suffix(p: Option<Protocol>) -> String {
+    match p {
+        Some(p) if p != Protocol::Paper => format!(" ({p})"),
+        _ => String::new(),
     }
+}
+
+/// `RbRL`, `RbRL (floor)`: the algorithm with its protocol unless the paper's.
+pub(super) fn label(a: Algorithm, p: Option<Protocol>) -> String {
+    format!("{}{}", a.label(), protocol_suffix(p))
+}
+
+fn missing_line(m: &MissingRun) -> String {
+    let a = label(m.algorithm, m.protocol);
+    match m.n {
+        Some(n) => format!("{} {a} n={n}: {}", m.task, m.reason),
+        None => format!("{} {a}: {}", m.task, m.reason),
+    }
+}
+
+fn protocol_field(p: Option<Protocol>) -> String {
+    p.map(|p| p.name().to_string()).unwrap_or_default()
 }
 
 fn n_text(n: Option<u32>, none: &str) -> String {
@@ -72,7 +99,7 @@ pub fn markdown_table2(t: &Tables) -> String {
             out,
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
             esc(&r.task),
-            r.algorithm.label(),
+            label(r.algorithm, r.protocol),
             n_text(r.n, DASH),
             r.seeds,
             cell(mean_se(r.ours, " ± ")),
@@ -84,6 +111,19 @@ pub fn markdown_table2(t: &Tables) -> String {
     out += "\nΔ: ours − paper; Δ/SE: Δ over √(SE_ours² + SE_paper²). The paper's numbers are over 10 seeds.\n";
     if t.table2.iter().any(|r| r.n.is_none()) {
         out += "PPO and Random are baselines: no rating classes (n —), no paper number.\n";
+    }
+    if t.table2.iter().any(|r| r.protocol == Some(Protocol::Floor)) {
+        out += "(floor): the same algorithm rated by a simulated rater that draws every class \
+                uniformly at random, so its reward model learns nothing of the task; no paper \
+                number.\n";
+    }
+    if t.table2
+        .iter()
+        .any(|r| matches!(r.protocol, Some(Protocol::Calibrated | Protocol::External)))
+    {
+        out += "(calibrated): the simulated rater's bins at the quantiles of recent returns; \
+                (external): rated by people or another program; no mark: the paper's \
+                equal-width bins. The paper's number is beside each.\n";
     }
     out
 }
@@ -97,8 +137,9 @@ pub fn markdown_table3(t: &Tables) -> String {
     for r in &t.table3 {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {}{} | {} | {} | {} | {} | {} | {} |",
             esc(&r.task),
+            protocol_suffix(Some(r.protocol)),
             r.n,
             cell(fixed(r.ours_pct)),
             cell(p_value(r.ours_welch.map(|w| w.p))),
@@ -111,6 +152,140 @@ pub fn markdown_table3(t: &Tables) -> String {
             RbRL-KL against RbRL. Paper: Table 3 as printed; its p from Table 2's mean ± SE \
             with 10 seeds per cell.\n";
     out
+}
+
+fn share_text(x: Option<f64>) -> Option<String> {
+    x.map(|x| format!("{:.0} %", 100.0 * x))
+}
+
+fn flags_text(r: &FloorCeilingRow) -> String {
+    r.ratings.flags().join("; ")
+}
+
+/// `## Floor and ceiling` with its note: every rating cell beside its floor
+/// and ceiling, and the class histogram of its ratings.
+pub fn markdown_floor_ceiling(t: &Tables) -> String {
+    let mut out = String::new();
+    out += "## Floor and ceiling, and the ratings given\n\n";
+    if t.floor_ceiling.is_empty() {
+        out += "No RbRL or RbRL-KL cell has runs.\n";
+        return out;
+    }
+    out += "| task | algorithm | n | seeds | ours | floor | ceiling (PPO) | share | p (> floor) \
+            | ratings (%) | flags |\n";
+    out += "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n";
+    for r in &t.floor_ceiling {
+        let ratings = match (r.ratings.shares_text(), r.ratings.runs) {
+            (Some(s), _) => s,
+            (None, 0) => DASH.to_string(),
+            (None, _) => "none".to_string(),
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {ratings} | {} |",
+            esc(&r.task),
+            label(r.algorithm, Some(r.protocol)),
+            r.n,
+            r.seeds,
+            cell(mean_se(r.ours, " ± ")),
+            cell(mean_se(r.floor, " ± ")),
+            cell(mean_se(r.ceiling, " ± ")),
+            cell(share_text(r.share())),
+            cell(p_value(r.p_above_floor())),
+            esc(&flags_text(r)),
+        );
+    }
+    out += "\nFloor: the floor cell (classes drawn uniformly at random) of the same task, \
+            algorithm and n; ceiling: PPO on the true reward of the task; share: (ours − floor) / \
+            (ceiling − floor) of the means; p (> floor): Welch's one-sided p of ours above the \
+            floor. Ratings: each class's share of the ratings of the finished seeds (their last \
+            rating_metrics.csv row), class 0 (the lowest) first. No multi-level information: \
+            fewer than two classes hold ≥ 5 % of the ratings. Reward model never fitted: runs \
+            whose last row says learned = 0.\n";
+    out
+}
+
+/// The floor and ceiling table as CSV, one row per rating cell with runs.
+pub fn floor_ceiling_csv(t: &Tables) -> String {
+    let header = [
+        "task",
+        "algorithm",
+        "n",
+        "protocol",
+        "seeds",
+        "mean",
+        "se",
+        "floor_seeds",
+        "floor_mean",
+        "floor_se",
+        "ceiling_seeds",
+        "ceiling_mean",
+        "ceiling_se",
+        "share",
+        "welch_t_vs_floor",
+        "welch_df_vs_floor",
+        "p_above_floor",
+        "rating_runs",
+        "ratings",
+        "class_counts",
+        "class_pct",
+        "classes_over_5pct",
+        "no_multi_level",
+        "learned_known",
+        "never_fitted",
+    ];
+    let count = |s: Option<super::stats::Summary>| s.map(|s| s.count.to_string());
+    csv_text(
+        header,
+        t.floor_ceiling.iter().map(|r| {
+            let w = r.vs_floor;
+            let tally = &r.ratings;
+            let has = tally.runs > 0;
+            [
+                r.task.clone(),
+                r.algorithm.name().to_string(),
+                r.n.to_string(),
+                r.protocol.name().to_string(),
+                r.seeds.to_string(),
+                num(r.ours.map(|s| s.mean)),
+                num(r.ours.map(|s| s.se)),
+                count(r.floor).unwrap_or_default(),
+                num(r.floor.map(|s| s.mean)),
+                num(r.floor.map(|s| s.se)),
+                count(r.ceiling).unwrap_or_default(),
+                num(r.ceiling.map(|s| s.mean)),
+                num(r.ceiling.map(|s| s.se)),
+                num(r.share()),
+                num(w.map(|w| w.t)),
+                num(w.map(|w| w.df)),
+                num_e(r.p_above_floor()),
+                tally.runs.to_string(),
+                if has {
+                    tally.total().to_string()
+                } else {
+                    String::new()
+                },
+                tally.counts_text().unwrap_or_default(),
+                tally.shares_text().unwrap_or_default(),
+                if has {
+                    tally.used_classes().to_string()
+                } else {
+                    String::new()
+                },
+                if has {
+                    u8::from(tally.no_multi_level()).to_string()
+                } else {
+                    String::new()
+                },
+                tally.learned_known.to_string(),
+                if tally.learned_known > 0 {
+                    tally.never_fitted.to_string()
+                } else {
+                    String::new()
+                },
+            ]
+        }),
+    )
 }
 
 /// The cells short of seeds as a Markdown list (no heading).
@@ -169,6 +344,7 @@ pub fn table2_csv(t: &Tables) -> String {
         "paper_se",
         "diff",
         "z",
+        "protocol",
     ];
     csv_text(
         header,
@@ -184,6 +360,7 @@ pub fn table2_csv(t: &Tables) -> String {
                 num(r.paper.map(|s| s.se)),
                 num(r.diff()),
                 num(r.z()),
+                protocol_field(r.protocol),
             ]
         }),
     )
@@ -201,6 +378,7 @@ pub fn table3_csv(t: &Tables) -> String {
         "paper_improvement_pct",
         "diff_pp",
         "paper_welch_p",
+        "protocol",
     ];
     csv_text(
         header,
@@ -216,6 +394,7 @@ pub fn table3_csv(t: &Tables) -> String {
                 num(r.paper_pct),
                 num(r.diff_pp()),
                 num_e(r.paper_welch.map(|w| w.p)),
+                r.protocol.name().to_string(),
             ]
         }),
     )
@@ -224,7 +403,7 @@ pub fn table3_csv(t: &Tables) -> String {
 /// The cells short of seeds as CSV (n empty for a baseline).
 pub fn missing_csv(t: &Tables) -> String {
     csv_text(
-        ["task", "algorithm", "n", "seeds", "reason"],
+        ["task", "algorithm", "n", "seeds", "reason", "protocol"],
         t.missing.iter().map(|m| {
             [
                 m.task.clone(),
@@ -232,6 +411,7 @@ pub fn missing_csv(t: &Tables) -> String {
                 n_text(m.n, ""),
                 m.seeds.to_string(),
                 m.reason.clone(),
+                protocol_field(m.protocol),
             ]
         }),
     )
@@ -287,7 +467,7 @@ pub fn latex_table2(t: &Tables) -> String {
             out,
             "{} & {} & {} & {} & {} & {} & {} & {} \\\\",
             latex_escape(&r.task),
-            r.algorithm.label(),
+            label(r.algorithm, r.protocol),
             n_text(r.n, "---"),
             r.seeds,
             math(mean_se(r.ours, " \\pm ")),
@@ -313,8 +493,9 @@ pub fn latex_table3(t: &Tables) -> String {
     for r in &t.table3 {
         let _ = writeln!(
             out,
-            "{} & {} & {} & {} & {} & {} & {} \\\\",
+            "{}{} & {} & {} & {} & {} & {} & {} \\\\",
             latex_escape(&r.task),
+            protocol_suffix(Some(r.protocol)),
             r.n,
             math(fixed(r.ours_pct)),
             p(r.ours_welch.map(|w| w.p)),

@@ -8,8 +8,10 @@
 
 use super::*;
 use crate::report::paper::PaperTable;
-use crate::report::tables::{build, cell, Cell, Grid};
+use crate::report::ratings::Tally;
+use crate::report::tables::{baseline, build, cell, Cell, Grid};
 use crate::report::Algorithm::{Ppo, Rbrl, RbrlKl};
+use crate::report::Protocol;
 
 /// The three Markdown parts as `report.md` once was: Table 2, Table 3, the
 /// cells short of seeds under `## Missing runs`.
@@ -86,33 +88,33 @@ fn csv_exact() {
     assert_eq!(
         table2_csv(&t),
         "\
-task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z
-cartpole-balance,rbrl,3,4,340,15,341.5,47.77,-1.5,-0.029958249915478116
-cartpole-balance,rbrl,4,4,400,6,402.55,60.65,-2.5500000000000114,-0.04184027494406042
-cartpole-balance,rbrl-kl,3,4,400,20,394.62,41.3,5.3799999999999955,0.11724249672552157
-cartpole-balance,rbrl-kl,4,4,420,8,417.54,58.89,2.4599999999999795,0.04139260757584834
-ball_in_cup-catch,rbrl,3,4,700,5,706.2,104.26,-6.2000000000000455,-0.059398452488096797
-ball_in_cup-catch,rbrl,4,1,,,789.3,84.62,,
-ball_in_cup-catch,rbrl-kl,3,4,860,12,856.25,77.26,3.75,0.04796232721724662
-ball_in_cup-catch,rbrl-kl,4,0,,,861.47,33.34,,
+task,algorithm,n,seeds,mean,se,paper_mean,paper_se,diff,z,protocol
+cartpole-balance,rbrl,3,4,340,15,341.5,47.77,-1.5,-0.029958249915478116,paper
+cartpole-balance,rbrl,4,4,400,6,402.55,60.65,-2.5500000000000114,-0.04184027494406042,paper
+cartpole-balance,rbrl-kl,3,4,400,20,394.62,41.3,5.3799999999999955,0.11724249672552157,paper
+cartpole-balance,rbrl-kl,4,4,420,8,417.54,58.89,2.4599999999999795,0.04139260757584834,paper
+ball_in_cup-catch,rbrl,3,4,700,5,706.2,104.26,-6.2000000000000455,-0.059398452488096797,paper
+ball_in_cup-catch,rbrl,4,1,,,789.3,84.62,,,paper
+ball_in_cup-catch,rbrl-kl,3,4,860,12,856.25,77.26,3.75,0.04796232721724662,paper
+ball_in_cup-catch,rbrl-kl,4,0,,,861.47,33.34,,,paper
 "
     );
     assert_eq!(
         table3_csv(&t),
         "\
-task,n,improvement_pct,welch_t,welch_df,welch_p,paper_improvement_pct,diff_pp,paper_welch_p
-cartpole-balance,3,17.647058823529413,2.4,5.5637982195845685,5.653840e-2,15.54,2.107058823529414,4.115002e-1
-cartpole-balance,4,5,2,5.56379821958457,9.615916e-2,3.72,1.2799999999999998,8.612393e-1
-ball_in_cup-catch,3,22.857142857142858,12.307692307692308,4.011188614765227,2.463357e-4,21.27,1.587142857142858,2.639304e-1
-ball_in_cup-catch,4,,,,,9.14,,4.432424e-1
+task,n,improvement_pct,welch_t,welch_df,welch_p,paper_improvement_pct,diff_pp,paper_welch_p,protocol
+cartpole-balance,3,17.647058823529413,2.4,5.5637982195845685,5.653840e-2,15.54,2.107058823529414,4.115002e-1,paper
+cartpole-balance,4,5,2,5.56379821958457,9.615916e-2,3.72,1.2799999999999998,8.612393e-1,paper
+ball_in_cup-catch,3,22.857142857142858,12.307692307692308,4.011188614765227,2.463357e-4,21.27,1.587142857142858,2.639304e-1,paper
+ball_in_cup-catch,4,,,,,9.14,,4.432424e-1,paper
 "
     );
     assert_eq!(
         missing_csv(&t),
         "\
-task,algorithm,n,seeds,reason
-ball_in_cup-catch,rbrl,4,1,1 of 4 seeds (at least 2 needed); 1 non-finite return dropped
-ball_in_cup-catch,rbrl-kl,4,0,absent
+task,algorithm,n,seeds,reason,protocol
+ball_in_cup-catch,rbrl,4,1,1 of 4 seeds (at least 2 needed); 1 non-finite return dropped,paper
+ball_in_cup-catch,rbrl-kl,4,0,absent,paper
 "
     );
 }
@@ -168,16 +170,7 @@ ball\_in\_cup-catch & 4 & --- & --- & $9.14$ & --- & $0.443$ \\
 #[test]
 fn nothing_missing() {
     let cells = [cell("walker-walk", Rbrl, 3, &[1.0, 2.0])];
-    let t = build(
-        &cells,
-        &Grid {
-            tasks: vec![],
-            ns: vec![],
-        },
-        &PaperTable::bundled(),
-        2,
-    )
-    .unwrap();
+    let t = build(&cells, &Grid::empty(), &PaperTable::bundled(), 2).unwrap();
     let t = Tables {
         missing: vec![],
         ..t
@@ -211,7 +204,7 @@ fn escaping() {
     )
     .unwrap();
     assert!(markdown(&t).contains("| odd\\|task,x | RbRL | 3 | 2 | 2.00 ± 1.00 | — | — | — |\n"));
-    assert!(table2_csv(&t).contains("\n\"odd|task,x\",rbrl,3,2,2,1,,,,\n"));
+    assert!(table2_csv(&t).contains("\n\"odd|task,x\",rbrl,3,2,2,1,,,,,paper\n"));
     assert!(
         signed(Some(-0.001)) == Some("+0.00".into())
             && signed(Some(-0.006)) == Some("-0.01".into())
@@ -222,10 +215,7 @@ fn escaping() {
 fn baselines_show_without_n() {
     let cells = [
         cell("walker-walk", Rbrl, 3, &[1.0, 3.0]),
-        Cell {
-            n: None,
-            ..cell("walker-walk", Ppo, 0, &[900.0, 902.0])
-        },
+        baseline("walker-walk", Ppo, &[900.0, 902.0]),
     ];
     let t = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 3).unwrap();
     let md = markdown_table2(&t);
@@ -236,9 +226,102 @@ fn baselines_show_without_n() {
     assert!(
         md.ends_with("PPO and Random are baselines: no rating classes (n —), no paper number.\n")
     );
-    assert!(table2_csv(&t).ends_with("\nwalker-walk,ppo,,2,901,1,,,,\n"));
+    assert!(table2_csv(&t).ends_with("\nwalker-walk,ppo,,2,901,1,,,,,\n"));
     assert!(latex_table2(&t)
         .contains("walker-walk & PPO & --- & 2 & $901.00 \\pm 1.00$ & --- & --- & --- \\\\\n"));
-    assert!(missing_csv(&t).contains("\nwalker-walk,ppo,,2,2 of 3 seeds\n"));
+    assert!(missing_csv(&t).contains("\nwalker-walk,ppo,,2,2 of 3 seeds,\n"));
     assert!(markdown_short_cells(&t).contains("- walker-walk PPO: 2 of 3 seeds\n"));
+}
+
+/// cartpole-balance n = 4: RbRL with the paper's rater (100, 200, 300: 200 ±
+/// 100/√3), its floor (0, 50, 100: 50 ± 50/√3), RbRL-KL with the calibrated
+/// rater (300, 400, 500) and no floor, PPO (490, 510: 500 ± 10).
+fn with_floor() -> Tables {
+    let tally = |classes: &[u64], learned_known, never_fitted| Tally {
+        runs: 3,
+        classes: classes.to_vec(),
+        learned_known,
+        never_fitted,
+    };
+    let cells = [
+        Cell {
+            ratings: tally(&[710, 200, 60, 30], 3, 0),
+            ..cell("cartpole-balance", Rbrl, 4, &[100.0, 200.0, 300.0])
+        },
+        Cell {
+            protocol: Some(Protocol::Floor),
+            ratings: tally(&[250, 250, 250, 250], 3, 1),
+            ..cell("cartpole-balance", Rbrl, 4, &[0.0, 50.0, 100.0])
+        },
+        Cell {
+            protocol: Some(Protocol::Calibrated),
+            ratings: tally(&[970, 30, 0, 0], 0, 0),
+            ..cell("cartpole-balance", RbrlKl, 4, &[300.0, 400.0, 500.0])
+        },
+        baseline("cartpole-balance", Ppo, &[490.0, 510.0]),
+    ];
+    build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 3).unwrap()
+}
+
+#[test]
+fn floor_and_ceiling_markdown_exact() {
+    // Share (200 − 50) / (500 − 50) = 1/3; p: scipy.stats.ttest_ind([100, 200,
+    // 300], [0, 50, 100], equal_var=False, alternative="greater").pvalue =
+    // 0.05223944334236094.
+    let want = "\
+## Floor and ceiling, and the ratings given
+
+| task | algorithm | n | seeds | ours | floor | ceiling (PPO) | share | p (> floor) | ratings (%) | flags |
+|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|
+| cartpole-balance | RbRL | 4 | 3 | 200.00 ± 57.74 | 50.00 ± 28.87 | 500.00 ± 10.00 | 33 % | 0.052 | 71/20/6/3 |  |
+| cartpole-balance | RbRL (floor) | 4 | 3 | 50.00 ± 28.87 | — | 500.00 ± 10.00 | — | — | 25/25/25/25 | reward model never fitted (1 of 3 runs) |
+| cartpole-balance | RbRL-KL (calibrated) | 4 | 3 | 400.00 ± 57.74 | — | 500.00 ± 10.00 | — | — | 97/3/0/0 | no multi-level information |
+";
+    let md = markdown_floor_ceiling(&with_floor());
+    assert!(md.starts_with(want), "{md}");
+    assert!(md.contains("Welch's one-sided p of ours above the floor."));
+    let t2 = markdown_table2(&with_floor());
+    for row in [
+        "| cartpole-balance | RbRL | 4 | 3 | 200.00 ± 57.74 | 402.55 ± 60.65 | -202.55 | -2.42 |\n",
+        "| cartpole-balance | RbRL (floor) | 4 | 3 | 50.00 ± 28.87 | — | — | — |\n",
+        "| cartpole-balance | RbRL (calibrated) | 4 | 0 | — | 402.55 ± 60.65 | — | — |\n",
+        "| cartpole-balance | RbRL-KL | 4 | 0 | — | 417.54 ± 58.89 | — | — |\n",
+        "| cartpole-balance | RbRL-KL (calibrated) | 4 | 3 | 400.00 ± 57.74 | 417.54 ± 58.89 | -17.54 | -0.21 |\n",
+    ] {
+        assert!(t2.contains(row), "{row}{t2}");
+    }
+    assert!(t2.contains("(floor): the same algorithm rated by a simulated rater"));
+    let t3 = markdown_table3(&with_floor());
+    assert!(
+        t3.contains("| cartpole-balance (calibrated) | 4 | — | — | 3.72 | — | 0.861 |\n"),
+        "{t3}"
+    );
+    assert!(markdown_short_cells(&with_floor())
+        .contains("- cartpole-balance RbRL (calibrated) n=4: absent\n"));
+    let none = build(&[], &Grid::empty(), &PaperTable::bundled(), 1).unwrap();
+    assert_eq!(
+        markdown_floor_ceiling(&none),
+        "## Floor and ceiling, and the ratings given\n\nNo RbRL or RbRL-KL cell has runs.\n"
+    );
+}
+
+#[test]
+fn floor_and_ceiling_csv_exact() {
+    // 100/√3 and 50/√3 (within 1 ulp of Python's statistics.stdev / √3), the
+    // Welch t of the floor test (scipy: 2.3237900077244498), its df 50/17 (1 ulp
+    // below Python's 2.9411764705882355) and its one-sided p (scipy, as above).
+    assert_eq!(
+        floor_ceiling_csv(&with_floor()),
+        "\
+task,algorithm,n,protocol,seeds,mean,se,floor_seeds,floor_mean,floor_se,ceiling_seeds,ceiling_mean,\
+ceiling_se,share,welch_t_vs_floor,welch_df_vs_floor,p_above_floor,rating_runs,ratings,class_counts,\
+class_pct,classes_over_5pct,no_multi_level,learned_known,never_fitted
+cartpole-balance,rbrl,4,paper,3,200,57.735026918962575,3,50,28.867513459481287,2,500,10,\
+0.3333333333333333,2.32379000772445,2.941176470588235,5.223944e-2,3,1000,710/200/60/30,71/20/6/3,3,0,3,0
+cartpole-balance,rbrl,4,floor,3,50,28.867513459481287,,,,2,500,10,,,,,3,1000,250/250/250/250,\
+25/25/25/25,4,0,3,1
+cartpole-balance,rbrl-kl,4,calibrated,3,400,57.735026918962575,,,,2,500,10,,,,,3,1000,970/30/0/0,\
+97/3/0/0,1,1,0,
+"
+    );
 }

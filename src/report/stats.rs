@@ -48,6 +48,19 @@ pub struct Welch {
     pub p: f64,
 }
 
+impl Welch {
+    /// One-sided p-value of "mean_a > mean_b", `P(T ≥ t)`: half the
+    /// two-sided p for t > 0, one less that half otherwise (`t = +∞` gives
+    /// 0, `t = −∞` 1, `t = 0` ½).
+    pub fn p_greater(&self) -> f64 {
+        if self.t > 0.0 {
+            self.p / 2.0
+        } else {
+            1.0 - self.p / 2.0
+        }
+    }
+}
+
 /// Welch's test from two summaries (each `se` is `sd/√count`, so `se²` is
 /// `s²/n`). `None` if a group has fewer than two values, or a mean or
 /// standard error is not finite, or a standard error is negative.
@@ -183,6 +196,30 @@ mod tests {
         close(w.df, 4.0, 1e-12);
         close(w.p, 1.0 - 0.6 * 2.4f64.sqrt(), 1e-12);
         close(w.p, 0.07048399691021992, 1e-12);
+    }
+
+    #[test]
+    fn one_sided_p_matches_scipy() {
+        // scipy.stats.ttest_ind(kl, rbrl, equal_var=False, alternative="greater"):
+        // pvalue 0.03524199845510996, and 0.96475800154489 the other way round.
+        let (rbrl, kl) = ([100.0, 200.0, 300.0], [300.0, 400.0, 500.0]);
+        let w = welch_samples(&kl, &rbrl).unwrap();
+        close(w.p_greater(), 0.03524199845510996, 1e-12);
+        close(w.p_greater(), (1.0 - 0.6 * 2.4f64.sqrt()) / 2.0, 1e-15);
+        let r = welch_samples(&rbrl, &kl).unwrap();
+        close(r.p_greater(), 0.96475800154489, 1e-12);
+        // Floor 0, 50, 100 against 100, 200, 300: statistic 2.3237900077244498,
+        // df 2.9411764705882355, pvalue 0.05223944334236094.
+        let w = welch_samples(&rbrl, &[0.0, 50.0, 100.0]).unwrap();
+        close(w.p_greater(), 0.05223944334236094, 1e-10);
+        // No variance: equal means ½, a higher mean 0, a lower one 1.
+        let same = welch_samples(&[5.0, 5.0], &[5.0, 5.0]).unwrap();
+        let above = welch_samples(&[6.0, 6.0], &[5.0, 5.0]).unwrap();
+        let below = welch_samples(&[4.0, 4.0], &[5.0, 5.0]).unwrap();
+        assert_eq!(
+            (same.p_greater(), above.p_greater(), below.p_greater()),
+            (0.5, 0.0, 1.0)
+        );
     }
 
     #[test]

@@ -1,23 +1,35 @@
 //! The rows of `mlrl report`'s tables, computed from in-memory results.
 //!
-//! For: turning [`Cell`]s (one per task × algorithm × n, one final return per
-//! seed) into [`Tables`]: Table 2 (mean ± SE beside the paper's), Table 3
-//! (percentage improvement of RbRL-KL over RbRL and Welch's p, beside the
-//! paper's) and the list of missing runs. Pure; [`super::render`] formats.
+//! For: turning [`Cell`]s (one per task × algorithm × n × rater protocol,
+//! one final return per seed) into [`Tables`]: Table 2 (mean ± SE beside the
+//! paper's), Table 3 (percentage improvement of RbRL-KL over RbRL and
+//! Welch's p, beside the paper's), every rating cell beside its floor and
+//! ceiling with its ratings' histogram ([`FloorCeilingRow`]) and the list of
+//! missing runs. Pure; [`super::render`] formats.
 //! Not for: reading run directories (the command gathers cells), or layout.
 //!
-//! The grid of rows is a [`Grid`] (tasks × n, both of the paper's
-//! algorithms); every grid cell gets a row. Baselines (PPO, random) have no
-//! n: a task gets one row per baseline that has a cell, after its RbRL and
-//! RbRL-KL rows, with no paper number. A cell with fewer than two finite
-//! returns has no mean ± SE and shows as missing; it and any cell with fewer
-//! seeds than expected are listed in [`Tables::missing`], never an error.
-//! Non-finite returns are dropped and counted there. Two cells with the same
-//! key, or an n on the wrong kind of algorithm, are an error.
+//! The grid of rows is a [`Grid`] (tasks × n × the protocols other than the
+//! floor, both of the paper's algorithms); every grid cell gets a row, and
+//! after it the floor cell of its task, algorithm and n if there is one (a
+//! floor is never expected, so never "absent"). Baselines (PPO, random) have
+//! no n and no protocol: a task gets one row per baseline that has a cell,
+//! after its RbRL and RbRL-KL rows, with no paper number; neither has a
+//! floor row. A cell with fewer than two finite returns has no mean ± SE and
+//! shows as missing; it and any cell with fewer seeds than expected are
+//! listed in [`Tables::missing`], never an error. Non-finite returns are
+//! dropped and counted there. Two cells with the same key, or an n or a
+//! protocol on the wrong kind of algorithm, are an error.
+//!
+//! The floor of a rating cell is the floor cell (`random_classes`) of its
+//! task, algorithm and n; its ceiling is PPO (the true reward) of its task.
+//! Its share of the way is `(mean − floor) / (ceiling − floor)` of the
+//! means, and whether it is above its floor is Welch's one-sided test of
+//! cell > floor ([`Welch::p_greater`]).
 
 use super::paper::PaperTable;
+use super::ratings::Tally;
 use super::stats::{welch, Summary, Welch};
-use super::{Algorithm, BASELINES, PAPER_ALGORITHMS};
+use super::{Algorithm, Protocol, BASELINES, PAPER_ALGORITHMS};
 use mlrl_shared::config::TASKS;
 use mlrl_shared::{input_error, InputError};
 
@@ -28,15 +40,23 @@ pub struct Cell {
     pub algorithm: Algorithm,
     /// Number of rating classes; `None` for a baseline, which has none.
     pub n: Option<u32>,
+    /// The rater protocol; `None` for a baseline, which has none.
+    pub protocol: Option<Protocol>,
     /// One final return per seed, in any order.
     pub final_returns: Vec<f64>,
+    /// The ratings of its finished seeds (empty for a baseline).
+    pub ratings: Tally,
 }
 
-/// Which rows the tables have: every task × n, for both of the paper's algorithms.
+/// Which rows the tables have: every task × n × protocol, for both of the
+/// paper's algorithms.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Grid {
     pub tasks: Vec<String>,
     pub ns: Vec<u32>,
+    /// The rater protocols of the rows, never the floor (floor rows come
+    /// with the cells that exist); in [`Protocol`] order.
+    pub protocols: Vec<Protocol>,
 }
 
 impl Grid {
@@ -46,22 +66,28 @@ impl Grid {
         Grid {
             tasks: TASKS.iter().map(|t| t.to_string()).collect(),
             ns: vec![3, 4, 5, 6],
+            protocols: vec![Protocol::Paper],
         }
     }
 
-    /// The tasks and n values that `cells` mention: tasks in `TASKS` order,
-    /// then others alphabetically; n ascending.
-    pub fn of(cells: &[Cell]) -> Grid {
-        Grid::union(
-            &Grid {
-                tasks: vec![],
-                ns: vec![],
-            },
-            cells,
-        )
+    /// No rows.
+    pub fn empty() -> Grid {
+        Grid {
+            tasks: vec![],
+            ns: vec![],
+            protocols: vec![],
+        }
     }
 
-    /// This grid with the tasks and n values of `cells` added, ordered as in [`Grid::of`].
+    /// The tasks, n values and protocols that `cells` mention: tasks in
+    /// `TASKS` order, then others alphabetically; n ascending; protocols
+    /// other than the floor, the paper's alone if there are none.
+    pub fn of(cells: &[Cell]) -> Grid {
+        Grid::union(&Grid::empty(), cells)
+    }
+
+    /// This grid with the tasks, n values and protocols of `cells` added,
+    /// ordered as in [`Grid::of`].
     pub fn union(&self, cells: &[Cell]) -> Grid {
         let mut tasks: Vec<String> = self.tasks.clone();
         tasks.extend(cells.iter().map(|c| c.task.clone()));
@@ -72,7 +98,19 @@ impl Grid {
         ns.extend(cells.iter().filter_map(|c| c.n));
         ns.sort_unstable();
         ns.dedup();
-        Grid { tasks, ns }
+        let mut protocols: Vec<Protocol> = self.protocols.clone();
+        protocols.extend(cells.iter().filter_map(|c| c.protocol));
+        protocols.retain(|&p| p != Protocol::Floor);
+        protocols.sort_unstable();
+        protocols.dedup();
+        if protocols.is_empty() {
+            protocols.push(Protocol::Paper);
+        }
+        Grid {
+            tasks,
+            ns,
+            protocols,
+        }
     }
 }
 
@@ -83,11 +121,14 @@ pub struct Table2Row {
     pub algorithm: Algorithm,
     /// `None` for a baseline.
     pub n: Option<u32>,
+    /// `None` for a baseline.
+    pub protocol: Option<Protocol>,
     /// Finite final returns (seeds) we have.
     pub seeds: usize,
     /// Ours; `None` below two seeds.
     pub ours: Option<Summary>,
-    /// The paper's Table 2; `None` if it has none (or it is unknown).
+    /// The paper's Table 2; `None` if it has none (or it is unknown, or
+    /// this is a floor row: the paper has no floor).
     pub paper: Option<Summary>,
 }
 
@@ -111,6 +152,8 @@ impl Table2Row {
 pub struct Table3Row {
     pub task: String,
     pub n: u32,
+    /// Never the floor.
+    pub protocol: Protocol,
     /// `100 (mean_kl − mean_rbrl) / mean_rbrl` of ours; `None` if a side is
     /// missing or RbRL's mean is 0.
     pub ours_pct: Option<f64>,
@@ -129,6 +172,42 @@ impl Table3Row {
     }
 }
 
+/// A rating cell beside its floor and ceiling, with its ratings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloorCeilingRow {
+    pub task: String,
+    pub algorithm: Algorithm,
+    pub n: u32,
+    pub protocol: Protocol,
+    /// Finite final returns (seeds) we have.
+    pub seeds: usize,
+    /// Ours; `None` below two seeds.
+    pub ours: Option<Summary>,
+    /// The floor cell's mean ± SE (same task, algorithm and n); `None` if
+    /// there is none, it has fewer than two seeds, or this is the floor.
+    pub floor: Option<Summary>,
+    /// PPO's mean ± SE on the task; `None` below two seeds.
+    pub ceiling: Option<Summary>,
+    /// Welch's test of this cell against its floor (cell − floor).
+    pub vs_floor: Option<Welch>,
+    /// The class histogram of its finished seeds' ratings.
+    pub ratings: Tally,
+}
+
+impl FloorCeilingRow {
+    /// `(mean − floor) / (ceiling − floor)`; `None` if one is missing or
+    /// the ceiling equals the floor.
+    pub fn share(&self) -> Option<f64> {
+        let (x, f, c) = (self.ours?.mean, self.floor?.mean, self.ceiling?.mean);
+        (c != f).then(|| (x - f) / (c - f))
+    }
+
+    /// One-sided p of "above its floor" (Welch, cell > floor).
+    pub fn p_above_floor(&self) -> Option<f64> {
+        self.vs_floor.map(|w| w.p_greater())
+    }
+}
+
 /// A grid cell without the expected number of seeds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MissingRun {
@@ -136,6 +215,8 @@ pub struct MissingRun {
     pub algorithm: Algorithm,
     /// `None` for a baseline.
     pub n: Option<u32>,
+    /// `None` for a baseline.
+    pub protocol: Option<Protocol>,
     /// Finite final returns we have.
     pub seeds: usize,
     /// Why it is listed, e.g. `absent`, `1 of 10 seeds (at least 2 needed)`,
@@ -151,13 +232,15 @@ pub struct Tables {
     pub expected_seeds: usize,
     pub table2: Vec<Table2Row>,
     pub table3: Vec<Table3Row>,
+    /// Every rating row of Table 2 with a cell, in its order.
+    pub floor_ceiling: Vec<FloorCeilingRow>,
     pub missing: Vec<MissingRun>,
 }
 
 /// Builds the tables for `grid ∪ cells` ([`Grid::union`]) from `cells`, with
 /// `paper` beside them. Error only for two cells with the same task,
-/// algorithm and n, and for a cell of RbRL or RbRL-KL without an n or of a
-/// baseline with one.
+/// algorithm, n and protocol, and for a cell of RbRL or RbRL-KL without an
+/// n or a protocol or of a baseline with one.
 pub fn build(
     cells: &[Cell],
     grid: &Grid,
@@ -165,15 +248,18 @@ pub fn build(
     expected_seeds: usize,
 ) -> Result<Tables, InputError> {
     for (i, c) in cells.iter().enumerate() {
-        let n = match c.n {
-            Some(n) => format!(" n={n}"),
-            None => String::new(),
+        let n = match (c.n, c.protocol) {
+            (Some(n), Some(p)) if p != Protocol::Paper => format!(" n={n} ({p} rater)"),
+            (Some(n), _) => format!(" n={n}"),
+            (None, _) => String::new(),
         };
-        if c.n.is_some() != c.algorithm.uses_ratings() {
+        if c.n.is_some() != c.algorithm.uses_ratings()
+            || c.protocol.is_some() != c.algorithm.uses_ratings()
+        {
             let why = if c.algorithm.uses_ratings() {
-                "learns from ratings and needs a number of classes"
+                "learns from ratings and needs a number of classes and a rater protocol"
             } else {
-                "is a baseline without rating classes"
+                "is a baseline without rating classes or rater"
             };
             return Err(input_error!(
                 "result set for {} {}{n}: {} {why}",
@@ -182,44 +268,55 @@ pub fn build(
                 c.algorithm.label()
             ));
         }
-        if cells[..i]
-            .iter()
-            .any(|d| d.task == c.task && d.algorithm == c.algorithm && d.n == c.n)
-        {
+        if cells[..i].iter().any(|d| {
+            d.task == c.task && d.algorithm == c.algorithm && d.n == c.n && d.protocol == c.protocol
+        }) {
             return Err(input_error!(
-                "two result sets for {} {}{n}: one per task, algorithm and n expected",
+                "two result sets for {} {}{n}: one per task, algorithm, n and rater protocol \
+                 expected",
                 c.task,
                 c.algorithm,
             ));
         }
     }
     let grid = grid.union(cells);
-    let find = |task: &str, a: Algorithm, n: Option<u32>| {
+    let find = |task: &str, a: Algorithm, n: Option<u32>, p: Option<Protocol>| {
         cells
             .iter()
-            .find(|c| c.task == task && c.algorithm == a && c.n == n)
+            .find(|c| c.task == task && c.algorithm == a && c.n == n && c.protocol == p)
     };
     let mut tables = Tables {
         expected_seeds,
         table2: Vec::new(),
         table3: Vec::new(),
+        floor_ceiling: Vec::new(),
         missing: Vec::new(),
     };
+    let floor = Some(Protocol::Floor);
     for task in &grid.tasks {
-        let paper_rows = PAPER_ALGORITHMS
-            .into_iter()
-            .flat_map(|a| grid.ns.iter().map(move |&n| (a, Some(n))));
-        let baseline_rows = BASELINES
-            .into_iter()
-            .filter(|&b| find(task, b, None).is_some())
-            .map(|b| (b, None));
-        for (a, n) in paper_rows.chain(baseline_rows) {
-            let (seeds, ours, reason) = summarise(find(task, a, n), expected_seeds);
+        let mut rows: Vec<(Algorithm, Option<u32>, Option<Protocol>)> = Vec::new();
+        for a in PAPER_ALGORITHMS {
+            for &n in &grid.ns {
+                rows.extend(grid.protocols.iter().map(|&p| (a, Some(n), Some(p))));
+                if find(task, a, Some(n), floor).is_some() {
+                    rows.push((a, Some(n), floor));
+                }
+            }
+        }
+        rows.extend(
+            BASELINES
+                .into_iter()
+                .filter(|&b| find(task, b, None, None).is_some())
+                .map(|b| (b, None, None)),
+        );
+        for (a, n, p) in rows {
+            let (seeds, ours, reason) = summarise(find(task, a, n, p), expected_seeds);
             if let Some(reason) = reason {
                 tables.missing.push(MissingRun {
                     task: task.clone(),
                     algorithm: a,
                     n,
+                    protocol: p,
                     seeds,
                     reason,
                 });
@@ -228,32 +325,65 @@ pub fn build(
                 task: task.clone(),
                 algorithm: a,
                 n,
+                protocol: p,
                 seeds,
                 ours,
-                paper: n.and_then(|n| paper.result(task, a, n)),
+                paper: n
+                    .filter(|_| p != floor)
+                    .and_then(|n| paper.result(task, a, n)),
+            });
+        }
+        let ours_of = |a: Algorithm, n: Option<u32>, p: Option<Protocol>| {
+            tables
+                .table2
+                .iter()
+                .find(|r| &r.task == task && r.algorithm == a && r.n == n && r.protocol == p)
+                .and_then(|r| r.ours)
+        };
+        let ceiling = ours_of(Algorithm::Ppo, None, None);
+        for r in tables.table2.iter().filter(|r| &r.task == task) {
+            let (Some(n), Some(p)) = (r.n, r.protocol) else {
+                continue;
+            };
+            let Some(cell) = find(task, r.algorithm, r.n, r.protocol) else {
+                continue;
+            };
+            let floor_of = (p != Protocol::Floor)
+                .then(|| ours_of(r.algorithm, r.n, floor))
+                .flatten();
+            tables.floor_ceiling.push(FloorCeilingRow {
+                task: task.clone(),
+                algorithm: r.algorithm,
+                n,
+                protocol: p,
+                seeds: r.seeds,
+                ours: r.ours,
+                floor: floor_of,
+                ceiling,
+                vs_floor: r.ours.zip(floor_of).and_then(|(x, f)| welch(&x, &f)),
+                ratings: cell.ratings.clone(),
             });
         }
         for &n in &grid.ns {
-            let ours_of = |a: Algorithm| {
-                tables
-                    .table2
-                    .iter()
-                    .find(|r| &r.task == task && r.algorithm == a && r.n == Some(n))
-                    .and_then(|r| r.ours)
-            };
-            let (rb, kl) = (ours_of(Algorithm::Rbrl), ours_of(Algorithm::RbrlKl));
-            let (prb, pkl) = (
-                paper.result(task, Algorithm::Rbrl, n),
-                paper.result(task, Algorithm::RbrlKl, n),
-            );
-            tables.table3.push(Table3Row {
-                task: task.clone(),
-                n,
-                ours_pct: improvement_pct(rb, kl),
-                ours_welch: kl.zip(rb).and_then(|(k, r)| welch(&k, &r)),
-                paper_pct: paper.improvement_pct(task, n),
-                paper_welch: pkl.zip(prb).and_then(|(k, r)| welch(&k, &r)),
-            });
+            for &p in &grid.protocols {
+                let (rb, kl) = (
+                    ours_of(Algorithm::Rbrl, Some(n), Some(p)),
+                    ours_of(Algorithm::RbrlKl, Some(n), Some(p)),
+                );
+                let (prb, pkl) = (
+                    paper.result(task, Algorithm::Rbrl, n),
+                    paper.result(task, Algorithm::RbrlKl, n),
+                );
+                tables.table3.push(Table3Row {
+                    task: task.clone(),
+                    n,
+                    protocol: p,
+                    ours_pct: improvement_pct(rb, kl),
+                    ours_welch: kl.zip(rb).and_then(|(k, r)| welch(&k, &r)),
+                    paper_pct: paper.improvement_pct(task, n),
+                    paper_welch: pkl.zip(prb).and_then(|(k, r)| welch(&k, &r)),
+                });
+            }
         }
     }
     Ok(tables)
@@ -297,14 +427,27 @@ fn improvement_pct(rbrl: Option<Summary>, kl: Option<Summary>) -> Option<f64> {
     (r != 0.0).then(|| 100.0 * (k - r) / r)
 }
 
-/// A rated cell (n given) of `final_returns`, for tests here and in render.
+/// A rated cell (n given, the paper's protocol, no ratings) of
+/// `final_returns`, for tests here and in render.
 #[cfg(test)]
 pub(crate) fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f64]) -> Cell {
     Cell {
         task: task.into(),
         algorithm,
         n: Some(n),
+        protocol: Some(Protocol::Paper),
         final_returns: final_returns.to_vec(),
+        ratings: Tally::default(),
+    }
+}
+
+/// A baseline cell (no n, no protocol), for tests here and in render.
+#[cfg(test)]
+pub(crate) fn baseline(task: &str, algorithm: Algorithm, final_returns: &[f64]) -> Cell {
+    Cell {
+        n: None,
+        protocol: None,
+        ..cell(task, algorithm, 0, final_returns)
     }
 }
 
@@ -405,17 +548,37 @@ mod tests {
         let e = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 10).unwrap_err();
         assert_eq!(
             e.0,
-            "two result sets for walker-walk rbrl n=3: one per task, algorithm and n expected"
+            "two result sets for walker-walk rbrl n=3: one per task, algorithm, n and rater \
+             protocol expected"
         );
+        // The same task, algorithm and n with two protocols are two cells.
+        let floor = Cell {
+            protocol: Some(Protocol::Floor),
+            ..cell("walker-walk", Rbrl, 3, &[3.0, 4.0])
+        };
+        assert!(build(
+            &[cells[0].clone(), floor.clone()],
+            &Grid::empty(),
+            &PaperTable::bundled(),
+            2
+        )
+        .is_ok());
+        let e = build(
+            &[floor.clone(), floor],
+            &Grid::empty(),
+            &PaperTable::bundled(),
+            2,
+        )
+        .unwrap_err();
+        assert!(e
+            .0
+            .starts_with("two result sets for walker-walk rbrl n=3 (floor rater): "));
     }
 
     #[test]
     fn baselines_get_one_row_per_task_without_paper_numbers() {
         use Algorithm::{Ppo, Random};
-        let baseline = |a, xs: &[f64]| Cell {
-            n: None,
-            ..cell("walker-walk", a, 0, xs)
-        };
+        let baseline = |a, xs: &[f64]| baseline("walker-walk", a, xs);
         let cells = [
             baseline(Random, &[40.0, 44.0]),
             cell("walker-walk", Rbrl, 3, &[390.0, 400.0, 410.0]),
@@ -460,7 +623,7 @@ mod tests {
         .unwrap_err();
         assert_eq!(
             e.0,
-            "result set for walker-walk ppo n=3: PPO is a baseline without rating classes"
+            "result set for walker-walk ppo n=3: PPO is a baseline without rating classes or rater"
         );
         let e = build(
             &[Cell {
@@ -472,8 +635,139 @@ mod tests {
             2,
         )
         .unwrap_err();
-        assert!(e
-            .0
-            .ends_with("RbRL-KL learns from ratings and needs a number of classes"));
+        assert!(e.0.ends_with(
+            "RbRL-KL learns from ratings and needs a number of classes and a rater protocol"
+        ));
+        let e = build(
+            &[Cell {
+                protocol: None,
+                ..cell("walker-walk", RbrlKl, 3, &[1.0])
+            }],
+            &Grid::paper(),
+            &PaperTable::bundled(),
+            2,
+        )
+        .unwrap_err();
+        assert!(e.0.starts_with("result set for walker-walk rbrl-kl n=3: "));
+    }
+
+    fn with(protocol: Protocol, c: Cell) -> Cell {
+        Cell {
+            protocol: Some(protocol),
+            ..c
+        }
+    }
+
+    #[test]
+    fn floor_cells_are_rows_of_their_own_after_their_cell() {
+        use Algorithm::Ppo;
+        let cells = [
+            cell("walker-walk", Rbrl, 3, &[390.0, 400.0, 410.0]),
+            with(Protocol::Floor, cell("walker-walk", Rbrl, 3, &[10.0, 30.0])),
+            with(
+                Protocol::Calibrated,
+                cell("walker-walk", RbrlKl, 3, &[500.0, 600.0]),
+            ),
+            baseline("walker-walk", Ppo, &[900.0, 1000.0]),
+        ];
+        let g = Grid::of(&cells);
+        assert_eq!(g.protocols, [Protocol::Paper, Protocol::Calibrated]);
+        let t = build(&cells, &g, &PaperTable::bundled(), 2).unwrap();
+        let keys: Vec<(Algorithm, Option<Protocol>, usize)> = t
+            .table2
+            .iter()
+            .map(|r| (r.algorithm, r.protocol, r.seeds))
+            .collect();
+        use Protocol::{Calibrated, Floor, Paper};
+        assert_eq!(
+            keys,
+            [
+                (Rbrl, Some(Paper), 3),
+                (Rbrl, Some(Calibrated), 0),
+                (Rbrl, Some(Floor), 2),
+                (RbrlKl, Some(Paper), 0),
+                (RbrlKl, Some(Calibrated), 2),
+                (Ppo, None, 2),
+            ]
+        );
+        // The paper cell keeps its own seeds (mean 400), the floor its own
+        // (mean 20), and the floor has no paper number.
+        assert_eq!(t.table2[0].ours.unwrap().mean, 400.0);
+        assert_eq!(t.table2[2].ours.unwrap().mean, 20.0);
+        assert_eq!(t.table2[2].paper, None);
+        assert!(
+            t.table2[4].paper.is_some(),
+            "calibrated: the paper beside it"
+        );
+        let absent: Vec<(Algorithm, Option<Protocol>)> = t
+            .missing
+            .iter()
+            .map(|m| (m.algorithm, m.protocol))
+            .collect();
+        assert_eq!(
+            absent,
+            [(Rbrl, Some(Calibrated)), (RbrlKl, Some(Paper))],
+            "a floor is never expected"
+        );
+        let t3: Vec<Protocol> = t.table3.iter().map(|r| r.protocol).collect();
+        assert_eq!(t3, [Paper, Calibrated]);
+        let fc: Vec<(Algorithm, Protocol)> = t
+            .floor_ceiling
+            .iter()
+            .map(|r| (r.algorithm, r.protocol))
+            .collect();
+        assert_eq!(fc, [(Rbrl, Paper), (Rbrl, Floor), (RbrlKl, Calibrated)]);
+        // RbRL paper against its floor and PPO: (400 − 20) / (950 − 20).
+        let r = &t.floor_ceiling[0];
+        assert_eq!(r.floor.unwrap().mean, 20.0);
+        assert_eq!(r.ceiling.unwrap().mean, 950.0);
+        assert_eq!(r.share(), Some(380.0 / 930.0));
+        assert!(r.p_above_floor().unwrap() < 0.05);
+        // The floor row has no floor of its own; RbRL-KL has no floor cell.
+        assert_eq!(
+            (t.floor_ceiling[1].floor, t.floor_ceiling[1].share()),
+            (None, None)
+        );
+        let kl = &t.floor_ceiling[2];
+        assert_eq!((kl.floor, kl.vs_floor, kl.share()), (None, None, None));
+        assert_eq!(kl.ceiling.unwrap().mean, 950.0);
+    }
+
+    #[test]
+    fn share_and_one_sided_p_by_hand() {
+        use Algorithm::Ppo;
+        // Cell 100, 200, 300 (200 ± 100/√3); floor 0, 50, 100 (50 ± 50/√3);
+        // PPO 490, 510 (500 ± 10). Share (200 − 50) / (500 − 50) = 1/3.
+        // Welch: se² = 10⁴/3 + 2500/3 = 12500/3, t = 150/√(12500/3) = 3/√(5/3)
+        // = 2.32379000772445; df = (12500/3)² / ((10⁴/3)²/2 + (2500/3)²/2)
+        // = 2·12500² / (10⁸ + 2500²) = 2.9411764705882355.
+        // scipy.stats.ttest_ind(cell, floor, equal_var=False,
+        // alternative="greater"): statistic 2.3237900077244498, pvalue
+        // 0.05223944334236094.
+        let cells = [
+            cell("cheetah-run", Rbrl, 4, &[100.0, 200.0, 300.0]),
+            with(
+                Protocol::Floor,
+                cell("cheetah-run", Rbrl, 4, &[0.0, 50.0, 100.0]),
+            ),
+            baseline("cheetah-run", Ppo, &[490.0, 510.0]),
+        ];
+        let t = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 3).unwrap();
+        let r = &t.floor_ceiling[0];
+        assert_eq!((r.algorithm, r.protocol), (Rbrl, Protocol::Paper));
+        assert!((r.share().unwrap() - 1.0 / 3.0).abs() < 1e-15);
+        let w = r.vs_floor.unwrap();
+        assert!((w.t - 2.3237900077244498).abs() < 1e-12, "{w:?}");
+        assert!((w.df - 2.9411764705882355).abs() < 1e-12, "{w:?}");
+        assert!((r.p_above_floor().unwrap() - 0.05223944334236094).abs() < 1e-8);
+        // Ceiling equal to the floor: no share.
+        let flat = [
+            cell("cheetah-run", Rbrl, 4, &[100.0, 200.0]),
+            with(Protocol::Floor, cell("cheetah-run", Rbrl, 4, &[40.0, 60.0])),
+            baseline("cheetah-run", Ppo, &[50.0, 50.0]),
+        ];
+        let t = build(&flat, &Grid::of(&flat), &PaperTable::bundled(), 2).unwrap();
+        assert_eq!(t.floor_ceiling[0].share(), None);
+        assert!(t.floor_ceiling[0].p_above_floor().is_some());
     }
 }

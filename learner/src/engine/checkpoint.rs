@@ -43,7 +43,7 @@ use std::time::{Duration, Instant};
 /// Complete checkpoints kept (older ones are removed once a new one is in).
 pub const KEEP: usize = 2;
 /// Changes whenever [`LearnerState`] does: an older checkpoint is refused.
-pub const FORMAT: u32 = 1;
+pub const FORMAT: u32 = 2;
 
 /// The learner's side of a checkpoint (`learner.bin`).
 #[derive(Serialize, Deserialize)]

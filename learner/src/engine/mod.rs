@@ -216,6 +216,8 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                 "reward_mean",
                 "reward_std",
                 "reward_corr",
+                "reward_learned",
+                "reward_action_std",
             ]
             .map(String::from),
         );
@@ -413,7 +415,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             }
             r.poll()?;
             if r.round_complete() {
-                let report: RoundReport = r.finish_round()?;
+                let report: RoundReport = r.finish_round(normaliser.mean(), normaliser.var())?;
                 eprintln!(
                     "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
                     report.round, r.rated.len(), report.class_counts, report.fit_s, report.pearson
@@ -421,8 +423,14 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                 if let Some(only) = one_class(&report.class_counts) {
                     eprintln!(
                         "mlrl-learner: warning: every rating so far is class {only}: the reward model \
-                         has nothing to tell apart (with the simulated rater, [simulated_rater] range or \
-                         calibration bins the returns this policy reaches)"
+                         has nothing to tell apart and is not fitted; PPO {} (with the simulated \
+                         rater, [simulated_rater] range or calibration bins the returns this policy \
+                         reaches)",
+                        if pretrain.is_some() {
+                            "keeps the pre-training reward"
+                        } else {
+                            "trains on the untrained model's r̂"
+                        }
                     );
                 }
                 if let Some(log) = round_log.as_mut() {
@@ -436,14 +444,16 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
         }
 
         // 4. Relabel: the reward PPO trains on, then GAE on it.
+        //    Until the reward model has learned from two classes of ratings,
+        //    PPO keeps the pre-training reward (where there is one).
         let rewards: Vec<f32> = match (&ratings, pretrain.as_mut()) {
             (None, _) => batch.rewards.clone(),
-            (Some(r), Some(entropy)) if !r.started() => {
+            (Some(r), Some(entropy)) if !r.learned() => {
                 entropy.reward(&raw_obs, batch.rows, batch.obs_dim)
             }
             (Some(r), _) => r.reward(&raw_obs, &batch.actions, batch.rows),
         };
-        if ratings.is_some() {
+        if let Some(r) = &ratings {
             let learned: Vec<f64> = rewards.iter().map(|&x| x as f64).collect();
             let truth: Vec<f64> = batch.rewards.iter().map(|&x| x as f64).collect();
             let (mean, std) = ratings::mean_std(&learned);
@@ -451,6 +461,11 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             rating_row.insert("reward_std".into(), std);
             // Diagnostics only: the true reward never reaches the update.
             rating_row.insert("reward_corr".into(), ratings::pearson(&learned, &truth));
+            rating_row.insert("reward_learned".into(), r.learned() as u8 as f64);
+            rating_row.insert(
+                "reward_action_std".into(),
+                r.action_std(&raw_obs, &batch.actions, batch.rows),
+            );
         }
         advantages(&mut batch, &rewards, discount);
 

@@ -43,7 +43,7 @@ use crate::kl::ClassStats;
 use crate::reward::{select, FitStats, RatedSet, RewardModel, SegmentRows};
 use crate::segments::{Segment, Segmenter};
 use anyhow::Context;
-use mlrl_shared::config::{Config, QuerySelection};
+use mlrl_shared::config::{Config, QueryPool, QuerySelection};
 use mlrl_shared::rating_wire::{to_fixed, AckMsg, QueryHeader};
 use mlrl_shared::seeding::{rng, Purpose, Rng};
 use mlrl_shared::wire::ChunkHeader;
@@ -122,6 +122,8 @@ pub struct RoundReport {
     pub pearson: f64,
     pub spearman: f64,
     pub selection_score: f64,
+    /// Whether the model has been fitted on two classes or more.
+    pub learned: bool,
 }
 
 /// The learner's rating state.
@@ -198,7 +200,7 @@ impl Ratings {
         let end = QueryEnd::create(names, steps * (state_dim + action_dim + 1))
             .context("creating the run's rating services")?;
         let mut init = rng(seed, Purpose::RewardModel(u32::MAX));
-        let model = RewardModel::new(
+        let mut model = RewardModel::new(
             &config.reward,
             r.classes as usize,
             obs_dim,
@@ -206,6 +208,9 @@ impl Ratings {
             &mut init,
         )
         .map_err(anyhow::Error::msg)?;
+        let env = mlrl_actors::Env::new(&config.run.task)?;
+        let (low, high) = env.action_bounds();
+        model.set_action_bounds(low, high);
         let log_path = run_dir.join(RATINGS_LOG);
         let log = if append {
             std::fs::OpenOptions::new()
@@ -226,7 +231,11 @@ impl Ratings {
             next_round_at: r.pretrain_steps,
             selection: config.reward.query_selection,
             candidates_factor: config.reward.candidates_factor,
-            segmenter: Segmenter::new(steps, capacity, steps)?,
+            segmenter: match config.reward.query_pool {
+                QueryPool::Recent => Segmenter::new(steps, capacity, steps)?,
+                QueryPool::History => Segmenter::new(steps, capacity, steps)?
+                    .with_reservoir(rng(seed, Purpose::QueryPool)),
+            },
             end,
             queries_rng: rng(seed, Purpose::Queries),
             fit_rng: rng(seed, Purpose::RewardModel(0)),
@@ -593,8 +602,14 @@ impl Ratings {
     }
 
     /// Moves the staged ratings (in query order) into the rated set and the
-    /// class statistics, and fits the reward model on all ratings so far.
-    pub fn finish_round(&mut self) -> anyhow::Result<RoundReport> {
+    /// class statistics, and fits the reward model on all ratings so far,
+    /// with the learner's observation statistics `obs_mean`, `obs_var` (used
+    /// with `reward.standardize_obs`).
+    pub fn finish_round(
+        &mut self,
+        obs_mean: &[f64],
+        obs_var: &[f64],
+    ) -> anyhow::Result<RoundReport> {
         let wait_s = self.round_started.elapsed().as_secs_f64();
         let mut staged = std::mem::take(&mut self.staged);
         staged.sort_by_key(|(order, _, _)| *order);
@@ -609,6 +624,7 @@ impl Ratings {
                 .add_obs_actions(*class as usize, &s.obs, &s.actions)?;
         }
         let started = Instant::now();
+        self.model.set_obs_stats(obs_mean, obs_var);
         let fit = self.model.fit(&self.rated, &mut self.fit_rng);
         if self.normalize {
             self.reward_norm = self.rated_reward_moments();
@@ -625,7 +641,14 @@ impl Ratings {
             pearson,
             spearman,
             selection_score: self.last_selection_score,
+            learned: self.model.learned(),
         })
+    }
+
+    /// Whether the reward model has learned from ratings of two classes or
+    /// more (until then PPO keeps the pre-training reward, where there is one).
+    pub fn learned(&self) -> bool {
+        self.model.learned()
     }
 
     /// The reward PPO trains on for `rows` (observation, action) rows: the
@@ -637,6 +660,43 @@ impl Ratings {
             standardize(&mut r, self.reward_norm);
         }
         r
+    }
+
+    /// How much r̂ moves with the action alone, as PPO's advantage sees it:
+    /// the std of r̂(s, a) − r̂(s, a′) over up to 2048 rows of the batch
+    /// (every `rows / 2048`-th), a′ the action of the row half the batch
+    /// away (another env's, so one the policy takes elsewhere), divided by
+    /// √2 and by the std of r̂(s, a) over the same rows: 0 when r̂ ignores the
+    /// action, about 1 when the action explains as much of r̂ as the state.
+    /// NaN for a model of the observation only or before it has learned.
+    pub fn action_std(&self, obs: &[f32], actions: &[f32], rows: usize) -> f64 {
+        if !self.model.uses_actions() || !self.model.learned() || rows < 2 {
+            return f64::NAN;
+        }
+        let (o, a) = (obs.len() / rows, actions.len() / rows);
+        let stride = rows.div_ceil(2048);
+        let picked: Vec<usize> = (0..rows).step_by(stride).collect();
+        let (mut so, mut sa, mut sb) = (Vec::new(), Vec::new(), Vec::new());
+        for &i in &picked {
+            let j = (i + rows / 2) % rows;
+            so.extend_from_slice(&obs[i * o..(i + 1) * o]);
+            sa.extend_from_slice(&actions[i * a..(i + 1) * a]);
+            sb.extend_from_slice(&actions[j * a..(j + 1) * a]);
+        }
+        let n = picked.len();
+        let here: Vec<f64> = self
+            .model
+            .predict(&so, &sa, n)
+            .iter()
+            .map(|&x| x as f64)
+            .collect();
+        let other = self.model.predict(&so, &sb, n);
+        let diff: Vec<f64> = here
+            .iter()
+            .zip(&other)
+            .map(|(&x, &y)| x - y as f64)
+            .collect();
+        mean_std(&diff).1 / std::f64::consts::SQRT_2 / mean_std(&here).1
     }
 
     /// μ and σ (population, floored at 1e-6 so that a constant r̂ is not
@@ -822,7 +882,7 @@ impl RoundLog {
         let counts: Vec<String> = (0..classes).map(|i| format!("class_{i}")).collect();
         writeln!(
             file,
-            "round,env_steps,ratings_total,ratings_round,{},fit_epochs,fit_loss,fit_accuracy,fit_s,wait_s,pearson,spearman,selection_score",
+            "round,env_steps,ratings_total,ratings_round,{},fit_epochs,fit_loss,fit_accuracy,fit_balanced_accuracy,learned,fit_s,wait_s,pearson,spearman,selection_score",
             counts.join(",")
         )?;
         Ok(RoundLog { file, classes })
@@ -854,13 +914,15 @@ impl RoundLog {
         };
         writeln!(
             self.file,
-            "{},{env_steps},{total},{},{},{},{},{},{},{},{},{},{}",
+            "{},{env_steps},{total},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.round,
             r.ratings,
             counts.join(","),
             num(avg(&|m| m.epochs as f64)),
             num(avg(&|m| m.loss)),
             num(avg(&|m| m.accuracy)),
+            num(avg(&|m| m.balanced_accuracy)),
+            r.learned as u8,
             num(r.fit_s),
             num(r.wait_s),
             num(r.pearson),

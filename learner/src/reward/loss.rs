@@ -22,6 +22,8 @@ pub struct RatingLoss {
     pub loss: Tensor,
     /// Fraction whose most probable class (ties to the lower) is the label.
     pub accuracy: f64,
+    /// Per segment: whether its most probable class is its label.
+    pub correct: Vec<bool>,
     pub bounds: Bounds,
 }
 
@@ -58,17 +60,18 @@ pub fn rating_terms(pred_returns: &Tensor, classes: &[u32], n: usize, k: f64) ->
 
     let zs = to_f64(&z.detach());
     let width = present.len();
-    let correct = zs
+    let correct: Vec<bool> = zs
         .chunks(width)
         .zip(&slots)
-        .filter(|(row, &slot)| {
+        .map(|(row, &slot)| {
             let best = (0..width).fold(0, |b, s| if row[s] > row[b] { s } else { b });
             best as i64 == slot
         })
-        .count();
+        .collect();
     RatingLoss {
         loss,
-        accuracy: correct as f64 / b as f64,
+        accuracy: correct.iter().filter(|&&c| c).count() as f64 / b as f64,
+        correct,
         bounds,
     }
 }

@@ -7,11 +7,33 @@
 //! from the caller's generator rather than libtorch's global one, so that a
 //! model is reproducible whatever else in the process seeds or draws from
 //! libtorch. Training draws no libtorch randomness either.
+//!
+//! **Inputs** (`reward.inputs`, `reward.standardize_obs`,
+//! `reward.clip_actions`): a member sees the step's observation, standardised
+//! with the learner's observation statistics frozen at the last fit
+//! ([`RewardModel::set_obs_stats`], clipped to ±10 as PPO's), or raw; and,
+//! unless r̂ is a function of the observation only, the action, clipped to
+//! the task's bounds ([`RewardModel::set_action_bounds`]) or the policy's raw
+//! Gaussian sample. The prior feeds VecNormalize's observations and clipped
+//! actions; it normalises each stored step with the statistics of the time it
+//! was collected, where here one fit's statistics apply to every step, so
+//! that r̂ is one function between two fits. The statistics and bounds are
+//! part of the model: [`RewardModel::save`] writes them.
+//!
+//! **Stopping** (`reward.min_epochs`, `reward.stop_accuracy`,
+//! `reward.stop_metric`): after at least `min_epochs`, a member stops once
+//! its epoch's training accuracy reaches `stop_accuracy`: the plain accuracy
+//! (the prior's), or the balanced one (per present class, averaged), which a
+//! dominant class cannot pass alone. A rated set of fewer than two classes
+//! has zero loss and zero gradient under the likelihood (absent classes take
+//! no part, [`crate::likelihood`]): it is not fitted at all, and
+//! [`RewardModel::learned`] stays false until a fit sees two classes.
 
 use super::data::{RatedSet, SegmentRows};
 use super::loss::{rating_terms, to_f64};
 use crate::adam::{owned_cpu, Adam};
-use mlrl_shared::config::RewardConfig;
+use mlrl_actors::policy::{OBS_CLIP, OBS_EPS};
+use mlrl_shared::config::{RewardConfig, RewardInputs, StopMetric};
 use mlrl_shared::seeding::Rng;
 use rand::seq::SliceRandom;
 use rand::{Rng as _, SeedableRng};
@@ -32,6 +54,8 @@ pub struct MemberFit {
     /// Training accuracy of the last epoch: the fraction of segments whose
     /// most probable class, in their minibatch, is their rating.
     pub accuracy: f64,
+    /// That fraction per class present in the rated set, averaged over them.
+    pub balanced_accuracy: f64,
 }
 
 /// One [`MemberFit`] per member.
@@ -120,7 +144,21 @@ pub struct RewardModel {
     sharpness: f64,
     batch: usize,
     max_epochs: usize,
+    min_epochs: usize,
     stop_accuracy: f64,
+    stop_metric: StopMetric,
+    /// Whether the members see the action (`reward.inputs`).
+    use_actions: bool,
+    /// `reward.standardize_obs`, and the statistics of the last fit (mean 0,
+    /// std 1 before it).
+    standardize_obs: bool,
+    obs_mean: Vec<f32>,
+    obs_std: Vec<f32>,
+    /// The task's action bounds with `reward.clip_actions` once set.
+    clip_actions: bool,
+    act_bounds: Option<(Vec<f32>, Vec<f32>)>,
+    /// Whether a fit has seen two classes or more.
+    learned: bool,
 }
 
 impl RewardModel {
@@ -148,7 +186,8 @@ impl RewardModel {
                 cfg.hidden
             ));
         }
-        let mut sizes = vec![obs_dim + act_dim];
+        let use_actions = cfg.inputs == RewardInputs::ObsAction;
+        let mut sizes = vec![obs_dim + if use_actions { act_dim } else { 0 }];
         sizes.extend(&cfg.hidden);
         sizes.push(1);
         let members = (0..cfg.ensemble)
@@ -162,8 +201,49 @@ impl RewardModel {
             sharpness: cfg.sharpness,
             batch: cfg.batch,
             max_epochs: cfg.max_epochs,
+            min_epochs: cfg.min_epochs,
             stop_accuracy: cfg.stop_accuracy,
+            stop_metric: cfg.stop_metric,
+            use_actions,
+            standardize_obs: cfg.standardize_obs,
+            obs_mean: vec![0.0; obs_dim],
+            obs_std: vec![1.0; obs_dim],
+            clip_actions: cfg.clip_actions,
+            act_bounds: None,
+            learned: false,
         })
+    }
+
+    /// Freezes the observation statistics the members standardise with
+    /// (`reward.standardize_obs`; a no-op without it): the learner's running
+    /// mean and variance, std = √(var + 1e-8) as PPO's. Set before each fit.
+    pub fn set_obs_stats(&mut self, mean: &[f64], var: &[f64]) {
+        assert_eq!((mean.len(), var.len()), (self.obs_dim, self.obs_dim));
+        if self.standardize_obs {
+            self.obs_mean = mean.iter().map(|&m| m as f32).collect();
+            self.obs_std = var.iter().map(|&v| (v + OBS_EPS).sqrt() as f32).collect();
+        }
+    }
+
+    /// The task's action bounds, which actions are clipped to with
+    /// `reward.clip_actions` (a no-op without it).
+    pub fn set_action_bounds(&mut self, low: &[f64], high: &[f64]) {
+        assert_eq!((low.len(), high.len()), (self.act_dim, self.act_dim));
+        if self.clip_actions {
+            let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect();
+            self.act_bounds = Some((f(low), f(high)));
+        }
+    }
+
+    /// Whether a fit has seen ratings of two classes or more: before that the
+    /// model is its random initialisation.
+    pub fn learned(&self) -> bool {
+        self.learned
+    }
+
+    /// Whether the members see the action.
+    pub fn uses_actions(&self) -> bool {
+        self.use_actions
     }
 
     pub fn ensemble(&self) -> usize {
@@ -184,11 +264,14 @@ impl RewardModel {
     pub fn fit(&mut self, data: &RatedSet, rng: &mut Rng) -> FitStats {
         let seeds: Vec<u64> = self.members.iter().map(|_| rng.gen()).collect();
         let n = data.len();
-        if n == 0 {
+        let present = data.class_counts().iter().filter(|&&c| c > 0).count();
+        if present < 2 {
+            // Zero loss and zero gradient: nothing to fit (module doc).
             let none = MemberFit {
                 epochs: 0,
                 loss: 0.0,
-                accuracy: 0.0,
+                accuracy: if n == 0 { 0.0 } else { 1.0 },
+                balanced_accuracy: if n == 0 { 0.0 } else { 1.0 },
             };
             return FitStats {
                 members: vec![none; self.members.len()],
@@ -198,6 +281,8 @@ impl RewardModel {
         let inputs = self.inputs(data.rows()).view([n as i64, steps, -1]);
         let (classes, k) = (self.classes, self.sharpness);
         let (batch, max_epochs, stop) = (self.batch, self.max_epochs, self.stop_accuracy);
+        let (min_epochs, metric) = (self.min_epochs, self.stop_metric);
+        let counts = data.class_counts().to_vec();
         let members = self.members.iter_mut().zip(seeds).map(|(member, seed)| {
             let mut order_rng = Rng::seed_from_u64(seed);
             let mut order: Vec<usize> = (0..n).collect();
@@ -205,10 +290,12 @@ impl RewardModel {
                 epochs: 0,
                 loss: 0.0,
                 accuracy: 0.0,
+                balanced_accuracy: 0.0,
             };
             while fit.epochs < max_epochs {
                 order.shuffle(&mut order_rng);
                 let (mut loss, mut correct) = (0.0, 0.0);
+                let mut correct_of = vec![0usize; classes];
                 for chunk in order.chunks(batch) {
                     let idx: Vec<i64> = chunk.iter().map(|&j| j as i64).collect();
                     let labels: Vec<u32> = chunk.iter().map(|&j| data.classes()[j]).collect();
@@ -225,19 +312,27 @@ impl RewardModel {
                     member.adam.step(member.lr);
                     loss += terms.loss.double_value(&[]) * chunk.len() as f64;
                     correct += terms.accuracy * chunk.len() as f64;
+                    for (&c, &ok) in labels.iter().zip(&terms.correct) {
+                        correct_of[c as usize] += ok as usize;
+                    }
                 }
                 fit.epochs += 1;
                 fit.loss = loss / n as f64;
                 fit.accuracy = correct / n as f64;
-                if fit.accuracy >= stop {
+                fit.balanced_accuracy = balanced(&correct_of, &counts);
+                let reached = match metric {
+                    StopMetric::Plain => fit.accuracy,
+                    StopMetric::Balanced => fit.balanced_accuracy,
+                };
+                if fit.epochs >= min_epochs && reached >= stop {
                     break;
                 }
             }
             fit
         });
-        FitStats {
-            members: members.collect(),
-        }
+        let members = members.collect();
+        self.learned = true;
+        FitStats { members }
     }
 
     /// The ensemble mean of r̂ for each of `rows` (observation, action) rows.
@@ -318,6 +413,12 @@ impl RewardModel {
         for (i, m) in self.members.iter().enumerate() {
             named.extend(m.adam.named_state(&format!("adam{i}.")));
         }
+        named.push(("input.obs_mean".into(), Tensor::from_slice(&self.obs_mean)));
+        named.push(("input.obs_std".into(), Tensor::from_slice(&self.obs_std)));
+        named.push((
+            "input.learned".into(),
+            Tensor::from_slice(&[self.learned as u8 as f32]),
+        ));
         Tensor::save_multi(&named, path).map_err(|e| format!("{}: {e}", path.display()))
     }
 
@@ -343,11 +444,26 @@ impl RewardModel {
                 )));
             }
         }
+        let vector = |name: &str, len: usize| -> Result<Vec<f32>, String> {
+            let t = stored
+                .get(name)
+                .ok_or_else(|| at(format!("no tensor {name}")))?;
+            let v = Vec::<f32>::try_from(t.to_kind(Kind::Float).view([-1]))
+                .map_err(|e| at(format!("{name}: {e}")))?;
+            if v.len() != len {
+                return Err(at(format!("{name} has {} values, expected {len}", v.len())));
+            }
+            Ok(v)
+        };
+        let obs_mean = vector("input.obs_mean", self.obs_dim)?;
+        let obs_std = vector("input.obs_std", self.obs_dim)?;
+        let learned = vector("input.learned", 1)?[0] != 0.0;
         for (i, m) in self.members.iter_mut().enumerate() {
             m.adam
                 .load_named_state(&stored, &format!("adam{i}."))
                 .map_err(at)?;
         }
+        (self.obs_mean, self.obs_std, self.learned) = (obs_mean, obs_std, learned);
         tch::no_grad(|| {
             for (name, var) in &named {
                 var.shallow_clone().copy_(&stored[name]);
@@ -386,9 +502,53 @@ impl RewardModel {
         self.rows_input(segments.obs(), segments.actions(), rows)
     }
 
+    /// Inputs `[rows, width]` as the module doc says: observations
+    /// standardised or raw, then (unless r̂ is r̂(s)) actions clipped or raw.
     fn rows_input(&self, obs: &[f32], actions: &[f32], rows: usize) -> Tensor {
-        let o = Tensor::from_slice(obs).view([rows as i64, self.obs_dim as i64]);
-        let a = Tensor::from_slice(actions).view([rows as i64, self.act_dim as i64]);
-        Tensor::cat(&[o, a], 1)
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let width = o + if self.use_actions { a } else { 0 };
+        let mut x = Vec::with_capacity(rows * width);
+        for r in 0..rows {
+            let ob = &obs[r * o..(r + 1) * o];
+            if self.standardize_obs {
+                let clip = OBS_CLIP as f32;
+                x.extend(
+                    ob.iter()
+                        .zip(self.obs_mean.iter().zip(&self.obs_std))
+                        .map(|(&v, (&m, &s))| ((v - m) / s).clamp(-clip, clip)),
+                );
+            } else {
+                x.extend_from_slice(ob);
+            }
+            if self.use_actions {
+                let ac = &actions[r * a..(r + 1) * a];
+                match &self.act_bounds {
+                    Some((lo, hi)) => x.extend(
+                        ac.iter()
+                            .zip(lo.iter().zip(hi))
+                            .map(|(&v, (&l, &h))| v.clamp(l, h)),
+                    ),
+                    None => x.extend_from_slice(ac),
+                }
+            }
+        }
+        Tensor::from_slice(&x).view([rows as i64, width as i64])
+    }
+}
+
+/// Per-class accuracy averaged over the classes with a segment: `correct[i]`
+/// of `counts[i]` right for each class i.
+fn balanced(correct: &[usize], counts: &[usize]) -> f64 {
+    let (sum, present) = correct
+        .iter()
+        .zip(counts)
+        .filter(|(_, &m)| m > 0)
+        .fold((0.0, 0), |(s, p), (&c, &m)| {
+            (s + c as f64 / m as f64, p + 1)
+        });
+    if present == 0 {
+        0.0
+    } else {
+        sum / present as f64
     }
 }

@@ -3,7 +3,7 @@
 
 use super::select::{self, disagreement_scores, entropy_scores, top};
 use super::*;
-use mlrl_shared::config::RewardConfig;
+use mlrl_shared::config::{RewardConfig, RewardInputs, StopMetric};
 use mlrl_shared::seeding::{rng, Purpose, Rng};
 use rand::Rng as _;
 
@@ -182,6 +182,157 @@ fn an_empty_rated_set_fits_nothing() {
     let set = RatedSet::new(OBS, ACT, STEPS, 4);
     let stats = model(&small_cfg(), 0).fit(&set, &mut rng(0, Purpose::RewardModel(0)));
     assert!(stats.members.iter().all(|m| m.epochs == 0));
+}
+
+#[test]
+fn a_rated_set_of_one_class_is_not_fitted_and_the_model_says_so() {
+    let (set, rows) = train_set(7);
+    let mut one = RatedSet::new(OBS, ACT, STEPS, 4);
+    for j in 0..50 {
+        one.push(rows.segment_obs(j), rows.segment_actions(j), 2)
+            .unwrap();
+    }
+    let mut m = model(&small_cfg(), 0);
+    let before = head(&m, &rows, 20);
+    let stats = m.fit(&one, &mut rng(0, Purpose::RewardModel(0)));
+    assert!(stats.members.iter().all(|f| f.epochs == 0), "{stats:?}");
+    assert!(!m.learned());
+    assert_eq!(
+        head(&m, &rows, 20),
+        before,
+        "a one-class fit changed the model"
+    );
+    // Two classes: fitted, and learned from then on.
+    m.fit(&set, &mut rng(0, Purpose::RewardModel(0)));
+    assert!(m.learned());
+    assert_ne!(head(&m, &rows, 20), before);
+}
+
+/// 97 % of the ratings class 0, 3 % class 1 (the top 3 % of true returns).
+fn dominant_set() -> RatedSet {
+    let mut r = rng(9, Purpose::Rater(0));
+    let (rows, returns) = synthetic(400, &mut r);
+    let mut sorted = returns.clone();
+    sorted.sort_by(f64::total_cmp);
+    let cut = sorted[388];
+    let mut set = RatedSet::new(OBS, ACT, STEPS, 4);
+    for (j, &g) in returns.iter().enumerate() {
+        let c = u32::from(g > cut);
+        set.push(rows.segment_obs(j), rows.segment_actions(j), c)
+            .unwrap();
+    }
+    set
+}
+
+#[test]
+fn the_fit_stops_on_the_balanced_accuracy_after_min_epochs() {
+    let set = dominant_set();
+    assert_eq!(set.class_counts()[1], 11);
+    let fit = |stop_metric, min_epochs| {
+        let cfg = RewardConfig {
+            stop_accuracy: 0.9,
+            stop_metric,
+            min_epochs,
+            max_epochs: 30,
+            ..small_cfg()
+        };
+        model(&cfg, 1).fit(&set, &mut rng(0, Purpose::RewardModel(0)))
+    };
+    // The dominant class passes the plain stop in the first epoch.
+    let plain = fit(StopMetric::Plain, 1);
+    assert!(plain.members.iter().all(|f| f.epochs == 1), "{plain:?}");
+    assert!(plain.members.iter().all(|f| f.accuracy >= 0.9));
+    // The balanced accuracy counts the minority class as much: more epochs,
+    // and the stop, when reached, is reached on it.
+    let balanced = fit(StopMetric::Balanced, 1);
+    for f in &balanced.members {
+        assert!(f.epochs > 1, "{balanced:?}");
+        assert!(f.balanced_accuracy >= 0.9 || f.epochs == 30, "{f:?}");
+    }
+    // min_epochs holds whatever the accuracy.
+    let at_least = fit(StopMetric::Plain, 7);
+    assert!(
+        at_least.members.iter().all(|f| f.epochs == 7),
+        "{at_least:?}"
+    );
+}
+
+#[test]
+fn inputs_are_clipped_standardised_or_left_out_as_configured() {
+    let (_, rows) = train_set(8);
+    let count = 60;
+    let obs = &rows.obs()[..count * OBS];
+    let act = &rows.actions()[..count * ACT];
+    // Actions beyond the bounds.
+    let far: Vec<f32> = act.iter().map(|&a| 3.0 * a.signum() + a).collect();
+    let at_bound: Vec<f32> = act.iter().map(|&a| a.signum()).collect();
+    let clip = |clip_actions| {
+        let mut m = model(
+            &RewardConfig {
+                clip_actions,
+                ..small_cfg()
+            },
+            3,
+        );
+        m.set_action_bounds(&[-1.0; ACT], &[1.0; ACT]);
+        m
+    };
+    let clipped = clip(true);
+    assert_eq!(
+        clipped.predict(obs, &far, count),
+        clipped.predict(obs, &at_bound, count)
+    );
+    let raw = clip(false);
+    assert_ne!(
+        raw.predict(obs, &far, count),
+        raw.predict(obs, &at_bound, count)
+    );
+    // r̂(s): the action does not matter at all.
+    let state_only = model(
+        &RewardConfig {
+            inputs: RewardInputs::Obs,
+            ..small_cfg()
+        },
+        3,
+    );
+    assert!(!state_only.uses_actions());
+    assert_eq!(
+        state_only.predict(obs, act, count),
+        state_only.predict(obs, &far, count)
+    );
+    // Standardised: observations and statistics moved and scaled together
+    // give the same r̂ (to f32 rounding); the statistics survive save/load.
+    let standardised = |shift: f64, scale: f64| {
+        let mut m = model(
+            &RewardConfig {
+                standardize_obs: true,
+                ..small_cfg()
+            },
+            3,
+        );
+        m.set_obs_stats(&[shift; OBS], &[scale * scale; OBS]);
+        m
+    };
+    let moved: Vec<f32> = obs.iter().map(|&o| 5.0 * o + 2.0).collect();
+    let a = standardised(0.0, 1.0).predict(obs, act, count);
+    let m = standardised(2.0, 5.0);
+    let b = m.predict(&moved, act, count);
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() < 1e-4, "{x} vs {y}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("reward.ot");
+    m.save(&path).unwrap();
+    let mut back = standardised(0.0, 1.0);
+    back.load(&path).unwrap();
+    assert_eq!(back.predict(&moved, act, count), b);
+    // Without the option the statistics are ignored.
+    let mut plain = model(&small_cfg(), 3);
+    plain.set_obs_stats(&[2.0; OBS], &[25.0; OBS]);
+    assert_eq!(
+        plain.predict(obs, act, count),
+        model(&small_cfg(), 3).predict(obs, act, count)
+    );
 }
 
 #[test]

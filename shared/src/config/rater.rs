@@ -11,6 +11,7 @@
 //! mistake = 0.1            # ε, default 0
 //! myopic_gamma = 0.99      # γ, default 1 (no discounting)
 //! skip_below = 5.0         # optional
+//! random_classes = false   # true: the floor, classes drawn uniformly, uninformative
 //! [calibration]            # optional: quantile bins
 //! history = 1000
 //! min_count = 100
@@ -59,6 +60,13 @@ pub struct RaterConfig {
     /// Bins at the quantiles of recent returns instead of the fixed range.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<Calibration>,
+    /// The floor of a learning claim: every class is drawn uniformly from
+    /// 0..n with the rater's generator, whatever the segment. A run rated so
+    /// goes through every step of its algorithm with ratings that carry no
+    /// information about the task, so what it reaches is what the rest of
+    /// the method does without learning from ratings.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub random_classes: bool,
 }
 
 /// Calibrated bins: edges at the k/n quantiles of the judged (after myopic
@@ -88,6 +96,10 @@ fn one() -> f64 {
     1.0
 }
 
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
 fn is_zero(n: &u32) -> bool {
     *n == 0
 }
@@ -112,6 +124,7 @@ impl RaterConfig {
             myopic_gamma: 1.0,
             skip_below: None,
             calibration: None,
+            random_classes: false,
         }
     }
 
@@ -268,6 +281,7 @@ mod tests {
                     history: 200,
                     min_count: 20
                 }),
+                random_classes: false,
             }
         );
         c.validate().unwrap();

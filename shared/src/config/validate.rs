@@ -137,6 +137,13 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
         "an integer ≥ 2 (the likelihood's bounds need two segments)",
     )?;
     at_least_one("reward.max_epochs", reward.max_epochs)?;
+    at_least_one("reward.min_epochs", reward.min_epochs)?;
+    check(
+        "reward.min_epochs",
+        reward.min_epochs,
+        reward.min_epochs <= reward.max_epochs,
+        &format!("at most reward.max_epochs = {}", reward.max_epochs),
+    )?;
     unit_half_open("reward.stop_accuracy", reward.stop_accuracy)?;
     positive("reward.sharpness", reward.sharpness)?;
     at_least_one("reward.candidates_factor", reward.candidates_factor)?;
