@@ -485,3 +485,62 @@ fn rating_section_defaults_labels_and_errors() {
         .unwrap_err()
         .contains("`random`"));
 }
+
+#[test]
+fn the_rater_protocols_expand_as_documented() {
+    // "paper": nothing changes (equal-width bins, the schedule as set).
+    let paper = load_text("protocol-paper", WALKER, &["rating.protocol=paper"]).unwrap();
+    assert_eq!(paper, load_text("protocol-none", WALKER, &[]).unwrap());
+    assert_eq!(paper.simulated_rater.calibration, None);
+    // "calibrated": quantile bins over every rating so far from the first
+    // round on, and the budget's rounds spread to 3/4 of the run.
+    let c = load_text(
+        "protocol-calibrated",
+        WALKER,
+        &[
+            "rating.protocol=calibrated",
+            "run.total_steps=1000000",
+            "rating.budget=1000",
+            "rating.round_size=100",
+            "rating.pretrain_steps=32000",
+        ],
+    )
+    .unwrap();
+    assert_eq!(
+        c.simulated_rater.calibration,
+        Some(Calibration {
+            history: 1000,
+            min_count: 100
+        })
+    );
+    // 10 rounds, the first at 32k and the last at 750k: 9 intervals.
+    assert_eq!(c.rating.round_every_steps, (750_000 - 32_000) / 9);
+    // A calibration table given by hand is kept; an interval shorter than a
+    // rollout becomes one rollout.
+    let text = format!("{WALKER}[simulated_rater.calibration]\nhistory = 300\nmin_count = 30\n");
+    let kept = load_text(
+        "protocol-kept",
+        &text,
+        &["rating.protocol=calibrated", "run.total_steps=40000"],
+    )
+    .unwrap();
+    assert_eq!(
+        kept.simulated_rater.calibration,
+        Some(Calibration {
+            history: 300,
+            min_count: 30
+        })
+    );
+    assert_eq!(kept.rating.round_every_steps, kept.rollout_steps() as u64);
+    // The expanded config is written out and reads back the same.
+    assert_eq!(
+        load_text("protocol-back", &c.to_toml_string(), &[]).unwrap(),
+        c
+    );
+    // An unknown protocol names the choices.
+    let e = load_text("protocol-bad", WALKER, &["rating.protocol=people"]).unwrap_err();
+    assert!(
+        e.0.contains("protocol") && e.0.contains("calibrated"),
+        "{e}"
+    );
+}
