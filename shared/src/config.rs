@@ -727,7 +727,7 @@ impl Config {
             });
         }
         let rounds = r.budget.div_ceil(r.round_size.max(1)) as u64;
-        let last = self.run.total_steps * 3 / 4;
+        let last = self.run.total_steps / 4 * 3 + self.run.total_steps % 4 * 3 / 4;
         r.round_every_steps = match rounds {
             0 | 1 => r.round_every_steps,
             _ => (last.saturating_sub(r.pretrain_steps) / (rounds - 1)).max(rollout.max(1)),
