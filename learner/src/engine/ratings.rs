@@ -386,11 +386,6 @@ impl Ratings {
         env_steps >= self.next_round_at && self.asked < self.budget && self.pending.is_empty()
     }
 
-    /// Whether the first round has been asked (pre-training is over).
-    pub fn started(&self) -> bool {
-        self.round > 0
-    }
-
     /// Queries outstanding.
     pub fn pending(&self) -> usize {
         self.pending.len()
