@@ -23,7 +23,7 @@
 //! What a checkpoint does not hold: libtorch's generator (tch cannot read
 //! it), which the learner therefore seeds afresh for every update from the
 //! run's seed and the iteration (`Purpose::TorchUpdate`); the ratings after
-//! the checkpoint, which stay in `ratings.jsonl` (see `ratings.rs`).
+//! the checkpoint, which stay in `ratings.jsonl` (see `ratings/link.rs`).
 
 use super::episodes::EpisodeReturns;
 use super::ratings::RatingsState;

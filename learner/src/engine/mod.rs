@@ -6,8 +6,8 @@
 //! ```text
 //! publish the policy (weights + observation normaliser, version v)
 //! receive the K actors' chunks of version v      (iceoryx2, read in place)
-//! cut segments; on the schedule, send queries    (ratings.rs)
-//! take ratings into the rated set and classes; fit the reward model
+//! cut segments; on the schedule, send queries    (ratings/rounds.rs, ratings/link.rs)
+//! take ratings into the feedback; fit the reward model (ratings/feedback.rs, reward/)
 //! relabel: the reward PPO trains on              (true, reward model, or PEBBLE's)
 //! PPO update (+ RbRL-KL's push-away)             (tch)
 //! evaluate, log a row of metrics.csv
@@ -164,9 +164,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
             config,
             &names,
             &run.path,
-            obs_dim,
-            action_dim,
-            layout.state_dim,
+            (obs_dim, action_dim, layout.state_dim),
         )?),
         (true, Some(found)) => {
             let (reward_file, bytes) =
@@ -176,22 +174,20 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                 config,
                 &names,
                 &run.path,
-                obs_dim,
-                action_dim,
-                layout.state_dim,
+                (obs_dim, action_dim, layout.state_dim),
                 state.context("a rating run's checkpoint without its rating state")?,
             )?;
             r.model.load(&reward_file).map_err(anyhow::Error::msg)?;
             eprintln!(
                 "mlrl-learner: resuming from {} ({} ratings stored after it to take again)",
                 found.dir.display(),
-                r.replay_left()
+                r.link.replay_left()
             );
             Some(r)
         }
     };
-    let kl =
-        (algorithm == Algorithm::RbrlKl).then(|| KlPush::new(&config.kl, config.rating.classes));
+    let kl = (algorithm == Algorithm::RbrlKl)
+        .then(|| KlPush::new(&config.kl, config.rating.classes, obs_dim + action_dim));
     let mut pretrain = (ratings.is_some() && config.reward.pretrain_entropy)
         .then(|| StateEntropy::new(config.reward.pretrain_knn));
     if let Some(found) = &resume {
@@ -418,7 +414,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                 let report: RoundReport = r.finish_round(normaliser.mean(), normaliser.var())?;
                 eprintln!(
                     "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
-                    report.round, r.rated.len(), report.class_counts, report.fit_s, report.pearson
+                    report.round, r.feedback.len(), report.class_counts, report.fit_s, report.pearson
                 );
                 if let Some(only) = one_class(&report.class_counts) {
                     eprintln!(
@@ -439,7 +435,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                     })?;
                 }
             }
-            rating_row.insert("ratings".into(), r.rated.len() as f64);
+            rating_row.insert("ratings".into(), r.feedback.len() as f64);
             rating_row.insert("rounds".into(), r.rounds() as f64);
         }
 
@@ -484,7 +480,7 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                     (vec![0.0; m.len()], vec![1.0 - OBS_EPS; v.len()])
                 };
                 let gaussians = r
-                    .class_stats
+                    .feedback
                     .gaussians(&m, &v, push.ridge, push.weights.len())?;
                 let mut term = |ctx: &MinibatchCtx| {
                     let t = push
