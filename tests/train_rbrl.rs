@@ -8,7 +8,8 @@
 //! - a rater that sends an out-of-range class or an unknown segment gets a
 //!   refusal with the reason, and the run goes on;
 //! - the run config's `[simulated_rater]` noise reaches the rater it starts;
-//! - RbRL-KL logs its terms, and both learn cartpole-balance from ratings.
+//! - RbRL-KL logs its terms, is RbRL until its first KL update (and with
+//!   `kl.coef = 0` throughout), and both learn cartpole-balance from ratings.
 
 mod common;
 
@@ -376,6 +377,53 @@ fn rbrl_kl_logs_its_terms() {
     assert!(
         term.is_finite() && term <= 0.0,
         "push-away: a non-positive loss term, {term}"
+    );
+}
+
+/// The paired design of RbRL-KL against RbRL (docs/results, issue 25): the
+/// two runs of one seed are the same run up to the first KL update, so
+/// their difference is the term's; and with `kl.coef = 0` RbRL-KL is RbRL
+/// bit for bit, every column they share equal.
+#[test]
+fn rbrl_kl_is_rbrl_until_its_first_kl_update_and_with_coef_0_throughout() {
+    let dir = scratch("rbrl-kl-paired");
+    let run = |name: &str, sets: &[&str]| {
+        let runs = dir.join(name);
+        let mut all = TINY_RBRL.to_vec();
+        all.extend_from_slice(sets);
+        let out = mlrl(&args(runs.to_str().unwrap(), &all));
+        assert!(out.status.success(), "{}", stderr(&out));
+        metrics_without_time(&runs.join("cartpole-balance-seed0/metrics.csv"))
+    };
+    let rbrl = run("rbrl", &[]);
+    let kl0 = run("kl0", &["run.algorithm=rbrl-kl", "kl.coef=0"]);
+    let kl = run("kl", &["run.algorithm=rbrl-kl"]);
+    // The columns RbRL has, from each run: RbRL-KL's own (kl_*) aside.
+    let shared = |m: &[Vec<String>]| -> Vec<Vec<String>> {
+        let keep: Vec<usize> = rbrl[0]
+            .iter()
+            .map(|c| m[0].iter().position(|d| d == c).expect("an RbRL column"))
+            .collect();
+        m.iter()
+            .map(|row| keep.iter().map(|&i| row[i].clone()).collect())
+            .collect()
+    };
+    assert!(kl0[0].iter().any(|c| c == "kl_term"), "{:?}", kl0[0]);
+    assert_eq!(shared(&kl0), rbrl, "kl.coef = 0 is RbRL");
+    // With the term: equal while no class is rated (no KL update yet),
+    // then apart.
+    let col = rbrl[0].iter().position(|c| c == "ratings").unwrap();
+    let with_kl = shared(&kl);
+    let before = rbrl[1..].iter().take_while(|r| r[col] == "0").count();
+    assert!(
+        before >= 1 && before < rbrl.len() - 1,
+        "{before} rows before the first round"
+    );
+    assert_eq!(with_kl[..=before], rbrl[..=before]);
+    assert_ne!(
+        with_kl[before + 1..],
+        rbrl[before + 1..],
+        "the KL term acts"
     );
 }
 

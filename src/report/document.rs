@@ -161,6 +161,8 @@ pub fn markdown(doc: &Document) -> String {
     out += &table3_caveat(doc);
     out += "\n";
     out += &render::markdown_floor_ceiling(doc.tables);
+    out += "\n## RbRL-KL against RbRL, paired by seed\n\n";
+    out += &render::markdown_paired(doc.tables);
     out += "\n## Missing runs\n\n";
     let _ = writeln!(out, "### Runs not counted ({})\n", missing.len());
     if missing.is_empty() {
@@ -210,6 +212,7 @@ pub fn markdown(doc: &Document) -> String {
     out += "table2.csv, table3.csv (full precision; Welch's t is RbRL-KL minus RbRL), \
             table2.tex, table3.tex (booktabs; tables.tex has both and the cells short of seeds), missing.csv (the runs not counted), \
             floor_ceiling.csv (every rating cell's floor, ceiling and class histogram), \
+            paired.csv (RbRL-KL against RbRL paired by seed), \
             missing_cells.csv (the cells short of seeds), curves/ (the figures).\n";
     out
 }

@@ -23,6 +23,7 @@
 //! `simulated_rater.random_classes`, `rating.protocol` and
 //! `simulated_rater.calibration.*`, paper if it names none), and is unplaced if the point lacks one.
 //! The final return of a run is the last `eval.csv` row's `return_mean`,
+//! and its paired metric the mean of the last [`LAST_EVALS`] rows', both
 //! counted only when `status.json` says `done`; a finished rating run's
 //! ratings are the last row of its `rating_metrics.csv` ([`ratings`]), if
 //! it has one.
@@ -162,7 +163,24 @@ impl Run {
             _ => None,
         }
     }
+
+    /// The paired comparison's metric, if the run counts: the mean of its
+    /// last [`LAST_EVALS`] evaluations' `return_mean` (all of them if it has
+    /// fewer).
+    pub fn last_evals_mean(&self) -> Option<f64> {
+        match &self.outcome {
+            Outcome::Finished { evals } if !evals.is_empty() => {
+                let last = &evals[evals.len().saturating_sub(LAST_EVALS)..];
+                Some(last.iter().map(|r| r.return_mean).sum::<f64>() / last.len() as f64)
+            }
+            _ => None,
+        }
+    }
 }
+
+/// Evaluations averaged into the paired comparison's metric (issue 25: fixed
+/// in advance, the last 5).
+pub const LAST_EVALS: usize = 5;
 
 /// What the gathered folder was.
 #[derive(Clone, Debug, PartialEq)]
@@ -402,27 +420,33 @@ impl Gathered {
     /// aside), with the final returns of its finished runs and the sum of
     /// their ratings; in key order.
     pub fn cells(&self) -> Vec<Cell> {
-        let mut cells: BTreeMap<CellKey, (Vec<f64>, Tally)> = BTreeMap::new();
+        type Acc = (Vec<f64>, Vec<(u64, f64)>, Tally);
+        let mut cells: BTreeMap<CellKey, Acc> = BTreeMap::new();
         for run in &self.runs {
             let Some(key) = &run.key else { continue };
             if matches!(run.outcome, Outcome::Duplicate { .. }) {
                 continue;
             }
-            let (returns, tally) = cells.entry(key.cell()).or_default();
+            let (returns, by_seed, tally) = cells.entry(key.cell()).or_default();
             returns.extend(run.final_return());
+            by_seed.extend(run.last_evals_mean().map(|m| (key.seed, m)));
             if let (Some(r), Some(_)) = (&run.ratings, run.final_return()) {
                 tally.add(r);
             }
         }
         cells
             .into_iter()
-            .map(|(k, (final_returns, ratings))| Cell {
-                task: k.task,
-                algorithm: k.algorithm,
-                n: k.n,
-                protocol: k.protocol,
-                final_returns,
-                ratings,
+            .map(|(k, (final_returns, mut by_seed, ratings))| {
+                by_seed.sort_by_key(|(seed, _)| *seed);
+                Cell {
+                    task: k.task,
+                    algorithm: k.algorithm,
+                    n: k.n,
+                    protocol: k.protocol,
+                    final_returns,
+                    last_evals: by_seed,
+                    ratings,
+                }
             })
             .collect()
     }

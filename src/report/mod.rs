@@ -28,6 +28,7 @@
 pub mod curves;
 pub mod document;
 pub mod gather;
+pub mod paired;
 pub mod paper;
 pub mod plot;
 pub mod ratings;

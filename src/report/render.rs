@@ -22,7 +22,7 @@
 //! shares of the ratings as whole percent joined by `/` (`71/20/6/3`),
 //! and its CSV the counts as well (`710/200/60/30`).
 
-use super::tables::{FloorCeilingRow, MissingRun, Tables};
+use super::tables::{FloorCeilingRow, MissingRun, PairedRow, Tables};
 use super::{Algorithm, Protocol};
 use std::fmt::Write;
 
@@ -283,6 +283,115 @@ pub fn floor_ceiling_csv(t: &Tables) -> String {
                 } else {
                     String::new()
                 },
+            ]
+        }),
+    )
+}
+
+fn ci_text(r: &PairedRow) -> Option<String> {
+    r.diff.map(|(m, lo, hi)| {
+        format!(
+            "{} [{}, {}]",
+            signed(Some(m)).unwrap_or_default(),
+            signed(Some(lo)).unwrap_or_default(),
+            signed(Some(hi)).unwrap_or_default()
+        )
+    })
+}
+
+/// RbRL-KL against RbRL paired by seed as Markdown (no heading).
+pub fn markdown_paired(t: &Tables) -> String {
+    let mut out = String::new();
+    if t.paired.is_empty() {
+        out += "No task, n and protocol has RbRL and RbRL-KL runs of the same seed.\n";
+        return out;
+    }
+    out += "| task | n | pairs | RbRL | RbRL-KL | KL − RbRL [95 % CI] | % | paper % | Wilcoxon p | Holm p | verdict |\n";
+    out += "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n";
+    for r in &t.paired {
+        let verdict = match (r.counted, r.holm_p, r.diff) {
+            (false, _, _) => "not counted: no multi-level information".to_string(),
+            (true, Some(p), Some((m, _, _))) if p < 0.05 => if m > 0.0 {
+                "RbRL-KL better"
+            } else {
+                "RbRL-KL worse"
+            }
+            .to_string(),
+            (true, Some(_), _) => "no difference shown".to_string(),
+            (true, None, _) => DASH.to_string(),
+        };
+        let _ = writeln!(
+            out,
+            "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {verdict} |",
+            esc(&r.task),
+            protocol_suffix(Some(r.protocol)),
+            r.n,
+            r.pairs,
+            cell(fixed(r.rbrl_mean)),
+            cell(fixed(r.kl_mean)),
+            cell(ci_text(r)),
+            cell(signed(r.pct)),
+            cell(signed(r.paper_pct)),
+            cell(p_value(r.wilcoxon.map(|w| w.p))),
+            cell(p_value(r.holm_p)),
+        );
+    }
+    let _ = write!(
+        out,
+        "\nPaired by seed (the two runs of a seed share everything up to the first KL \
+         update). Metric: each run's mean of its last {} evaluations. KL − RbRL: the mean \
+         of the per-seed differences, with its 95 % percentile bootstrap interval ({} \
+         resamples, a fixed seed); %: that difference over RbRL's mean; paper %: Table 3 \
+         as printed. Wilcoxon: the exact two-sided signed-rank p; Holm: that p corrected \
+         across the rows whose verdict counts (both cells with multi-level ratings), \
+         the verdict at Holm p < 0.05.\n",
+        super::gather::LAST_EVALS,
+        super::paired::RESAMPLES
+    );
+    out
+}
+
+/// The paired comparison as CSV, one row per task × n × protocol with pairs.
+pub fn paired_csv(t: &Tables) -> String {
+    let header = [
+        "task",
+        "n",
+        "protocol",
+        "pairs",
+        "rbrl_mean",
+        "kl_mean",
+        "diff_mean",
+        "diff_ci_low",
+        "diff_ci_high",
+        "diff_pct",
+        "paper_improvement_pct",
+        "wilcoxon_n",
+        "wilcoxon_w_plus",
+        "wilcoxon_p",
+        "holm_p",
+        "counted",
+    ];
+    csv_text(
+        header,
+        t.paired.iter().map(|r| {
+            let w = r.wilcoxon;
+            [
+                r.task.clone(),
+                r.n.to_string(),
+                r.protocol.name().to_string(),
+                r.pairs.to_string(),
+                num(r.rbrl_mean),
+                num(r.kl_mean),
+                num(r.diff.map(|d| d.0)),
+                num(r.diff.map(|d| d.1)),
+                num(r.diff.map(|d| d.2)),
+                num(r.pct),
+                num(r.paper_pct),
+                w.map(|w| w.n.to_string()).unwrap_or_default(),
+                num(w.map(|w| w.w_plus)),
+                num_e(w.map(|w| w.p)),
+                num_e(r.holm_p),
+                u8::from(r.counted).to_string(),
             ]
         }),
     )

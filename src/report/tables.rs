@@ -20,12 +20,19 @@
 //! dropped and counted there. Two cells with the same key, or an n or a
 //! protocol on the wrong kind of algorithm, are an error.
 //!
+//! RbRL-KL against RbRL paired by seed ([`PairedRow`], for every task, n
+//! and protocol where both have seeds in common): the per-seed difference
+//! of the mean of the last evaluations, its mean with a bootstrap interval,
+//! Wilcoxon's signed-rank p and that p Holm-corrected across the rows whose
+//! verdict counts (both cells with multi-level ratings).
+//!
 //! The floor of a rating cell is the floor cell (`random_classes`) of its
 //! task, algorithm and n; its ceiling is PPO (the true reward) of its task.
 //! Its share of the way is `(mean − floor) / (ceiling − floor)` of the
 //! means, and whether it is above its floor is Welch's one-sided test of
 //! cell > floor ([`Welch::p_greater`]).
 
+use super::paired;
 use super::paper::PaperTable;
 use super::ratings::Tally;
 use super::stats::{welch, Summary, Welch};
@@ -44,6 +51,9 @@ pub struct Cell {
     pub protocol: Option<Protocol>,
     /// One final return per seed, in any order.
     pub final_returns: Vec<f64>,
+    /// Per seed, in seed order: the mean of its last evaluations
+    /// ([`super::gather::LAST_EVALS`]), the paired comparison's metric.
+    pub last_evals: Vec<(u64, f64)>,
     /// The ratings of its finished seeds (empty for a baseline).
     pub ratings: Tally,
 }
@@ -172,6 +182,36 @@ impl Table3Row {
     }
 }
 
+/// RbRL-KL against RbRL for one task, n and protocol, seed by seed: the
+/// metric is each run's mean of its last evaluations, the difference
+/// RbRL-KL − RbRL of the same seed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairedRow {
+    pub task: String,
+    pub n: u32,
+    /// Never the floor.
+    pub protocol: Protocol,
+    /// Seeds finished in both cells.
+    pub pairs: usize,
+    /// The metric's mean over those seeds, RbRL and RbRL-KL.
+    pub rbrl_mean: Option<f64>,
+    pub kl_mean: Option<f64>,
+    /// Mean difference and its 95 % bootstrap interval ([`paired::bootstrap_ci`]).
+    pub diff: Option<(f64, f64, f64)>,
+    /// Exact Wilcoxon signed-rank test of the differences.
+    pub wilcoxon: Option<paired::Wilcoxon>,
+    /// Its p after Holm's correction across the table's counted rows.
+    pub holm_p: Option<f64>,
+    /// Whether the verdict counts: both cells' ratings have multi-level
+    /// information (two classes or more with ≥ 5 % each); rows without
+    /// ratings known count.
+    pub counted: bool,
+    /// The mean difference as a percentage of RbRL's mean.
+    pub pct: Option<f64>,
+    /// The paper's Table 3 figure.
+    pub paper_pct: Option<f64>,
+}
+
 /// A rating cell beside its floor and ceiling, with its ratings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FloorCeilingRow {
@@ -234,6 +274,9 @@ pub struct Tables {
     pub table3: Vec<Table3Row>,
     /// Every rating row of Table 2 with a cell, in its order.
     pub floor_ceiling: Vec<FloorCeilingRow>,
+    /// RbRL-KL against RbRL paired by seed, one row per task × n × protocol
+    /// where both cells have a pair.
+    pub paired: Vec<PairedRow>,
     pub missing: Vec<MissingRun>,
 }
 
@@ -290,6 +333,7 @@ pub fn build(
         table2: Vec::new(),
         table3: Vec::new(),
         floor_ceiling: Vec::new(),
+        paired: Vec::new(),
         missing: Vec::new(),
     };
     let floor = Some(Protocol::Floor);
@@ -383,10 +427,66 @@ pub fn build(
                     paper_pct: paper.improvement_pct(task, n),
                     paper_welch: pkl.zip(prb).and_then(|(k, r)| welch(&k, &r)),
                 });
+                let (Some(rb), Some(kl)) = (
+                    find(task, Algorithm::Rbrl, Some(n), Some(p)),
+                    find(task, Algorithm::RbrlKl, Some(n), Some(p)),
+                ) else {
+                    continue;
+                };
+                if let Some(row) = paired_row(rb, kl, paper.improvement_pct(task, n)) {
+                    tables.paired.push(row);
+                }
             }
         }
     }
+    let ps: Vec<Option<f64>> = tables
+        .paired
+        .iter()
+        .map(|r| r.wilcoxon.filter(|_| r.counted).map(|w| w.p))
+        .collect();
+    for (r, adj) in tables.paired.iter_mut().zip(paired::holm(&ps)) {
+        r.holm_p = adj;
+    }
     Ok(tables)
+}
+
+/// The paired row of `rb` and `kl` (one task, n and protocol); `None` when
+/// no seed finished in both.
+fn paired_row(rb: &Cell, kl: &Cell, paper_pct: Option<f64>) -> Option<PairedRow> {
+    let pairs: Vec<(f64, f64)> = rb
+        .last_evals
+        .iter()
+        .filter(|(_, x)| x.is_finite())
+        .filter_map(|(seed, x)| {
+            kl.last_evals
+                .iter()
+                .find(|(s, y)| s == seed && y.is_finite())
+                .map(|(_, y)| (*x, *y))
+        })
+        .collect();
+    if pairs.is_empty() {
+        return None;
+    }
+    let n = pairs.len() as f64;
+    let rbrl_mean = pairs.iter().map(|p| p.0).sum::<f64>() / n;
+    let kl_mean = pairs.iter().map(|p| p.1).sum::<f64>() / n;
+    let d: Vec<f64> = pairs.iter().map(|(x, y)| y - x).collect();
+    let diff = paired::bootstrap_ci(&d, paired::BOOTSTRAP_SEED);
+    let informative = |t: &Tally| t.runs == 0 || !t.no_multi_level();
+    Some(PairedRow {
+        task: rb.task.clone(),
+        n: rb.n.expect("a rating cell has an n"),
+        protocol: rb.protocol.expect("a rating cell has a protocol"),
+        pairs: pairs.len(),
+        rbrl_mean: Some(rbrl_mean),
+        kl_mean: Some(kl_mean),
+        diff,
+        wilcoxon: paired::wilcoxon(&d),
+        holm_p: None,
+        counted: informative(&rb.ratings) && informative(&kl.ratings),
+        pct: (rbrl_mean != 0.0).then(|| 100.0 * (kl_mean - rbrl_mean) / rbrl_mean),
+        paper_pct,
+    })
 }
 
 /// One grid cell's finite seed count, summary (two seeds or more) and, if it
@@ -437,6 +537,11 @@ pub(crate) fn cell(task: &str, algorithm: Algorithm, n: u32, final_returns: &[f6
         n: Some(n),
         protocol: Some(Protocol::Paper),
         final_returns: final_returns.to_vec(),
+        last_evals: final_returns
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| (i as u64, x))
+            .collect(),
         ratings: Tally::default(),
     }
 }
@@ -769,5 +874,85 @@ mod tests {
         let t = build(&flat, &Grid::of(&flat), &PaperTable::bundled(), 2).unwrap();
         assert_eq!(t.floor_ceiling[0].share(), None);
         assert!(t.floor_ceiling[0].p_above_floor().is_some());
+    }
+
+    #[test]
+    fn rbrl_kl_and_rbrl_are_paired_by_seed() {
+        // KL beats RbRL by 10 % on each of five seeds: the mean difference
+        // is 30, every difference positive (exact Wilcoxon p = 2/32).
+        let cells = [
+            cell("walker-walk", Rbrl, 4, &[100.0, 200.0, 300.0, 400.0, 500.0]),
+            cell(
+                "walker-walk",
+                RbrlKl,
+                4,
+                &[110.0, 220.0, 330.0, 440.0, 550.0],
+            ),
+        ];
+        let t = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 5).unwrap();
+        assert_eq!(t.paired.len(), 1);
+        let r = &t.paired[0];
+        assert_eq!((r.task.as_str(), r.n, r.pairs), ("walker-walk", 4, 5));
+        assert_eq!((r.rbrl_mean, r.kl_mean), (Some(300.0), Some(330.0)));
+        let (m, lo, hi) = r.diff.unwrap();
+        assert_eq!(m, 30.0);
+        assert!(
+            (10.0..30.0).contains(&lo) && (30.0..=50.0).contains(&hi),
+            "{lo} {hi}"
+        );
+        assert!((r.pct.unwrap() - 10.0).abs() < 1e-12);
+        assert!((r.wilcoxon.unwrap().p - 0.0625).abs() < 1e-12);
+        assert_eq!(r.holm_p, Some(r.wilcoxon.unwrap().p)); // a family of one
+        assert!(r.counted);
+        assert_eq!(
+            r.paper_pct,
+            PaperTable::bundled().improvement_pct("walker-walk", 4)
+        );
+
+        // Only seeds in both cells pair, whatever the order of the returns.
+        let rb = Cell {
+            last_evals: vec![(0, 10.0), (1, 20.0), (2, 30.0)],
+            ..cell("walker-walk", Rbrl, 4, &[10.0, 20.0, 30.0])
+        };
+        let kl = Cell {
+            last_evals: vec![(1, 25.0), (2, 50.0), (3, 0.0)],
+            ..cell("walker-walk", RbrlKl, 4, &[25.0, 50.0, 0.0])
+        };
+        let t = build(&[rb, kl], &Grid::empty(), &PaperTable::bundled(), 3).unwrap();
+        let r = &t.paired[0];
+        assert_eq!(r.pairs, 2);
+        assert_eq!(r.diff.map(|d| d.0), Some(12.5)); // (5 + 20) / 2
+    }
+
+    #[test]
+    fn holm_runs_over_the_counted_rows_only() {
+        let tally = |classes: &[u64]| Tally {
+            runs: 5,
+            classes: classes.to_vec(),
+            learned_known: 0,
+            never_fitted: 0,
+        };
+        let up = [1.0, 2.0, 3.0, 4.0, 5.0];
+        let up2 = [2.0, 4.0, 6.0, 8.0, 10.0];
+        let cells = [
+            cell("cartpole-balance", Rbrl, 4, &up),
+            cell("cartpole-balance", RbrlKl, 4, &up2),
+            cell("walker-walk", Rbrl, 4, &up),
+            cell("walker-walk", RbrlKl, 4, &up2),
+            // One class holds every rating: reported, not counted.
+            Cell {
+                ratings: tally(&[1000, 0, 0, 0]),
+                ..cell("cheetah-run", Rbrl, 4, &up)
+            },
+            cell("cheetah-run", RbrlKl, 4, &up2),
+        ];
+        let t = build(&cells, &Grid::of(&cells), &PaperTable::bundled(), 5).unwrap();
+        let by = |task: &str| t.paired.iter().find(|r| r.task == task).unwrap();
+        let p = by("cartpole-balance").wilcoxon.unwrap().p;
+        assert!((by("cartpole-balance").holm_p.unwrap() - 2.0 * p).abs() < 1e-12);
+        assert!((by("walker-walk").holm_p.unwrap() - 2.0 * p).abs() < 1e-12);
+        let cheetah = by("cheetah-run");
+        assert!(!cheetah.counted);
+        assert!(cheetah.wilcoxon.is_some() && cheetah.holm_p.is_none());
     }
 }
