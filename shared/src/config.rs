@@ -485,8 +485,12 @@ pub struct KlConfig {
     pub coef: f64,
     /// How each KL is bounded: `"hinge"`, `"clip"`, `"tanh"` or `"none"`.
     pub bound: KlBound,
-    /// The divergence (nats) at which the bound saturates.
+    /// The divergence at which the bound saturates, in `target_unit`s.
     pub target: f64,
+    /// `"nats"`: `target` is the divergence; `"nats_per_dim"`: the
+    /// divergence is `target` × the dimension of the (observation, action)
+    /// rows, so that one setting bounds a 6- and a 90-dimensional task alike.
+    pub target_unit: KlTargetUnit,
     /// `"push"` (the paper's stated intent) or `"pull"` (its printed sign).
     pub direction: KlDirection,
     /// Ridge added to every covariance's diagonal (in normalised units).
@@ -501,6 +505,14 @@ pub enum KlBound {
     Clip,
     Tanh,
     None,
+}
+
+/// What [`KlConfig::target`] counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KlTargetUnit {
+    Nats,
+    NatsPerDim,
 }
 
 /// The sign of the KL term.
@@ -661,6 +673,7 @@ impl Default for KlConfig {
             coef: 0.01,
             bound: KlBound::Hinge,
             target: 10.0,
+            target_unit: KlTargetUnit::Nats,
             direction: KlDirection::Push,
             ridge: 1e-3,
         }

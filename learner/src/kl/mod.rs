@@ -24,6 +24,9 @@
 //! floor at 0; `none` is the unbounded ablation. Note that the cheapest way
 //! for πθ to raise `KL(Dᵢ‖Dπ)` is to narrow its action distribution where
 //! `Dᵢ` has mass; the target is what limits that, so keep it moderate.
+//! A KL between Gaussians grows with their dimension (quadruped-walk's
+//! 90-dimensional rows sit at 98–152 nats, past any 10-nat hinge), so
+//! `target_unit = "nats_per_dim"` scales the target with it.
 //!
 //! Parts: [`classes`] (the class moments as ratings arrive, and the class
 //! Gaussians), [`policy`] (`Dπ` from a minibatch), [`divergence`] (KL in
@@ -41,7 +44,7 @@ pub use divergence::TorchGaussian;
 pub use policy::PolicyBatch;
 
 use anyhow::{ensure, Result};
-use mlrl_shared::config::{KlBound, KlConfig, KlDirection};
+use mlrl_shared::config::{KlBound, KlConfig, KlDirection, KlTargetUnit};
 use tch::{Kind, Tensor};
 
 /// The term's settings, from `[kl]` and the number of rating classes.
@@ -51,6 +54,7 @@ pub struct KlPush {
     pub weights: Vec<f64>,
     pub coef: f64,
     pub bound: KlBound,
+    /// In nats (`[kl] target_unit` applied).
     pub target: f64,
     pub direction: KlDirection,
     /// Ridge on both sides' covariances, in the standardised space.
@@ -86,13 +90,17 @@ impl KlTerms {
 }
 
 impl KlPush {
-    /// From the config: ω = `cfg.weights(classes)` (the paper's by default).
-    pub fn new(cfg: &KlConfig, classes: u32) -> Self {
+    /// From the config: ω = `cfg.weights(classes)` (the paper's by default);
+    /// the target in nats for rows of dimension `dim` (observation + action).
+    pub fn new(cfg: &KlConfig, classes: u32, dim: usize) -> Self {
         KlPush {
             weights: cfg.weights(classes),
             coef: cfg.coef,
             bound: cfg.bound,
-            target: cfg.target,
+            target: match cfg.target_unit {
+                KlTargetUnit::Nats => cfg.target,
+                KlTargetUnit::NatsPerDim => cfg.target * dim as f64,
+            },
             direction: cfg.direction,
             ridge: cfg.ridge,
         }

@@ -433,9 +433,17 @@ fn class_stats_round_trip_through_json_and_bytes() {
 #[test]
 fn config_weights_reach_the_term() {
     let cfg = KlConfig::default();
-    let p = KlPush::new(&cfg, 4);
+    let p = KlPush::new(&cfg, 4, 30);
     assert_eq!(p.weights, vec![1.0, 0.5, 0.25]);
     assert_eq!((p.bound, p.direction), (KlBound::Hinge, KlDirection::Push));
+    assert_eq!(p.target, 10.0, "nats: whatever the dimension");
+    let per_dim = KlConfig {
+        target: 1.5,
+        target_unit: mlrl_shared::config::KlTargetUnit::NatsPerDim,
+        ..KlConfig::default()
+    };
+    assert_eq!(KlPush::new(&per_dim, 4, 30).target, 45.0);
+    assert_eq!(KlPush::new(&per_dim, 4, 6).target, 9.0);
 }
 
 /// Timing, not a check: `cargo test -p mlrl-learner --lib kl::tests::time_ -- --ignored --nocapture`.
