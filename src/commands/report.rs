@@ -12,6 +12,7 @@
 //! table2.tex table3.tex           booktabs tables
 //! tables.tex                      both, and the cells short of seeds
 //! floor_ceiling.csv               every rating cell's floor, ceiling and ratings
+//! paired.csv                      RbRL-KL against RbRL paired by seed
 //! missing.csv                     the runs not counted, with why
 //! missing_cells.csv               the cells short of seeds
 //! curves/<task>_n<k>.svg, .png    Figure 2, one per task × n with a finished run
@@ -96,6 +97,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     write("table3.tex", &render::latex_table3(&tables))?;
     write("tables.tex", &render::latex(&tables))?;
     write("floor_ceiling.csv", &render::floor_ceiling_csv(&tables))?;
+    write("paired.csv", &render::paired_csv(&tables))?;
     write("missing_cells.csv", &render::missing_csv(&tables))?;
     write(
         "missing.csv",
