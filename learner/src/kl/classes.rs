@@ -224,7 +224,7 @@ impl ClassStats {
             if matches!(self.cache.per_class[c], Some((v, _)) if v == version) {
                 continue;
             }
-            let g = standardised(&self.classes[c], &shift, &scale, ridge)
+            let g = Gaussian::from_moments(&self.classes[c], &shift, &scale, ridge)
                 .with_context(|| format!("class {c} Gaussian"))?;
             self.cache.per_class[c] = Some((version, g));
             changed = true;
@@ -296,28 +296,6 @@ impl PartialEq for ClassStats {
             && self.classes == other.classes
             && self.versions == other.versions
     }
-}
-
-/// The Gaussian of `m` after `x ↦ (x − shift)/scale`, with `ridge·I` added to
-/// the sample covariance; `None` with fewer than k + 1 rows.
-fn standardised(m: &Moments, shift: &[f64], scale: &[f64], ridge: f64) -> Result<Option<Gaussian>> {
-    let k = m.dim();
-    if m.count() < k as u64 + 1 {
-        return Ok(None);
-    }
-    let mean: Vec<f64> = (0..k)
-        .map(|i| (m.mean()[i] - shift[i]) / scale[i])
-        .collect();
-    let denom = (m.count() - 1) as f64;
-    let m2 = m.m2();
-    let mut cov = vec![0.0; k * k];
-    for i in 0..k {
-        for j in 0..k {
-            cov[i * k + j] = m2[i * k + j] / (scale[i] * scale[j]) / denom;
-        }
-        cov[i * k + i] += ridge;
-    }
-    Ok(Some(Gaussian::new(mean, cov)?))
 }
 
 /// Stacks the Gaussians into Double tensors.

@@ -168,6 +168,23 @@ fn gaussian_entropy(log_std: &Tensor) -> Tensor {
         .mean(Kind::Float)
 }
 
+/// The places in the per-minibatch statistics vector (one tensor, summed
+/// on the device over an update's minibatches, read back once): the policy
+/// half's six ([`Ppo::policy_loss`]), then the value loss and the gradient norm.
+mod stat {
+    pub const POLICY_LOSS: usize = 0;
+    pub const ENTROPY: usize = 1;
+    pub const APPROX_KL: usize = 2;
+    pub const CLIP_FRACTION: usize = 3;
+    /// policy loss − entropy_coef · entropy.
+    pub const POLICY_HALF: usize = 4;
+    /// The hook's term (0 without one).
+    pub const HOOK_TERM: usize = 5;
+    pub const VALUE_LOSS: usize = 6;
+    pub const GRAD_NORM: usize = 7;
+    pub const LEN: usize = 8;
+}
+
 impl Ppo {
     /// The networks for `obs_dim` → `action_dim` with `cfg`'s hidden sizes and
     /// activation on `device`: policy mean MLP `[obs_dim, policy_hidden...,
@@ -341,7 +358,7 @@ impl Ppo {
 
         // Sums over minibatches, kept on the device (one sync at the end):
         // `policy_loss`'s six statistics, the value loss, the grad norm.
-        let mut sums = Tensor::zeros([8], (Kind::Float, self.device));
+        let mut sums = Tensor::zeros([stat::LEN as i64], (Kind::Float, self.device));
         let mut last = None;
         let mut extra_sums: Vec<(String, f64, usize)> = Vec::new();
         let mut steps = 0;
@@ -389,6 +406,7 @@ impl Ppo {
                         self.adam.step(lr);
                     }
                     tch::no_grad(|| {
+                        // stat::VALUE_LOSS and stat::GRAD_NORM after the policy half's.
                         sums += Tensor::cat(&[&stats, &value_loss.view([1]), &norm.view([1])], 0);
                     });
                     last = Some((stats, value_loss));
@@ -429,15 +447,15 @@ impl Ppo {
         let loss = last.map_or(f64::NAN, |(stats, mse): (Tensor, Tensor)| {
             let stats = to_vec(&stats);
             let mse = f64::try_from(&mse).expect("a scalar");
-            stats[4] as f64 + value_coef * mse + stats[5] as f64
+            stats[stat::POLICY_HALF] as f64 + value_coef * mse + stats[stat::HOOK_TERM] as f64
         });
         PpoStats {
-            policy_loss: mean(0),
-            value_loss: mean(6),
-            entropy: mean(1),
-            approx_kl: mean(2),
-            clip_fraction: mean(3),
-            grad_norm: mean(7),
+            policy_loss: mean(stat::POLICY_LOSS),
+            value_loss: mean(stat::VALUE_LOSS),
+            entropy: mean(stat::ENTROPY),
+            approx_kl: mean(stat::APPROX_KL),
+            clip_fraction: mean(stat::CLIP_FRACTION),
+            grad_norm: mean(stat::GRAD_NORM),
             explained_variance: explained_variance(&batch.values, &batch.returns),
             learning_rate: lr,
             clip_range: clip,
@@ -472,9 +490,8 @@ impl Ppo {
 
     /// One minibatch's policy half of the loss (with grad): the clipped
     /// surrogate, the entropy bonus and the hook's term; its detached
-    /// statistics `[policy loss, entropy, approx KL, clip fraction, policy loss
-    /// − entropy_coef · entropy, the hook's term (0 without)]`; and the hook's
-    /// scalars. The value half is [`ValueHalf`]'s.
+    /// statistics (places `stat::POLICY_LOSS ..= stat::HOOK_TERM`); and the
+    /// hook's scalars. The value half is [`ValueHalf`]'s.
     fn policy_loss(
         &self,
         mb: &BatchTensors,
@@ -523,6 +540,7 @@ impl Ppo {
                 .to_kind(Kind::Float)
                 .mean(Kind::Float);
             let approx_kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float);
+            // In `stat`'s order.
             Tensor::stack(
                 &[
                     policy_loss.detach(),

@@ -9,14 +9,12 @@
 //! computed from `Σp = LpLpᵀ`, `Σq = LqLqᵀ` as
 //! `½ [ ‖Lq⁻¹Lp‖²_F + ‖Lq⁻¹(μq−μp)‖² − k + 2 Σⱼ ln(Lq,jj / Lp,jj) ]`.
 //!
-//! For: the class Gaussians `Dᵢ` built from [`Moments`] through
-//! [`regularised_covariance`], so every KL between them is finite. Not for:
-//! the policy-side KL that carries gradients, nor its bound (NOTES §1.3).
+//! For: the class Gaussians `Dᵢ` built from [`Moments`] in the policy's
+//! standardised space with a ridge on the diagonal ([`Gaussian::from_moments`],
+//! what `kl::classes` uses), so every KL between them is finite. Not for:
+//! the policy-side KL that carries gradients, nor its bound (`kl/`).
 
-use super::{
-    check_finite, check_len, linalg::Cholesky, moments::Moments, shrinkage::regularised_covariance,
-    shrinkage::Regularisation, StatsError,
-};
+use super::{check_finite, check_len, linalg::Cholesky, moments::Moments, StatsError};
 
 /// ln √(2π).
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
@@ -54,16 +52,36 @@ impl Gaussian {
         Ok(Gaussian { mean, cov, chol })
     }
 
-    /// The class Gaussian of the rows behind `m`: their mean and the
-    /// regularised covariance. Needs at least one row.
-    pub fn from_moments(m: &Moments, reg: &Regularisation) -> Result<Self, StatsError> {
-        if m.count() == 0 {
-            return Err(StatsError::TooFewSamples {
-                count: 0,
-                needed: 1,
-            });
+    /// The class Gaussian of the rows behind `m` after `x ↦ (x − shift)/scale`
+    /// (per coordinate): their mean, and the sample covariance `M2/(n − 1)`
+    /// with `ridge·I` added, positive definite however degenerate the rows
+    /// (`ridge > 0`); `None` with fewer than k + 1 rows, where a sample
+    /// covariance says too little.
+    pub fn from_moments(
+        m: &Moments,
+        shift: &[f64],
+        scale: &[f64],
+        ridge: f64,
+    ) -> Result<Option<Self>, StatsError> {
+        let k = m.dim();
+        check_len("shift", k, shift.len())?;
+        check_len("scale", k, scale.len())?;
+        if m.count() < k as u64 + 1 {
+            return Ok(None);
         }
-        Gaussian::new(m.mean().to_vec(), regularised_covariance(m, reg)?)
+        let mean: Vec<f64> = (0..k)
+            .map(|i| (m.mean()[i] - shift[i]) / scale[i])
+            .collect();
+        let denom = (m.count() - 1) as f64;
+        let m2 = m.m2();
+        let mut cov = vec![0.0; k * k];
+        for i in 0..k {
+            for j in 0..k {
+                cov[i * k + j] = m2[i * k + j] / (scale[i] * scale[j]) / denom;
+            }
+            cov[i * k + i] += ridge;
+        }
+        Ok(Some(Gaussian::new(mean, cov)?))
     }
 
     /// The dimension k.
@@ -133,9 +151,13 @@ mod tests {
         Gaussian::new(mean.to_vec(), cov.to_vec()).unwrap()
     }
 
+    /// The class Gaussian of `rows` as a run builds it (no standardisation,
+    /// the default ridge 1e-3).
     fn class(rows: &[f64], k: usize) -> Gaussian {
         let m = Moments::from_rows(rows, k).unwrap();
-        Gaussian::from_moments(&m, &Regularisation::default()).unwrap()
+        Gaussian::from_moments(&m, &vec![0.0; k], &vec![1.0; k], 1e-3)
+            .unwrap()
+            .expect("k + 1 rows or more")
     }
 
     #[test]
@@ -215,15 +237,20 @@ mod tests {
         let mut r = testdata::gen(6);
         let normal = class(&testdata::rows(&mut r, 500, k, 0.5), k);
         let equal: Vec<f64> = (0..50).flat_map(|_| (0..k).map(|j| j as f64)).collect();
-        let single: Vec<f64> = (0..k).map(|j| 0.3 * j as f64).collect();
-        for deg in [class(&equal, k), class(&single, k)] {
+        // Rank one: every row on one line.
+        let line: Vec<f64> = (0..50)
+            .flat_map(|t| (0..k).map(move |j| 0.3 * j as f64 * t as f64))
+            .collect();
+        for deg in [class(&equal, k), class(&line, k)] {
             for v in [kl(&deg, &normal).unwrap(), kl(&normal, &deg).unwrap()] {
                 assert!(v.is_finite() && v > 0.0, "{v}");
             }
         }
-        assert!(kl(&class(&equal, k), &class(&single, k))
-            .unwrap()
-            .is_finite());
+        assert!(kl(&class(&equal, k), &class(&line, k)).unwrap().is_finite());
+        // Fewer than k + 1 rows: no Gaussian.
+        let few = Moments::from_rows(&equal[..k * k], k).unwrap();
+        let (zero, one) = (vec![0.0; k], vec![1.0; k]);
+        assert_eq!(Gaussian::from_moments(&few, &zero, &one, 1e-3), Ok(None));
     }
 
     #[test]
@@ -237,7 +264,8 @@ mod tests {
         for s in [1e100, 1e-100] {
             let sc = |v: &[f64]| v.iter().map(|x| x * s).collect::<Vec<f64>>();
             let v = kl(&class(&sc(&a), k), &class(&sc(&b), k)).unwrap();
-            assert!(v.is_finite() && v >= 0.0, "scale {s}: {v}");
+            // At 1e-100 both are the ridge's N(0, 1e-3·I): 0 up to rounding.
+            assert!(v.is_finite() && v >= -1e-9, "scale {s}: {v}");
         }
     }
 
@@ -262,13 +290,10 @@ mod tests {
             m.push(&[f64::NAN, 0.0]),
             Err(StatsError::NonFinite { .. })
         ));
-        assert!(matches!(
-            Gaussian::from_moments(&m, &Regularisation::default()),
-            Err(StatsError::TooFewSamples {
-                count: 0,
-                needed: 1
-            })
-        ));
+        assert_eq!(
+            Gaussian::from_moments(&m, &[0.0; 2], &[1.0; 2], 1e-3),
+            Ok(None)
+        );
     }
 
     #[test]

@@ -2,15 +2,15 @@
 //!
 //! For: the per-class state-action Gaussians `Dᵢ` of the KL push-away (NOTES
 //! §1.1, §1.4) — streaming moments over the (s, a) rows of rating class i
-//! ([`moments`]), a covariance regularisation that keeps every class's
-//! Gaussian positive definite however few or degenerate its rows
-//! ([`shrinkage`]), the closed-form Gaussian KL ([`gaussian`]) on faer's
+//! ([`moments`]), each class's Gaussian with a ridge that keeps it positive
+//! definite however degenerate its rows, and the closed-form Gaussian KL
+//! ([`gaussian`]) on faer's
 //! dense linear algebra ([`linalg`]) — and SB3's `RunningMeanStd` for the
 //! observation normaliser ([`running`]).
 //!
-//! Not for: the policy side `Dπ` with gradients (that is computed on the
-//! minibatch in the autodiff framework, with the same regularisation formula,
-//! [`shrinkage::Regularisation`]), nor the bound on the push (NOTES §1.3).
+//! Not for: the policy side `Dπ` with gradients (computed on the minibatch
+//! in libtorch, `kl/policy.rs`, with the same ridge), nor the bound on the
+//! push (`kl/`).
 //!
 //! Shapes: a vector of dimension k is a `&[f64]` of length k; a matrix is a
 //! k×k row-major `&[f64]`/`Vec<f64>` of length k·k; a batch of n rows is an
@@ -20,13 +20,11 @@ pub mod gaussian;
 pub mod linalg;
 pub mod moments;
 pub mod running;
-pub mod shrinkage;
 
 pub use gaussian::{kl, Gaussian};
 pub use linalg::Cholesky;
 pub use moments::Moments;
 pub use running::RunningMeanVar;
-pub use shrinkage::{regularised_covariance, Regularisation};
 
 /// Why a statistic could not be computed or taken in.
 #[derive(Clone, Debug, PartialEq)]

@@ -5,8 +5,8 @@
 //! arrive and are saved with a run. Rows go in one at a time (Welford), a
 //! batch at a time (two-pass, then merged), or whole accumulators merge
 //! (Chan, Golub & LeVeque's parallel update) — all three agree to rounding.
-//! Not for: regularisation or the Gaussian itself ([`super::shrinkage`],
-//! [`super::gaussian`]); diagonal running statistics ([`super::running`]).
+//! Not for: the Gaussian and its ridge ([`super::gaussian`]); diagonal
+//! running statistics ([`super::running`]).
 //!
 //! Every update keeps `M2` exactly symmetric (both triangles get the same
 //! products) and rejects NaN and infinity before it changes anything.
