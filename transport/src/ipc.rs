@@ -21,8 +21,8 @@
 //! `receive_chunks`.
 
 use crate::{
-    answers, check_chunk, check_filled_chunk, check_weights, wanted, ChunkSink, ChunkSource,
-    ServiceNames, TransportError, WeightsSink, WeightsSource,
+    answers, check_chunk, check_filled_chunk, check_weights, drop_stale, wanted, ChunkSink,
+    ChunkSource, ServiceNames, TransportError, WeightsSink, WeightsSource,
 };
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -317,15 +317,7 @@ impl ChunkSource for LearnerEnd {
         f: F,
     ) -> Result<R, TransportError> {
         let deadline = Instant::now() + timeout;
-        let before = self.pending.len();
-        let mut kept = Vec::with_capacity(before);
-        for sample in self.pending.drain(..) {
-            if wanted(sample.user_header(), policy_version)? {
-                kept.push(sample);
-            }
-        }
-        self.stale += (before - kept.len()) as u64;
-        self.pending = kept;
+        self.stale += drop_stale(&mut self.pending, |s| s.user_header(), policy_version)?;
         loop {
             self.drain(policy_version)?;
             if self.pending.len() >= want {

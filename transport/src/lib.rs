@@ -176,6 +176,25 @@ fn wanted(header: &ChunkHeader, policy_version: u64) -> Result<bool, TransportEr
     }
 }
 
+/// Drops the held chunks of an older version than `policy_version` (one of
+/// a newer version is an error); returns how many it dropped. `header`
+/// reads an item's chunk header.
+fn drop_stale<T>(
+    pending: &mut Vec<T>,
+    header: impl Fn(&T) -> &ChunkHeader,
+    policy_version: u64,
+) -> Result<u64, TransportError> {
+    let before = pending.len();
+    let mut kept = Vec::with_capacity(before);
+    for item in pending.drain(..) {
+        if wanted(header(&item), policy_version)? {
+            kept.push(item);
+        }
+    }
+    *pending = kept;
+    Ok((before - pending.len()) as u64)
+}
+
 /// Whether weights with `header` answer a wait for versions above `newer_than`.
 fn answers(header: &WeightsHeader, newer_than: Option<u64>) -> bool {
     header.is_stop() || newer_than.is_none_or(|v| header.version > v)

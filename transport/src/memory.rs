@@ -5,8 +5,8 @@
 //! shared memory. Ends are `Send`, so each actor can run on its own thread.
 
 use crate::{
-    answers, check_chunk, check_filled_chunk, check_weights, wanted, ChunkSink, ChunkSource,
-    TransportError, WeightsSink, WeightsSource,
+    answers, check_chunk, check_filled_chunk, check_weights, drop_stale, wanted, ChunkSink,
+    ChunkSource, TransportError, WeightsSink, WeightsSource,
 };
 use mlrl_shared::wire::{ChunkHeader, WeightsHeader};
 use std::collections::VecDeque;
@@ -114,15 +114,7 @@ impl ChunkSource for MemoryLearner {
         f: F,
     ) -> Result<R, TransportError> {
         let deadline = Instant::now() + timeout;
-        let before = self.pending.len();
-        let mut kept = Vec::with_capacity(before);
-        for chunk in self.pending.drain(..) {
-            if wanted(&chunk.0, policy_version)? {
-                kept.push(chunk);
-            }
-        }
-        self.stale += (before - kept.len()) as u64;
-        self.pending = kept;
+        self.stale += drop_stale(&mut self.pending, |c| &c.0, policy_version)?;
         let shared = self.shared.clone();
         let mut state = shared.lock();
         loop {
