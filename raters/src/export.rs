@@ -15,12 +15,16 @@
 //! would take for a formula (it begins with `=`, `+`, `-`, `@`, a tab or a
 //! carriage return) gets a leading `'`, as OWASP advises against formula
 //! injection: a rater named `=HYPERLINK(...)` is shown as text.
+//!
+//! An export names every rater: [`export_to_file`] writes it readable by its
+//! owner only (0600), as the rating database is.
 
 use crate::store::{RatingRow, Store};
 use mlrl_shared::utc::{utc, ISO_8601};
 use serde::Serialize;
 use std::borrow::Cow;
 use std::io::Write;
+use std::path::Path;
 use std::str::FromStr;
 
 /// The export formats.
@@ -93,6 +97,26 @@ pub fn export(store: &Store, format: ExportFormat, out: &mut dyn Write) -> anyho
     let rows = store.ratings()?;
     write_rows(&rows, format, out)?;
     Ok(rows.len())
+}
+
+/// [`export`] into the file at `path` (made or replaced), mode 0600 on
+/// Unix whatever it was before; returns how many ratings.
+pub fn export_to_file(store: &Store, format: ExportFormat, path: &Path) -> anyhow::Result<usize> {
+    let mut buf = Vec::new();
+    let n = export(store, format, &mut buf)?;
+    let mut opts = std::fs::OpenOptions::new();
+    opts.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut opts, 0o600);
+    let mut f = opts.open(path)?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        f.set_permissions(std::fs::Permissions::from_mode(0o600))?;
+    }
+    f.write_all(&buf)?;
+    f.sync_all()?;
+    Ok(n)
 }
 
 /// Writes `rows` to `out` in `format`.

@@ -55,10 +55,16 @@
 //! A sign-in returns a fresh session token, 32 bytes from the operating
 //! system's generator in hex; the store keeps only its SHA-256 ([`sha256`])
 //! in `sessions`, so a copy of the database signs no one in. A rater may
-//! have several sessions (several devices); each expires after the store's
-//! session lifetime ([`Store::with_session_ttl`], [`DEFAULT_SESSION_TTL`])
-//! and [`Store::sign_out`] deletes it. Times are whole unix seconds, so a
-//! session of lifetime `ttl` lives between `ttl − 1 s` and `ttl` of wall time.
+//! have several sessions (several devices), at most
+//! [`MAX_SESSIONS_PER_RATER`] (a new one ends the oldest); each expires
+//! after the store's session lifetime ([`Store::with_session_ttl`],
+//! [`DEFAULT_SESSION_TTL`]) and [`Store::sign_out`] deletes it. Times are
+//! whole unix seconds, so a session of lifetime `ttl` lives between
+//! `ttl − 1 s` and `ttl` of wall time.
+//!
+//! Names are normalised and compared as [`names`] says (NFKC; invisible
+//! and bidi characters and mixed scripts refused; any case signs into the
+//! same rater; a look-alike of a taken name is refused).
 //!
 //! Over the web a name is claimed by its first sign-in
 //! ([`Store::sign_in_with_code`]), which returns a personal code (about 59
@@ -66,19 +72,25 @@
 //! taken name needs that code. [`Store::sign_in`] is the local way in, for
 //! processes that hold the database file anyway (the simulated rater): it
 //! needs no code and a rater it creates has none, so no one can sign into
-//! that name over the web.
+//! that name over the web. Likewise [`Store::rate`] takes a rating with no
+//! lease (local), [`Store::rate_leased`] only with one (the web).
 //!
-//! [`Store::lease_next`] gives a rater the next segment and leases it to
-//! them for a while: a segment that asks for k ratings is leased to at most
-//! k people at once (counting its ratings), so concurrent raters get
-//! different segments. Rating or skipping ends the lease; it also expires.
+//! Leases (`store/leases.rs`): [`Store::lease_next`] gives a rater the next
+//! segment and leases it to them for a while, at most [`MAX_LEASES`] at
+//! once; a segment that asks for k ratings is leased to at most k people
+//! at once (counting its ratings), so concurrent raters get different
+//! segments. Rating or skipping ends the lease; it also expires.
 
 mod delivery;
+mod leases;
+pub mod names;
 mod schema;
 pub mod sha256;
 mod summary;
 
 pub use delivery::Delivery;
+pub use leases::MAX_LEASES;
+pub use names::MAX_NAME_CHARS;
 
 use crate::aggregate::aggregate;
 use mlrl_shared::config::{Aggregate, CLASSES, RATINGS_PER_SEGMENT};
@@ -92,12 +104,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// How long a statement waits for another connection's write lock.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
-/// Longest rater name, in characters (after trimming).
-pub const MAX_NAME_CHARS: usize = 40;
 /// Longest segment id and task name, in characters.
 pub const MAX_ID_CHARS: usize = 200;
 /// How long a session lasts unless [`Store::with_session_ttl`] says otherwise.
 pub const DEFAULT_SESSION_TTL: Duration = Duration::from_secs(30 * 24 * 3600);
+/// Live sessions one rater may have (devices); a new one beyond ends the oldest.
+pub const MAX_SESSIONS_PER_RATER: usize = 8;
 
 /// A new session: who signed in, the token for their cookie and, at the
 /// first sign-in under a name, the personal code that name now needs.
@@ -245,6 +257,7 @@ impl Store {
         conn.execute_batch("PRAGMA synchronous=FULL; PRAGMA foreign_keys=OFF;")?;
         schema::migrate(&mut conn)?;
         conn.execute_batch("PRAGMA foreign_keys=ON;")?;
+        fill_name_keys(&mut conn)?;
         // The journal files SQLite made beside it hold the same data.
         for suffix in ["-wal", "-shm"] {
             let mut p = path.as_os_str().to_owned();
@@ -389,58 +402,64 @@ impl Store {
         Ok(seg)
     }
 
-    /// Signs in the person called `name` locally (trimmed; 1 to
-    /// [`MAX_NAME_CHARS`] characters, no control characters), with no code:
-    /// for processes that hold the database file (the simulated rater). The
-    /// rater of that name, created without a personal code if new, and a new
-    /// session's token; their other sessions go on.
+    /// Signs in the person called `name` locally, with no code: for
+    /// processes that hold the database file (the simulated rater). The
+    /// name is normalised and checked ([`names`]); the rater of that name
+    /// (any case) is created without a personal code if new, and a new
+    /// session's token is returned; their other sessions go on.
     pub fn sign_in(&self, name: &str) -> Result<(Rater, String), StoreError> {
-        let name = check_name(name)?;
         let now = self.now();
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
-        tx.execute(
-            "INSERT INTO raters (name, credential_hash, created_unix) VALUES (?1, NULL, ?2)
-             ON CONFLICT (name) DO NOTHING",
-            params![name, now],
-        )?;
-        let id: i64 = tx.query_row("SELECT id FROM raters WHERE name = ?1", [name], |r| {
-            r.get(0)
-        })?;
+        let (id, name) = match find_rater(&tx, name)? {
+            Found::Rater { id, name, .. } => (id, name),
+            Found::New(n) => {
+                tx.execute(
+                    "INSERT INTO raters (name, credential_hash, created_unix, name_key)
+                     VALUES (?1, NULL, ?2, ?3)",
+                    params![n.display, now, n.key],
+                )?;
+                (tx.last_insert_rowid(), n.display)
+            }
+        };
         let token = self.new_session(&tx, id, now)?;
         tx.commit()?;
-        Ok((
-            Rater {
-                id,
-                name: name.to_string(),
-            },
-            token,
-        ))
+        Ok((Rater { id, name }, token))
+    }
+
+    /// Whether signing in as `name` would claim a new name (false for a
+    /// taken name, any case, and for a name the store refuses).
+    pub fn is_new_name(&self, name: &str) -> Result<bool, StoreError> {
+        let conn = self.conn();
+        match find_rater(&conn, name) {
+            Ok(Found::New(_)) => Ok(true),
+            Ok(Found::Rater { .. }) | Err(StoreError::Invalid(_)) => Ok(false),
+            Err(e) => Err(e),
+        }
     }
 
     /// Signs in over the web: a new name is claimed, and the session comes
-    /// with the personal code it needs from now on; a taken name needs its
-    /// `code` (any case, dashes and spaces ignored). `Ok(None)`: the name is
-    /// taken and `code` is missing or not its code (or it has none).
+    /// with the personal code it needs from now on; a taken name (any case)
+    /// needs its `code` (any case, dashes and spaces ignored). `Ok(None)`:
+    /// the name is taken and `code` is missing or not its code (or it has
+    /// none). A name the store refuses ([`names`]: invisible or bidi
+    /// characters, mixed scripts, a look-alike of a taken name) is
+    /// `Invalid`, saying why.
     pub fn sign_in_with_code(
         &self,
         name: &str,
         code: Option<&str>,
     ) -> Result<Option<Session>, StoreError> {
-        let name = check_name(name)?;
         let now = self.now();
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let existing: Option<(i64, Option<String>)> = tx
-            .query_row(
-                "SELECT id, credential_hash FROM raters WHERE name = ?1",
-                [name],
-                |r| Ok((r.get(0)?, r.get(1)?)),
-            )
-            .optional()?;
-        let (id, new_code) = match existing {
-            Some((id, stored)) => {
-                let given = code.map(|c| code_hash(name, c));
+        let (id, name, new_code) = match find_rater(&tx, name)? {
+            Found::Rater {
+                id,
+                name,
+                code_hash: stored,
+            } => {
+                let given = code.map(|c| code_hash(&name, c));
                 let ok = match (stored, given) {
                     (Some(stored), Some(given)) => {
                         subtle::ConstantTimeEq::ct_eq(stored.as_bytes(), given.as_bytes()).into()
@@ -450,24 +469,22 @@ impl Store {
                 if !ok {
                     return Ok(None);
                 }
-                (id, None)
+                (id, name, None)
             }
-            None => {
+            Found::New(n) => {
                 let code = new_code();
                 tx.execute(
-                    "INSERT INTO raters (name, credential_hash, created_unix) VALUES (?1, ?2, ?3)",
-                    params![name, code_hash(name, &code), now],
+                    "INSERT INTO raters (name, credential_hash, created_unix, name_key)
+                     VALUES (?1, ?2, ?3, ?4)",
+                    params![n.display, code_hash(&n.display, &code), now, n.key],
                 )?;
-                (tx.last_insert_rowid(), Some(code))
+                (tx.last_insert_rowid(), n.display, Some(code))
             }
         };
         let token = self.new_session(&tx, id, now)?;
         tx.commit()?;
         Ok(Some(Session {
-            rater: Rater {
-                id,
-                name: name.to_string(),
-            },
+            rater: Rater { id, name },
             token,
             code: new_code,
         }))
@@ -486,6 +503,13 @@ impl Store {
                 now,
                 now.saturating_add(self.session_ttl)
             ],
+        )?;
+        // At most MAX_SESSIONS_PER_RATER: the newest stay.
+        tx.execute(
+            "DELETE FROM sessions WHERE rater_id = ?1 AND rowid NOT IN
+             (SELECT rowid FROM sessions WHERE rater_id = ?1
+              ORDER BY created_unix DESC, rowid DESC LIMIT ?2)",
+            params![id, MAX_SESSIONS_PER_RATER as i64],
         )?;
         Ok(token)
     }
@@ -563,51 +587,6 @@ impl Store {
             .optional()?)
     }
 
-    /// Like [`next_for_excluding`](Self::next_for_excluding), and leases the
-    /// segment to `rater` for `lease` (renewed if they hold it already, which
-    /// they then get first, so a reload shows the same clip). Their other
-    /// leases end, except on the segments in `exclude` (the page still holds
-    /// their ratings). While leased, a segment counts one of its ratings as
-    /// taken for everyone else.
-    pub fn lease_next(
-        &self,
-        rater: i64,
-        exclude: &[String],
-        lease: Duration,
-    ) -> Result<Option<SegmentMeta>, StoreError> {
-        let mut conn = self.conn();
-        let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
-        rater_name(&tx, rater)?;
-        let now = self.now();
-        tx.execute("DELETE FROM leases WHERE expires_unix <= ?1", [now])?;
-        let sql = format!(
-            "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
-             AND s.id NOT IN (SELECT value FROM json_each(?3))
-             ORDER BY EXISTS (SELECT 1 FROM leases l WHERE l.segment_id = s.id AND l.rater_id = ?1) DESC,
-                      s.seq
-             LIMIT 1"
-        );
-        let exclude = serde_json::to_string(exclude).expect("strings serialise");
-        let seg = tx
-            .query_row(&sql, params![rater, now, exclude], segment_meta)
-            .optional()?;
-        tx.execute(
-            "DELETE FROM leases WHERE rater_id = ?1
-             AND segment_id NOT IN (SELECT value FROM json_each(?2))
-             AND segment_id IS NOT ?3",
-            params![rater, exclude, seg.as_ref().map(|s| s.id.as_str())],
-        )?;
-        if let Some(seg) = &seg {
-            tx.execute(
-                "INSERT INTO leases (segment_id, rater_id, expires_unix) VALUES (?1, ?2, ?3)
-                 ON CONFLICT (segment_id, rater_id) DO UPDATE SET expires_unix = excluded.expires_unix",
-                params![seg.id, rater, now.saturating_add(to_i64(lease.as_secs().max(1)))],
-            )?;
-        }
-        tx.commit()?;
-        Ok(seg)
-    }
-
     /// How many segments [`next_for`](Self::next_for) could still give
     /// `rater` (if no one else rated them first).
     pub fn waiting_for(&self, rater: i64) -> Result<usize, StoreError> {
@@ -623,11 +602,27 @@ impl Store {
     /// n_classes, not rated by this rater yet, segment not yet fully rated),
     /// inserts it, and if it is the segment's `wanted`-th rating aggregates
     /// the segment. Returns the aggregate if this rating completed it.
+    ///
+    /// No lease is asked for: this is the local way in, for processes that
+    /// hold the database file (the simulated rater). The web rates with
+    /// [`rate_leased`](Self::rate_leased).
     pub fn rate(
         &self,
         rater: i64,
         segment_id: &str,
         class: u32,
+    ) -> Result<Option<Aggregated>, StoreError> {
+        self.rate_in(rater, segment_id, class, false)
+    }
+
+    /// [`rate`](Self::rate), with the lease checked first when `leased`
+    /// ([`leases::check_lease`]).
+    fn rate_in(
+        &self,
+        rater: i64,
+        segment_id: &str,
+        class: u32,
+        leased: bool,
     ) -> Result<Option<Aggregated>, StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
@@ -658,6 +653,9 @@ impl Store {
             ));
         }
         let now = self.now();
+        if leased {
+            leases::check_lease(&tx, rater, segment_id, wanted, now)?;
+        }
         tx.execute(
             "INSERT INTO ratings (segment_id, rater_id, class, created_unix) VALUES (?1, ?2, ?3, ?4)",
             params![segment_id, rater, class, now],
@@ -761,19 +759,78 @@ fn segment_shape(conn: &Connection, id: &str) -> Result<(u32, u32), StoreError> 
     }
 }
 
-/// A rater's name, trimmed: 1 to [`MAX_NAME_CHARS`] characters, no control characters.
-fn check_name(name: &str) -> Result<&str, StoreError> {
-    let name = name.trim();
-    let chars = name.chars().count();
-    if chars == 0 || chars > MAX_NAME_CHARS {
+/// Who a typed name is.
+enum Found {
+    /// A rater there: the name as stored, and their personal code's hash.
+    Rater {
+        id: i64,
+        name: String,
+        code_hash: Option<String>,
+    },
+    /// No one yet: the name to create.
+    New(names::Name),
+}
+
+/// The rater a typed name signs into: one stored with exactly that name
+/// (trimmed; so names kept before [`names`]' rules still sign in), else the
+/// one whose case fold it shares. A new name must pass [`names::normalise`]
+/// and not look like a taken one (the same [`names::key`]).
+fn find_rater(conn: &Connection, typed: &str) -> Result<Found, StoreError> {
+    let row = |r: &rusqlite::Row<'_>| -> rusqlite::Result<(i64, String, Option<String>)> {
+        Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+    };
+    let exact = conn
+        .query_row(
+            "SELECT id, name, credential_hash FROM raters WHERE name = ?1",
+            [typed.trim()],
+            row,
+        )
+        .optional()?;
+    if let Some((id, name, code_hash)) = exact {
+        return Ok(Found::Rater {
+            id,
+            name,
+            code_hash,
+        });
+    }
+    let name = names::normalise(typed).map_err(StoreError::Invalid)?;
+    let fold = names::fold(&name.display);
+    let alike: Vec<(i64, String, Option<String>)> = conn
+        .prepare("SELECT id, name, credential_hash FROM raters WHERE name_key = ?1 ORDER BY id")?
+        .query_map([&name.key], row)?
+        .collect::<Result<_, _>>()?;
+    if let Some((id, stored, code_hash)) = alike.iter().find(|(_, n, _)| names::fold(n) == fold) {
+        return Ok(Found::Rater {
+            id: *id,
+            name: stored.clone(),
+            code_hash: code_hash.clone(),
+        });
+    }
+    if let Some((_, other, _)) = alike.first() {
         return invalid(format!(
-            "a name must be 1 to {MAX_NAME_CHARS} characters, got {chars}"
+            "the name {:?} looks too much like {other:?}, another rater's name: choose a name \
+             that reads differently",
+            name.display
         ));
     }
-    if name.chars().any(char::is_control) {
-        return invalid("a name must not contain control characters (tabs, newlines, …)".into());
+    Ok(Found::New(name))
+}
+
+/// Gives every rater stored without a `name_key` (before schema 3) theirs.
+fn fill_name_keys(conn: &mut Connection) -> Result<(), StoreError> {
+    let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
+    let missing: Vec<(i64, String)> = tx
+        .prepare("SELECT id, name FROM raters WHERE name_key IS NULL")?
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?
+        .collect::<Result<_, _>>()?;
+    for (id, name) in missing {
+        tx.execute(
+            "UPDATE raters SET name_key = ?1 WHERE id = ?2",
+            params![names::key(&name), id],
+        )?;
     }
-    Ok(name)
+    tx.commit()?;
+    Ok(())
 }
 
 /// The letters of personal codes: lower case and digits, no look-alikes.

@@ -610,7 +610,7 @@ fn the_file_is_in_wal_mode_with_a_schema_version() {
     let version: i64 = conn
         .query_row("SELECT version FROM schema_version", [], |r| r.get(0))
         .unwrap();
-    assert_eq!(version, 2);
+    assert_eq!(version, 3);
     drop(store);
 
     // A file from a newer program is refused, not mangled.
@@ -732,11 +732,9 @@ fn leases_give_concurrent_raters_different_segments() {
     now.fetch_add(100, Ordering::Relaxed);
     assert_eq!(store.waiting_for(ids[0]).unwrap(), 1);
     assert_eq!(next(ids[0]).as_deref(), Some("b"));
-    // A rater's other leases end when they move on, except those they exclude.
-    assert_eq!(
-        store.lease_next(ids[1], &["b".to_string()], lease).unwrap(),
-        None
-    );
+    // `exclude` may name only clips the rater was shown.
+    let e = invalid_message(store.lease_next(ids[1], &["b".to_string()], lease));
+    assert!(e.contains("\"b\", a clip you were not shown"), "{e}");
 }
 
 #[test]

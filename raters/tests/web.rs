@@ -196,7 +196,25 @@ impl Resp {
 /// One HTTP/1.1 request over a fresh connection, sent byte for byte as
 /// given (so `..` and `%2e` reach the server unnormalised).
 fn request(addr: &str, method: &str, path: &str, headers: &[(&str, String)], body: &[u8]) -> Resp {
-    let mut s = TcpStream::connect(addr).unwrap();
+    send(
+        TcpStream::connect(addr).unwrap(),
+        addr,
+        method,
+        path,
+        headers,
+        body,
+    )
+}
+
+/// [`request`] over the connection `s` to `addr`.
+fn send(
+    mut s: TcpStream,
+    addr: &str,
+    method: &str,
+    path: &str,
+    headers: &[(&str, String)],
+    body: &[u8],
+) -> Resp {
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
     let mut head = format!("{method} {path} HTTP/1.1\r\nConnection: close\r\n");
     if !headers.iter().any(|(n, _)| n.eq_ignore_ascii_case("host")) {
@@ -310,7 +328,11 @@ fn sign_in_rate_and_stats() {
         ),
         (Some("segment"), Some("cp-1"), Some(2))
     );
-    let all = "/api/next?exclude=cp-0,cp-1,cp-2,cp-3";
+    let more = s
+        .get("/api/next?exclude=cp-0,cp-1", Some(&ada.cookie))
+        .json();
+    assert_eq!(more["segment"], "cp-2", "{more}");
+    let all = "/api/next?exclude=cp-0,cp-1,cp-2";
     let held = s.get(all, Some(&ada.cookie)).json();
     assert_eq!(held["state"], "pending", "{held}");
 
@@ -712,6 +734,13 @@ fn a_restart_loses_nothing() {
     let s = Server::start(&args);
     let ada = s.sign_in("Ada");
     let bob = s.sign_in("Bob");
+    // Ratings are of clips given to their rater.
+    for who in [&ada, &bob] {
+        assert_eq!(
+            s.get("/api/next", Some(&who.cookie)).json()["segment"],
+            "cp-0"
+        );
+    }
     assert_eq!(
         s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 3}))
             .status,
@@ -1127,29 +1156,37 @@ fn a_taken_name_needs_its_personal_code() {
 }
 
 #[test]
-fn wrong_codes_are_rate_limited() {
+fn the_right_code_always_works_and_wrong_ones_back_off() {
     let (_dir, s) = loopback_server("limit", 1, &[]);
     let ada = s.sign_in("Ada");
     let code = ada.code.clone().unwrap();
-    for i in 0..10 {
+    // Someone on the same address (loopback: everyone) guesses Ada's code.
+    let mut refused = None;
+    for i in 0..12 {
         let r = s.sign_in_raw(&json!({"name": "Ada", "code": format!("wrong-{i}")}));
+        if r.status == 429 {
+            refused = Some((i, r));
+            break;
+        }
         assert_eq!(r.status, 403, "attempt {i}: {}", r.text());
     }
-    let r = s.sign_in_raw(&json!({"name": "Ada", "code": "wrong-10"}));
-    assert_eq!(r.status, 429, "{}", r.text());
+    let (i, r) = refused.expect("wrong codes back off");
+    assert!(i > 3, "a few wrong codes are free: refused at attempt {i}");
     assert!(r.error().contains("too many wrong codes"), "{}", r.error());
     let wait: u64 = r.header("retry-after").unwrap().parse().unwrap();
-    assert!((1..=300).contains(&wait), "{wait}");
-    // Even the right code waits now; the signed-in session is not touched.
-    assert_eq!(
-        s.sign_in_raw(&json!({"name": "Ada", "code": code})).status,
-        429
-    );
+    assert!((1..=60).contains(&wait), "a back-off, not a wall: {wait}");
+    // The owner's right code works all the same, from the same address.
+    let phone = s.sign_in_with(&json!({"name": "Ada", "code": code}));
+    assert_eq!(s.get("/api/next", Some(&phone.cookie)).status, 200);
     assert_eq!(s.get("/api/next", Some(&ada.cookie)).status, 200);
+    // Once the wait is over, a wrong code is answered as wrong again.
+    std::thread::sleep(Duration::from_secs(wait));
+    let r = s.sign_in_raw(&json!({"name": "Ada", "code": "wrong-again"}));
+    assert_eq!(r.status, 403, "{}", r.text());
 }
 
 #[test]
-fn beyond_loopback_wrong_invites_are_rate_limited() {
+fn beyond_loopback_wrong_invites_back_off_but_a_personal_code_signs_in() {
     let (_dir, file) = scratch("invite-limit", 1);
     let s = Server::start(&[
         "--segments",
@@ -1164,15 +1201,112 @@ fn beyond_loopback_wrong_invites_are_rate_limited() {
         ("Content-Type", "application/json".to_string()),
         ("Origin", format!("http://{addr}")),
     ];
-    let sign = |invite: &str| {
-        let body = json!({"name": "Eve", "invite": invite}).to_string();
-        request(&addr, "POST", "/api/signin", &h, body.as_bytes())
+    let sign = |body: Value| {
+        request(
+            &addr,
+            "POST",
+            "/api/signin",
+            &h,
+            body.to_string().as_bytes(),
+        )
     };
+    let ada = sign(json!({"name": "Ada", "invite": "open-sesame"}));
+    assert_eq!(ada.status, 200, "{}", ada.text());
+    let code = ada.json()["code"].as_str().unwrap().to_string();
+    let mut statuses = vec![];
     for i in 0..10 {
-        assert_eq!(sign(&format!("guess-{i}")).status, 403);
+        statuses.push(sign(json!({"name": "Eve", "invite": format!("guess-{i}")})).status);
     }
-    assert_eq!(sign("guess-10").status, 429);
-    assert_eq!(sign("open-sesame").status, 429);
+    assert_eq!(statuses[..5], [403; 5], "{statuses:?}");
+    assert_eq!(statuses.last(), Some(&429), "{statuses:?}");
+    // While the address waits, the invite is not even looked at...
+    let r = sign(json!({"name": "Eve", "invite": "open-sesame"}));
+    assert_eq!(r.status, 429, "{}", r.text());
+    let wait: u64 = r.header("retry-after").unwrap().parse().unwrap();
+    assert!((1..=60).contains(&wait), "{wait}");
+    // ...but a taken name's personal code needs no invite, and works.
+    let r = sign(json!({"name": "Ada", "code": code}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    // And a taken name without its code tells a stranger nothing.
+    let r = sign(json!({"name": "Ada"}));
+    assert!(
+        r.status == 403 && r.error().contains("invite"),
+        "{}",
+        r.text()
+    );
+}
+
+#[test]
+fn new_names_are_limited_per_address() {
+    let (_dir, s) = loopback_server("sign-ups", 1, &[]);
+    let mut first_refused = None;
+    for i in 0..30 {
+        let r = s.sign_in_raw(&json!({ "name": format!("newcomer {i}") }));
+        if r.status == 429 {
+            assert!(r.error().contains("too many new names"), "{}", r.error());
+            assert!(r.header("retry-after").is_some());
+            first_refused = Some(i);
+            break;
+        }
+        assert_eq!(r.status, 200, "{}", r.text());
+    }
+    assert_eq!(
+        first_refused,
+        Some(mlrl_raters::web::access::SIGNUP_BURST as usize)
+    );
+}
+
+#[test]
+fn sessions_per_name_are_bounded() {
+    use mlrl_raters::store::MAX_SESSIONS_PER_RATER;
+    let (_dir, s) = loopback_server("sessions-bound", 1, &[]);
+    let first = s.sign_in("Ada");
+    let code = first.code.clone().unwrap();
+    let mut all = vec![first];
+    for _ in 0..MAX_SESSIONS_PER_RATER + 2 {
+        all.push(s.sign_in_with(&json!({"name": "Ada", "code": code})));
+    }
+    let live: Vec<bool> = all
+        .iter()
+        .map(|x| s.get("/api/session", Some(&x.cookie)).json()["signed_in"] == true)
+        .collect();
+    let n = live.len();
+    assert!(!live[0] && !live[1], "the oldest sessions ended: {live:?}");
+    assert!(
+        live[n - MAX_SESSIONS_PER_RATER..].iter().all(|&l| l),
+        "{live:?}"
+    );
+}
+
+#[test]
+fn names_are_normalised_and_look_alikes_refused() {
+    let (_dir, s) = loopback_server("names", 1, &[]);
+    let carol = s.sign_in("Carol");
+    // Another case is the same person: the name is taken.
+    let r = s.sign_in_raw(&json!({"name": "cAROL"}));
+    assert!(
+        r.status == 403 && r.error().contains("is taken"),
+        "{}",
+        r.text()
+    );
+    // ...and her code opens it under any case, shown as she claimed it.
+    let code = carol.code.unwrap();
+    let r = s.sign_in_raw(&json!({"name": "CAROL", "code": code}));
+    assert_eq!((r.status, r.json()["name"].clone()), (200, json!("Carol")));
+    for (name, says) in [
+        ("C\u{0430}rol", "mixes Latin and Cyrillic"),
+        ("Car\u{200B}ol", "U+200B, an invisible character"),
+        ("\u{202E}loraC", "U+202E, a bidi control"),
+        ("Caro1", "looks too much like \"Carol\""),
+        ("\u{0421}\u{0430}r\u{043E}l", "mixes"),
+    ] {
+        let r = s.sign_in_raw(&json!({ "name": name }));
+        assert_eq!(r.status, 400, "{name:?}: {}", r.text());
+        assert!(r.error().contains(says), "{name:?}: {}", r.error());
+    }
+    // Compatibility forms become their plain letters.
+    let r = s.sign_in_raw(&json!({"name": "\u{FF24}an"}));
+    assert_eq!((r.status, r.json()["name"].clone()), (200, json!("Dan")));
 }
 
 #[test]
@@ -1210,6 +1344,265 @@ fn raters_asking_at_once_get_different_clips() {
         s.get("/api/next", Some(&dan.cookie)).json()["state"],
         "empty"
     );
+}
+
+#[test]
+fn a_rating_counts_only_for_a_clip_leased_to_its_rater() {
+    let (dir, s) = loopback_server("lease-binds", 3, &[]);
+    let (ada, bob) = (s.sign_in("Ada"), s.sign_in("Bob"));
+    assert_eq!(
+        s.get("/api/next", Some(&ada.cookie)).json()["segment"],
+        "cp-0"
+    );
+    // Bob rates Ada's clip, and one never shown to him: both refused.
+    for seg in ["cp-0", "cp-2"] {
+        let r = s.post("/api/rate", &bob, &json!({"segment": seg, "class": 3}));
+        assert_eq!(r.status, 409, "{seg}: {}", r.text());
+        assert!(r.error().contains("not shown"), "{}", r.error());
+    }
+    let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 1}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    // Bob rates what he is given.
+    assert_eq!(
+        s.get("/api/next", Some(&bob.cookie)).json()["segment"],
+        "cp-1"
+    );
+    let r = s.post("/api/rate", &bob, &json!({"segment": "cp-1", "class": 2}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    let csv = export_csv(&dir.join("segments.jsonl.rater"));
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+}
+
+#[test]
+fn a_lapsed_lease_still_rates_unless_others_hold_the_clip() {
+    // Times are whole seconds: a 3 s lease lasts 2 to 3 s.
+    let (_dir, s) = loopback_server("lease-lapse", 2, &["--lease-seconds", "3"]);
+    let (ada, bob) = (s.sign_in("Ada"), s.sign_in("Bob"));
+    assert_eq!(
+        s.get("/api/next", Some(&ada.cookie)).json()["segment"],
+        "cp-0"
+    );
+    assert_eq!(
+        s.get("/api/next", Some(&bob.cookie)).json()["segment"],
+        "cp-1"
+    );
+    std::thread::sleep(Duration::from_millis(4100));
+    // Ada's lease lapsed and no one took cp-0: her rating (say, one that
+    // waited in the page's outbox) still counts.
+    let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 1}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    // Bob's lapsed too, and Ada now holds cp-1: his late rating is refused.
+    assert_eq!(
+        s.get("/api/next", Some(&ada.cookie)).json()["segment"],
+        "cp-1"
+    );
+    let r = s.post("/api/rate", &bob, &json!({"segment": "cp-1", "class": 1}));
+    assert_eq!(r.status, 409, "{}", r.text());
+    assert!(r.error().contains("lapsed"), "{}", r.error());
+}
+
+#[test]
+fn exclude_names_only_shown_clips_and_a_rater_holds_few_leases() {
+    use mlrl_raters::store::MAX_LEASES;
+    let n = MAX_LEASES + 2;
+    let (_dir, s) = loopback_server("hoard", n, &[]);
+    let (ada, bob) = (s.sign_in("Ada"), s.sign_in("Bob"));
+    let r = s.get("/api/next?exclude=cp-3", Some(&ada.cookie));
+    assert_eq!(r.status, 400, "{}", r.text());
+    assert!(
+        r.error().contains("\"cp-3\", a clip you were not shown"),
+        "{}",
+        r.error()
+    );
+    // Ada asks for every clip, excluding all she was shown so far.
+    let mut shown: Vec<String> = vec![];
+    for _ in 0..n {
+        let q = if shown.is_empty() {
+            String::new()
+        } else {
+            format!("?exclude={}", shown.join(","))
+        };
+        let r = s.get(&format!("/api/next{q}"), Some(&ada.cookie)).json();
+        shown.push(
+            r["segment"]
+                .as_str()
+                .unwrap_or_else(|| panic!("{r}"))
+                .to_string(),
+        );
+    }
+    // She holds MAX_LEASES of them: Bob gets one of the others.
+    let r = s.get("/api/next", Some(&bob.cookie)).json();
+    assert_eq!(r["state"], "segment", "{r}");
+    assert_eq!(r["segment"], "cp-0", "{r}");
+}
+
+/// A TCP connection to `addr` from the loopback address `src` (another
+/// client than 127.0.0.1 as far as the server can tell).
+fn connect_from(src: &str, addr: std::net::SocketAddr) -> TcpStream {
+    try_connect_from(src, addr).unwrap()
+}
+
+fn try_connect_from(src: &str, addr: std::net::SocketAddr) -> std::io::Result<TcpStream> {
+    use std::os::fd::FromRawFd;
+    let std::net::SocketAddr::V4(dst) = addr else {
+        panic!("IPv4 only: {addr}")
+    };
+    let src: std::net::Ipv4Addr = src.parse().unwrap();
+    let sockaddr = |ip: std::net::Ipv4Addr, port: u16| libc::sockaddr_in {
+        sin_family: libc::AF_INET as libc::sa_family_t,
+        sin_port: port.to_be(),
+        sin_addr: libc::in_addr {
+            s_addr: u32::from(ip).to_be(),
+        },
+        sin_zero: [0; 8],
+    };
+    let len = std::mem::size_of::<libc::sockaddr_in>() as libc::socklen_t;
+    // SAFETY: a socket this function owns (closed with the TcpStream), and
+    // sockaddr_in values that live across the calls.
+    unsafe {
+        let fd = libc::socket(libc::AF_INET, libc::SOCK_STREAM | libc::SOCK_CLOEXEC, 0);
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let stream = TcpStream::from_raw_fd(fd);
+        let from = sockaddr(src, 0);
+        if libc::bind(fd, (&from as *const libc::sockaddr_in).cast(), len) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let to = sockaddr(*dst.ip(), dst.port());
+        if libc::connect(fd, (&to as *const libc::sockaddr_in).cast(), len) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(stream)
+    }
+}
+
+/// A server of `{"ok": true}` under `limits`.
+fn plain_server(limits: mlrl_raters::web::server::Limits) -> mlrl_raters::web::server::Server {
+    use mlrl_raters::web::http::Reply;
+    use mlrl_raters::web::server;
+    let listener = server::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+    let handler: server::Handler = std::sync::Arc::new(|_| Reply::json(200, &json!({"ok": true})));
+    server::serve(listener, limits, handler).unwrap()
+}
+
+#[test]
+fn one_client_cannot_fill_the_server() {
+    use mlrl_raters::web::server::Limits;
+    let limits = Limits {
+        max_connections: 40,
+        ..Limits::default()
+    };
+    let srv = plain_server(limits);
+    let addr = srv.addr.to_string();
+    // 60 keep-alive connections from one client, each with a request done.
+    let flood: Vec<TcpStream> = (0..60)
+        .map(|_| {
+            let mut c = connect_from("127.0.0.2", srv.addr);
+            let _ = c.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n");
+            c
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(300));
+    let started = Instant::now();
+    let r = request(&addr, "GET", "/", &[], b"");
+    let took = started.elapsed();
+    assert_eq!(r.status, 200);
+    assert!(
+        took < Duration::from_secs(1),
+        "an honest request took {took:?}"
+    );
+    // The flood got its share and no more.
+    let served = flood
+        .into_iter()
+        .filter(|c| {
+            let mut c = c;
+            c.set_read_timeout(Some(Duration::from_millis(200)))
+                .unwrap();
+            let mut b = [0u8; 512];
+            matches!(c.read(&mut b), Ok(n) if n > 0)
+        })
+        .count();
+    assert_eq!(
+        served, limits.max_per_client,
+        "connections of the flood served"
+    );
+    srv.stop();
+}
+
+#[test]
+fn idle_keep_alive_connections_are_closed_after_the_idle_timeout() {
+    use mlrl_raters::web::server::Limits;
+    let limits = Limits {
+        idle_timeout: Duration::from_secs(1),
+        ..Limits::default()
+    };
+    assert!(limits.header_timeout >= Duration::from_secs(5));
+    let srv = plain_server(limits);
+    let mut c = TcpStream::connect(srv.addr).unwrap();
+    c.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    c.set_read_timeout(Some(Duration::from_secs(8))).unwrap();
+    let mut b = [0u8; 4096];
+    assert!(c.read(&mut b).unwrap() > 0, "the answer");
+    let started = Instant::now();
+    // Then nothing: the server closes the connection (end of stream).
+    let n = c.read(&mut b).expect("closed before the read timeout");
+    let took = started.elapsed();
+    assert_eq!(n, 0);
+    assert!(
+        took >= Duration::from_millis(800) && took < Duration::from_secs(3),
+        "closed after {took:?}"
+    );
+    srv.stop();
+}
+
+#[cfg(unix)]
+#[test]
+fn the_secret_and_exports_are_private() {
+    use std::os::unix::fs::PermissionsExt;
+    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    let (dir, file) = scratch("private", 1);
+    let state = dir.join("state");
+    let args = [
+        "--segments",
+        file.to_str().unwrap(),
+        "--state-dir",
+        state.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+    ];
+    let s = Server::start(&args);
+    let ada = s.sign_in("Ada");
+    s.get("/api/next", Some(&ada.cookie));
+    let r = s.post("/api/rate", &ada, &json!({"segment": "cp-0", "class": 1}));
+    assert_eq!(r.status, 200, "{}", r.text());
+    drop(s);
+    let secret = state.join("rater_secret");
+    std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let s = Server::start(&args);
+    assert_eq!(mode(&secret), 0o600, "rater_secret after a restart");
+    drop(s);
+    let out = dir.join("ratings.csv");
+    std::fs::write(&out, "old").unwrap();
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let run = Command::new(BIN)
+        .args([
+            "export",
+            state.to_str().unwrap(),
+            "--format",
+            "csv",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(mode(&out), 0o600, "the export");
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 2);
 }
 
 #[test]
@@ -1287,17 +1680,23 @@ fn videos_are_only_those_of_known_segments_as_plain_files() {
 fn load_figures() {
     let (_dir, s) = loopback_server("load", 200, &[]);
     let sessions: Vec<Session> = (0..20).map(|i| s.sign_in(&format!("rater {i}"))).collect();
+    let server_addr: std::net::SocketAddr = s.addr.parse().unwrap();
     let secs = 5.0;
     let deadline = Instant::now() + Duration::from_secs_f64(secs);
     let (ok, other): (usize, usize) = std::thread::scope(|scope| {
         let hs: Vec<_> = sessions
             .iter()
-            .map(|sess| {
+            .enumerate()
+            .map(|(i, sess)| {
                 let s = &s;
+                // Twenty clients: twenty addresses.
+                let from = format!("127.0.0.{}", 10 + i);
                 scope.spawn(move || {
                     let (mut ok, mut other) = (0, 0);
                     while Instant::now() < deadline {
-                        let r = s.get("/api/next", Some(&sess.cookie));
+                        let c = connect_from(&from, server_addr);
+                        let h = [("Cookie", sess.cookie.clone())];
+                        let r = send(c, &s.addr, "GET", "/api/next", &h, b"");
                         if r.status == 200 {
                             ok += 1
                         } else {
@@ -1316,9 +1715,11 @@ fn load_figures() {
         "LOAD 20 clients, GET /api/next (lease write), one connection each: {:.0} requests/s ({ok} ok, {other} not)",
         ok as f64 / secs
     );
+    // The idle connections are another client's (127.0.0.2), as they would
+    // be in use: one address gets only its share of the server.
     let idle: Vec<TcpStream> = (0..100)
         .map(|i| {
-            let mut c = TcpStream::connect(&s.addr).unwrap();
+            let mut c = connect_from("127.0.0.2", server_addr);
             if i % 2 == 1 {
                 c.write_all(b"GET / HTTP/1.1\r\nHost: x").unwrap();
             }
@@ -1339,18 +1740,58 @@ fn load_figures() {
         times[10], times[19]
     );
     std::thread::sleep(Duration::from_secs(11));
-    let closed = idle
+    let open = idle
         .into_iter()
         .filter(|c| {
             let mut c = c;
             c.set_read_timeout(Some(Duration::from_millis(100)))
                 .unwrap();
             let mut b = [0u8; 512];
-            // Closed by the server: end of stream (or its 408, then the end).
-            c.read(&mut b).is_ok()
+            // Still open: the read times out (closed: end of stream, a
+            // reset, or the 408 then the end).
+            matches!(
+                c.read(&mut b),
+                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut)
+            )
         })
         .count();
-    println!("IDLE after 11 s, {closed} of 100 idle connections were closed by the server");
+    println!("IDLE after 11 s, {open} of the 100 idle connections of one client still open");
+    // Issue 29's floods, from one other client: 520 keep-alive connections
+    // each sending a cheap GET every 5 s, and reopened as they close.
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let times = std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let mut conns: Vec<Option<TcpStream>> = (0..520).map(|_| None).collect();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                for c in conns.iter_mut() {
+                    let alive = c
+                        .as_mut()
+                        .is_some_and(|c| c.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n").is_ok());
+                    if !alive {
+                        *c = try_connect_from("127.0.0.2", server_addr).ok();
+                    }
+                }
+                std::thread::sleep(Duration::from_secs(5));
+            }
+        });
+        std::thread::sleep(Duration::from_secs(2));
+        let mut times: Vec<Duration> = (0..40)
+            .map(|_| {
+                std::thread::sleep(Duration::from_millis(250));
+                let t = Instant::now();
+                assert_eq!(s.get("/", None).status, 200);
+                t.elapsed()
+            })
+            .collect();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        times.sort();
+        times
+    });
+    println!(
+        "FLOOD 520 keep-alive connections from one other client, a GET each every 5 s, reopened \
+         as closed: an honest GET / median {:?}, max {:?} (40 over 10 s)",
+        times[20], times[39]
+    );
 }
 
 // --- in a browser -----------------------------------------------------------

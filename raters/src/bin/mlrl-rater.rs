@@ -22,7 +22,7 @@
 //! `--wait-secs` for it to start), else the run's `segments.jsonl`.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use mlrl_raters::export::{export, ExportFormat};
+use mlrl_raters::export::{export, export_to_file, ExportFormat};
 use mlrl_raters::live;
 use mlrl_raters::simulated::{self, Identity, LiveEnd};
 use mlrl_raters::store::Store;
@@ -339,13 +339,8 @@ fn run_export(args: ExportArgs) -> anyhow::Result<()> {
         Format::Jsonl => ExportFormat::Jsonl,
     };
     let n = match &args.out {
-        Some(path) => {
-            let mut buf = Vec::new();
-            let n = export(&store, format, &mut buf)?;
-            std::fs::write(path, buf)
-                .map_err(|e| input_error!("cannot write {}: {e}", path.display()))?;
-            n
-        }
+        Some(path) => export_to_file(&store, format, path)
+            .map_err(|e| input_error!("cannot export to {}: {e}", path.display()))?,
         None => {
             let mut out = std::io::stdout().lock();
             let n = export(&store, format, &mut out)?;

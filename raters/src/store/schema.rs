@@ -91,6 +91,23 @@ const MIGRATIONS: &[&str] = &[
     );
     CREATE INDEX leases_by_rater ON leases(rater_id);
     ",
+    // Version 3: leases that bind (`store/leases.rs`) and names compared by
+    // look-alike key (`store/names.rs`). `shown` remembers every clip
+    // /api/next gave a rater, past the lease; the live leases at the
+    // migration count as shown. `name_key` is filled in by `Store::open`
+    // for the raters already there (SQL cannot compute it).
+    "
+    CREATE TABLE shown (
+        segment_id   TEXT NOT NULL REFERENCES segments(id),
+        rater_id     INTEGER NOT NULL REFERENCES raters(id),
+        shown_unix   INTEGER NOT NULL,
+        PRIMARY KEY (segment_id, rater_id)
+    );
+    INSERT OR IGNORE INTO shown (segment_id, rater_id, shown_unix)
+        SELECT segment_id, rater_id, CAST(strftime('%s', 'now') AS INTEGER) FROM leases;
+    ALTER TABLE raters ADD COLUMN name_key TEXT;
+    CREATE INDEX raters_by_key ON raters(name_key);
+    ",
 ];
 
 /// The version this program writes.

@@ -17,34 +17,60 @@
 //!   with `--invite` (at least [`MIN_INVITE_CHARS`] characters, of which
 //!   [`MIN_INVITE_DISTINCT`] different; or generated and printed at start),
 //!   so strangers on the network cannot sign in.
-//! - **Personal codes** (the store's): a name already taken needs its code.
-//! - **Failed attempts** (a wrong invite or personal code) are limited per
-//!   client address and per name ([`Limiter`]): past [`MAX_FAILURES`] in
-//!   [`FAILURE_WINDOW`], sign-in answers 429 until the window has passed.
+//! - **Personal codes** (the store's): a name already taken needs its
+//!   code, and its code is enough (no invite: it was claimed with one).
+//! - **Limits that no one can turn against the owner** ([`super::limit`]):
+//!   - the right personal code always signs in: it is checked before any
+//!     limit, so wrong guesses by others, from anywhere, cannot lock the
+//!     owner out;
+//!   - wrong personal codes count against the claimed name and against the
+//!     client address, and a wrong invite against the address; past
+//!     [`FREE_FAILURES`], each further failure makes that key wait
+//!     [`BACKOFF_BASE`], doubling up to [`BACKOFF_MAX`] (a back-off, not a
+//!     wall: a person who mistyped tries again within a minute); a key
+//!     that failed nothing for [`FAILURE_MEMORY`] starts afresh. While a key
+//!     waits, a wrong code gets 429 with `Retry-After` and an invite is not
+//!     looked at. What keeps a personal code from being guessed is its 59
+//!     bits: at the server's ~1,500 answers a second, finding one takes
+//!     millions of years on average;
+//!   - claiming new names is limited per client address ([`SIGNUP_BURST`]
+//!     at once, then one per [`SIGNUP_EVERY`]).
+//!
+//!   Behind a proxy, or on loopback, every client is one address: the
+//!   per-address limits are shared, but the owner's right code still works.
+//! - The `rater_secret` file is made, and kept, mode 0600
+//!   ([`load_or_make_secret`] puts it back at start).
 //!
 //! HMAC-SHA-256 is RustCrypto's `hmac` and `sha2`; comparisons of secrets
 //! are constant-time (`hmac`'s `verify_slice`, `subtle`).
 
 use super::http::{ApiError, Incoming};
+use super::limit::{Backoff, Bucket};
 use crate::store::sha256::hex;
 use hmac::{Hmac, KeyInit, Mac};
 use sha2::Sha256;
-use std::collections::{HashMap, VecDeque};
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::Path;
-use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use subtle::ConstantTimeEq;
 
 /// The shortest `--invite` accepted.
 pub const MIN_INVITE_CHARS: usize = 10;
 /// How many different characters an `--invite` must have at least.
 pub const MIN_INVITE_DISTINCT: usize = 6;
-/// Failed attempts allowed per client address, and per name, in [`FAILURE_WINDOW`].
-pub const MAX_FAILURES: usize = 10;
-/// The window over which failed attempts are counted.
-pub const FAILURE_WINDOW: Duration = Duration::from_secs(300);
+/// Failed attempts per client address, and per claimed name, that cost nothing.
+pub const FREE_FAILURES: u32 = 5;
+/// The wait after the first failure past [`FREE_FAILURES`]; it doubles with each further one.
+pub const BACKOFF_BASE: Duration = Duration::from_secs(1);
+/// The longest wait between two counted attempts.
+pub const BACKOFF_MAX: Duration = Duration::from_secs(60);
+/// How long a key's failures are remembered after its last one.
+pub const FAILURE_MEMORY: Duration = Duration::from_secs(15 * 60);
+/// New names one client address may claim at once.
+pub const SIGNUP_BURST: u32 = 20;
+/// Then one more new name per this long.
+pub const SIGNUP_EVERY: Duration = Duration::from_secs(30);
 
 /// The sign-in cookie's name.
 pub const COOKIE: &str = "mlrl_rater";
@@ -57,8 +83,10 @@ pub struct Access {
     secret: [u8; 32],
     bound: SocketAddr,
     invite: Option<String>,
-    /// Failed invite and personal-code attempts.
-    pub failures: Limiter,
+    /// Failed invite and personal-code attempts, per address and per name.
+    pub failures: Backoff,
+    /// New names claimed, per address.
+    pub signups: Bucket,
 }
 
 impl Access {
@@ -67,7 +95,8 @@ impl Access {
             secret,
             bound,
             invite,
-            failures: Limiter::new(MAX_FAILURES, FAILURE_WINDOW),
+            failures: Backoff::new(FREE_FAILURES, BACKOFF_BASE, BACKOFF_MAX, FAILURE_MEMORY),
+            signups: Bucket::new(SIGNUP_BURST, SIGNUP_EVERY),
         }
     }
 
@@ -180,10 +209,16 @@ pub fn cookie_header(token: Option<&str>, max_age: std::time::Duration) -> Strin
     }
 }
 
-/// Reads the state directory's secret, making it (random, mode 0600) if absent.
+/// Reads the state directory's secret, making it (random, mode 0600) if
+/// absent; one found with wider permissions is put back to 0600.
 pub fn load_or_make_secret(dir: &Path) -> std::io::Result<[u8; 32]> {
     let path = dir.join(SECRET_FILE);
     if let Ok(text) = std::fs::read_to_string(&path) {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))?;
+        }
         if let Some(bytes) = unhex(text.trim()) {
             if let Ok(secret) = <[u8; 32]>::try_from(bytes.as_slice()) {
                 return Ok(secret);
@@ -246,61 +281,6 @@ pub fn hmac_sha256(key: &[u8], msg: &[u8]) -> [u8; 32] {
         .as_slice()
         .try_into()
         .expect("HMAC-SHA-256 is 32 bytes")
-}
-
-/// Counts failed attempts per key (a client address, a name) over a sliding
-/// window; a key with `max` failures in the window is refused until the
-/// oldest one leaves it.
-pub struct Limiter {
-    max: usize,
-    window: Duration,
-    failures: Mutex<HashMap<String, VecDeque<Instant>>>,
-}
-
-impl Limiter {
-    pub fn new(max: usize, window: Duration) -> Limiter {
-        Limiter {
-            max: max.max(1),
-            window,
-            failures: Mutex::new(HashMap::new()),
-        }
-    }
-
-    /// `Err(wait)` if `key` has used up its failures; `wait` is how long until it may try again.
-    pub fn check(&self, key: &str) -> Result<(), Duration> {
-        let now = Instant::now();
-        let mut map = self.failures.lock().unwrap_or_else(|e| e.into_inner());
-        let Some(q) = map.get_mut(key) else {
-            return Ok(());
-        };
-        while q
-            .front()
-            .is_some_and(|t| now.duration_since(*t) >= self.window)
-        {
-            q.pop_front();
-        }
-        if q.len() < self.max {
-            return Ok(());
-        }
-        let oldest = *q.front().expect("max >= 1");
-        Err(self.window.saturating_sub(now.duration_since(oldest)))
-    }
-
-    /// Records a failed attempt of `key`.
-    pub fn fail(&self, key: &str) {
-        let now = Instant::now();
-        let mut map = self.failures.lock().unwrap_or_else(|e| e.into_inner());
-        if map.len() > 10_000 {
-            // Forget the keys with no failure left in the window.
-            let window = self.window;
-            map.retain(|_, q| q.back().is_some_and(|t| now.duration_since(*t) < window));
-        }
-        let q = map.entry(key.to_string()).or_default();
-        q.push_back(now);
-        while q.len() > self.max {
-            q.pop_front();
-        }
-    }
 }
 
 fn unhex(s: &str) -> Option<Vec<u8>> {
@@ -421,20 +401,6 @@ mod tests {
     }
 
     #[test]
-    fn the_limiter_refuses_after_max_failures_until_the_window_passes() {
-        let l = Limiter::new(3, Duration::from_millis(300));
-        for _ in 0..3 {
-            assert!(l.check("ip:1").is_ok());
-            l.fail("ip:1");
-        }
-        let wait = l.check("ip:1").unwrap_err();
-        assert!(wait > Duration::from_millis(100) && wait <= Duration::from_millis(300));
-        assert!(l.check("ip:2").is_ok(), "other keys are not affected");
-        std::thread::sleep(Duration::from_millis(320));
-        assert!(l.check("ip:1").is_ok());
-    }
-
-    #[test]
     fn secret_is_made_once_and_kept() {
         let dir = std::env::temp_dir().join(format!("mlrl-web-secret-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -443,5 +409,22 @@ mod tests {
         assert_eq!(load_or_make_secret(&dir).unwrap(), s1);
         std::fs::write(dir.join(SECRET_FILE), "zz").unwrap();
         assert!(load_or_make_secret(&dir).is_err());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_secret_made_readable_by_others_is_private_again_at_start() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("mlrl-web-secret-mode-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let s1 = load_or_make_secret(&dir).unwrap();
+        let path = dir.join(SECRET_FILE);
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&path), 0o600);
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        assert_eq!(load_or_make_secret(&dir).unwrap(), s1);
+        assert_eq!(mode(&path), 0o600);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -14,7 +14,8 @@
 //!
 //! Parts: [`server`] (hyper on tokio, with its timeouts and limits),
 //! [`http`] (requests, replies, parsers), [`access`] (host, origin,
-//! cookie, CSRF, invite and rate-limit checks), [`routes`] (the handlers), [`app`] (the
+//! cookie, CSRF, invite and sign-in limits), [`limit`] (back-off, token
+//! buckets, the log's limit), [`routes`] (the handlers), [`app`] (the
 //! shared state), [`source`] (where segments come from and where aggregates
 //! go: the ends a live training will plug into), [`stats`] (the progress page
 //! and `rater_metrics.csv`), [`tasks`] (what "good" means for each task).
@@ -23,22 +24,28 @@
 //!
 //! - HTTP: hyper 1 on tokio ([`server`]), chosen over axum because the
 //!   routing is already ours ([`routes`]) and hyper's own builder exposes the
-//!   header-read timer that also bounds idle keep-alive connections (axum's
-//!   `serve` does not). Bodies are limited and timed, declared lengths above
-//!   the limit are refused unread, connections are counted and aged out, a
-//!   handler panic answers 500. On loopback, debug build, 2 shared cores:
-//!   about 1,500 `GET /api/next` per second from 20 concurrent clients
-//!   (a new connection each, every request a lease write); with 100 idle or
-//!   half-header connections open the page answers in well under 10 ms, and
-//!   the server closes those connections after its 10 s header timeout
-//!   (`load_figures` in `raters/tests/web.rs`).
-//! - Sessions ([`crate::store`]): several per person, expiring
+//!   header-read timer (axum's `serve` does not). Bodies are limited and
+//!   timed, declared lengths above the limit are refused unread,
+//!   connections are counted (in all and per client address) and aged out,
+//!   a connection idle for 5 s is closed, a handler panic answers 500, and
+//!   4xx answers reach the log at a bounded rate. On loopback, debug build,
+//!   2 shared cores: about 1,500 `GET /api/next` per second from 20
+//!   concurrent clients (a new connection each, every request a lease
+//!   write); with 100 idle or half-header connections open the page answers
+//!   in well under 10 ms (`load_figures` in `raters/tests/web.rs`).
+//! - Sessions ([`crate::store`]): a few per person, expiring
 //!   (`--session-hours`), revoked by sign-out; a taken name needs its
-//!   personal code; wrong invite or personal codes are rate-limited per
-//!   client and per name ([`access::Limiter`]); `--invite` has a minimum
-//!   strength.
+//!   personal code, and the right code always works; wrong codes back off
+//!   per client and per name, new names are limited per client
+//!   ([`access`]); `--invite` has a minimum strength.
+//! - Names ([`crate::store::names`]): NFKC, any case the same person;
+//!   invisible and bidi characters, mixed scripts and look-alikes of taken
+//!   names refused.
 //! - Work: `/api/next` leases the clip to the person for `--lease-seconds`,
-//!   so a clip that asks for k ratings is shown to at most k people at once.
+//!   so a clip that asks for k ratings is shown to at most k people at
+//!   once; a person holds at most [`crate::store::MAX_LEASES`] clips, and
+//!   a rating is taken only of a clip leased to its rater (or shown to them
+//!   and not taken by others since).
 //! - Videos are served only for segments in the store, only as plain files
 //!   (no links); a failed render's reason goes to the log, not the client.
 //!
@@ -58,6 +65,7 @@
 pub mod access;
 pub mod app;
 pub mod http;
+pub mod limit;
 pub mod routes;
 pub mod server;
 pub mod source;

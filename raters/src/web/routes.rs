@@ -7,11 +7,11 @@
 //! | `GET /` | the page (sign-in, then rating) |
 //! | `GET /static/<file>` | the page's script and style (embedded; nothing else is served) |
 //! | `GET /api/session` | `{signed_in, name?, csrf?, invite_required}` |
-//! | `POST /api/signin` | `{name, invite?, code?}` → sets the sign-in cookie; `{name, csrf, code?}` (`code`: the new name's personal code, shown once) |
+//! | `POST /api/signin` | `{name, invite?, code?}` → sets the sign-in cookie; `{name, csrf, code?}` (`code`: the new name's personal code, shown once); a taken name needs its `code`, a new one the `invite` |
 //! | `POST /api/signout` | ends the session on the server and clears the cookie |
-//! | `GET /api/next?exclude=a,b` | the next clip for this person, leased to them for a while, or `{"state": "empty"}` |
+//! | `GET /api/next?exclude=a,b` | the next clip for this person, leased to them for a while, or `{"state": "empty"}`; `exclude` names clips they were shown whose ratings the page holds |
 //! | `GET /video/<id>.webm` | the clip's video (ranges supported); 202 while it is being made |
-//! | `POST /api/rate` | `{segment, class}` |
+//! | `POST /api/rate` | `{segment, class}`: only of a clip leased to them (or shown, and not taken by others since) |
 //! | `POST /api/skip` | `{segment}` |
 //! | `GET /stats`, `GET /api/stats` | progress and agreement (sign-in needed when an invite is) |
 
@@ -19,7 +19,7 @@ use super::access::{cookie_header, COOKIE};
 use super::app::App;
 use super::http::{byte_range, percent_decode, ApiError, ByteRange, Incoming, Reply};
 use super::{stats, tasks};
-use crate::store::{Counts, Rater, SegmentMeta, StoreError};
+use crate::store::{names, Counts, Rater, SegmentMeta, StoreError};
 use crate::video::VideoStatus;
 use mlrl_shared::config::default_labels;
 use mlrl_shared::segments_file::valid_id;
@@ -231,53 +231,85 @@ fn given(v: &Option<String>) -> Option<&str> {
     v.as_deref().map(str::trim).filter(|v| !v.is_empty())
 }
 
-/// 429: too many failed attempts from here, or at this name.
-fn too_many(wait: Duration) -> Reply {
-    let secs = wait.as_secs().max(1);
+/// 429 with `Retry-After`: `what` must wait `wait`.
+fn too_many(what: &str, wait: Duration) -> Reply {
+    let secs = wait.as_secs_f64().ceil().max(1.0) as u64;
     Reply::from(ApiError::new(
         429,
-        format!("too many wrong codes: wait {secs} s before trying again"),
+        format!("{what}: wait {secs} s before trying again"),
     ))
     .with_header("Retry-After", secs.to_string())
 }
 
+/// Signing in (see [`super::access`]'s module doc for the limits): a taken
+/// name with its right code always signs in; a wrong code counts against
+/// the name and the client address; a new name needs the invite (if any)
+/// and a sign-up of the address's allowance.
 fn sign_in(app: &App, req: &Incoming) -> Result<Reply, Reply> {
     app.access.check_post(req)?;
     let body: SignIn = req.json()?;
-    let limits = &app.access.failures;
+    let (failures, store) = (&app.access.failures, app.store());
     let peer_key = format!("peer:{}", req.peer.map_or("-".into(), |p| p.to_string()));
-    let name_key = format!("name:{}", body.name.trim());
-    for key in [&peer_key, &name_key] {
-        limits.check(key).map_err(too_many)?;
-    }
-    if let Err(e) = app.access.check_invite(body.invite.as_deref()) {
-        if given(&body.invite).is_some() {
-            limits.fail(&peer_key);
-        }
-        return Err(e.into());
-    }
+    let name_key = format!("name:{}", names::key(&body.name));
     let code = given(&body.code);
-    let Some(session) = app
-        .store()
-        .sign_in_with_code(&body.name, code)
-        .map_err(store_err)?
-    else {
-        let name = body.name.trim();
-        if code.is_none() {
-            return Err(ApiError::new(
-                403,
-                format!(
-                    "the name {name:?} is taken: if it is yours, type the personal code you were \
-                     shown when you first signed in; if not, choose another name"
-                ),
-            )
-            .into());
+    let session = if !store.is_new_name(&body.name).map_err(db)? {
+        let session = store
+            .sign_in_with_code(&body.name, code)
+            .map_err(store_err)?;
+        match (session, code) {
+            (Some(session), _) => session,
+            (None, None) => {
+                // Strangers (no invite) learn nothing of which names are taken.
+                app.access.check_invite(body.invite.as_deref())?;
+                return Err(ApiError::new(
+                    403,
+                    format!(
+                        "the name {:?} is taken: if it is yours, type the personal code you were \
+                         shown when you first signed in; if not, choose another name",
+                        body.name.trim()
+                    ),
+                )
+                .into());
+            }
+            (None, Some(_)) => {
+                for key in [&peer_key, &name_key] {
+                    failures
+                        .check(key)
+                        .map_err(|w| too_many("too many wrong codes", w))?;
+                }
+                failures.fail(&peer_key);
+                failures.fail(&name_key);
+                return Err(ApiError::new(
+                    403,
+                    format!("that is not the personal code of {:?}", body.name.trim()),
+                )
+                .into());
+            }
         }
-        limits.fail(&peer_key);
-        limits.fail(&name_key);
-        return Err(
-            ApiError::new(403, format!("that is not the personal code of {name:?}")).into(),
-        );
+    } else {
+        failures
+            .check(&peer_key)
+            .map_err(|w| too_many("too many wrong codes from here", w))?;
+        if let Err(e) = app.access.check_invite(body.invite.as_deref()) {
+            if given(&body.invite).is_some() {
+                failures.fail(&peer_key);
+            }
+            return Err(e.into());
+        }
+        app.access
+            .signups
+            .take(&peer_key)
+            .map_err(|w| too_many("too many new names from this address", w))?;
+        match store
+            .sign_in_with_code(&body.name, None)
+            .map_err(store_err)?
+        {
+            Some(session) => session,
+            // Claimed by someone else a moment ago.
+            None => {
+                return Err(ApiError::new(409, "that name was just taken: choose another").into())
+            }
+        }
     };
     let mut reply =
         json!({"name": session.rater.name, "csrf": app.access.csrf_for(&session.token)});
@@ -416,7 +448,7 @@ fn rate(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     }
     let class = body.class as u32;
     let store = app.store();
-    let already = match store.rate(rater.id, &seg.id, class) {
+    let already = match store.rate_leased(rater.id, &seg.id, class) {
         Ok(Some(_aggregated)) => {
             app.record_metrics();
             false

@@ -1,29 +1,38 @@
 //! The web rater's HTTP server: hyper 1 (HTTP/1.1) on a tokio runtime of its
 //! own thread, in front of a synchronous handler (`Incoming` → `Reply`).
 //!
-//! Limits hold by construction ([`Limits`]): a request's headers, and an
-//! idle keep-alive connection, get `header_timeout` (hyper's header-read
-//! timer starts as soon as the connection waits for a request); a body gets
-//! `body_timeout` and at most [`MAX_BODY`] bytes, and a declared
-//! `Content-Length` above that is refused (413, connection closed) before
-//! any of it is read, so no length a client declares is ever allocated;
-//! at most `max_connections` connections are served at once (more wait in
-//! the kernel's backlog) and each lives at most `connection_lifetime`. A
-//! waiting connection costs a small task, not a thread, so idle or
-//! half-sent requests hold nothing that others need. The handler runs on
-//! tokio's blocking pool (it uses SQLite), at most `max_handlers` at once;
-//! a handler that panics answers 500 and the server goes on.
+//! Limits hold by construction ([`Limits`]): a request's headers get
+//! `header_timeout`; a connection with no request in flight closes after
+//! `idle_timeout` without one (a keep-alive connection that only waits, or
+//! one whose request never completes); a body gets `body_timeout` and at
+//! most [`MAX_BODY`] bytes, and a declared `Content-Length` above that is
+//! refused (413, connection closed) before any of it is read, so no length
+//! a client declares is ever allocated; at most `max_connections`
+//! connections are served at once (more wait in the kernel's backlog), at
+//! most `max_per_client` from one address (more are closed at once,
+//! unread, so one client cannot fill the server), and each lives at most
+//! `connection_lifetime`. A waiting connection costs a small task, not a
+//! thread, so idle or half-sent requests hold nothing that others need.
+//! The handler runs on tokio's blocking pool (it uses SQLite), at most
+//! `max_handlers` at once; a handler that panics answers 500 and the server
+//! goes on. Answers of 4xx are logged at most [`LOG_4XX_PER_MINUTE`] a
+//! minute (a count of the rest follows); 5xx always.
+//!
+//! A client is an address: behind a proxy every person is one client, and
+//! `max_per_client` should be raised to the proxy's share.
 
 use super::http::{split_url, too_large, ApiError, Incoming, Reply, MAX_BODY};
+use super::limit::LogLimit;
 use http_body_util::{BodyExt, Full, LengthLimitError, Limited};
 use hyper::body::Bytes;
 use hyper::header::{HeaderName, HeaderValue, CONNECTION, CONTENT_LENGTH};
 use hyper::{Request, Response, StatusCode};
 use hyper_util::rt::{TokioIo, TokioTimer};
+use std::collections::HashMap;
 use std::convert::Infallible;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tokio::sync::{oneshot, Semaphore};
 
 /// What the server allows each client.
@@ -39,6 +48,10 @@ pub struct Limits {
     pub max_handlers: usize,
     /// The longest a connection stays open.
     pub connection_lifetime: Duration,
+    /// Connections served at once from one client address.
+    pub max_per_client: usize,
+    /// How long a connection with no request in flight stays open.
+    pub idle_timeout: Duration,
 }
 
 impl Default for Limits {
@@ -49,9 +62,14 @@ impl Default for Limits {
             max_connections: 512,
             max_handlers: 32,
             connection_lifetime: Duration::from_secs(300),
+            max_per_client: 16,
+            idle_timeout: Duration::from_secs(5),
         }
     }
 }
+
+/// At most this many 4xx answers a minute are logged.
+pub const LOG_4XX_PER_MINUTE: u32 = 30;
 
 /// What answers each request.
 pub type Handler = Arc<dyn Fn(Incoming) -> Reply + Send + Sync>;
@@ -143,6 +161,8 @@ async fn accept_loop(
     let listener = tokio::net::TcpListener::from_std(listener)?;
     let connections = Arc::new(Semaphore::new(limits.max_connections.max(1)));
     let handlers = Arc::new(Semaphore::new(limits.max_handlers.max(1)));
+    let clients = Clients::default();
+    let log = Arc::new(LogLimit::new(LOG_4XX_PER_MINUTE, Duration::from_secs(60)));
     loop {
         let permit = tokio::select! {
             p = Arc::clone(&connections).acquire_owned() => p.expect("never closed"),
@@ -161,27 +181,143 @@ async fn accept_loop(
             },
             _ = &mut stopped => return Ok(()),
         };
+        // Over its share: closed at once, unread.
+        let Some(client) = clients.enter(peer.ip(), limits.max_per_client) else {
+            continue;
+        };
         let _ = stream.set_nodelay(true);
-        let (handler, handlers) = (Arc::clone(&handler), Arc::clone(&handlers));
+        let (handler, handlers, log) = (
+            Arc::clone(&handler),
+            Arc::clone(&handlers),
+            Arc::clone(&log),
+        );
         tokio::spawn(async move {
-            let _permit = permit;
-            let service = hyper::service::service_fn(move |req| {
-                respond(
-                    req,
-                    peer,
-                    limits,
-                    Arc::clone(&handlers),
-                    Arc::clone(&handler),
-                )
-            });
+            let (_permit, _client) = (permit, client);
+            let activity = Arc::new(Activity::new());
+            let service = {
+                let activity = Arc::clone(&activity);
+                hyper::service::service_fn(move |req| {
+                    let busy = activity.begin();
+                    let reply = respond(
+                        req,
+                        peer,
+                        limits,
+                        Arc::clone(&handlers),
+                        Arc::clone(&handler),
+                        Arc::clone(&log),
+                    );
+                    async move {
+                        let r = reply.await;
+                        drop(busy);
+                        r
+                    }
+                })
+            };
             let mut http = hyper::server::conn::http1::Builder::new();
             http.timer(TokioTimer::new())
                 .header_read_timeout(limits.header_timeout)
                 .max_buf_size(64 * 1024)
                 .keep_alive(true);
             let conn = http.serve_connection(TokioIo::new(stream), service);
-            let _ = tokio::time::timeout(limits.connection_lifetime, conn).await;
+            // Served until it ends, or shut down once it has had no request
+            // in flight for idle_timeout (hyper then closes it at once if
+            // it is between requests, or after the answer in progress).
+            let idle = limits.idle_timeout;
+            let served = async {
+                let mut conn = std::pin::pin!(conn);
+                let mut shut = false;
+                loop {
+                    let wake = tokio::time::sleep_until(activity.idle_deadline(idle).into());
+                    tokio::select! {
+                        _ = conn.as_mut() => return,
+                        _ = wake, if !shut => {
+                            if activity.is_idle_for(idle) {
+                                conn.as_mut().graceful_shutdown();
+                                shut = true;
+                            }
+                        }
+                    }
+                }
+            };
+            let _ = tokio::time::timeout(limits.connection_lifetime, served).await;
         });
+    }
+}
+
+/// Whether a connection has a request in flight, and since when it has not.
+struct Activity {
+    state: std::sync::Mutex<(usize, Instant)>,
+}
+
+/// A request in flight on a connection; ends when dropped.
+struct Busy(Arc<Activity>);
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        let mut s = self.0.state.lock().unwrap_or_else(|e| e.into_inner());
+        *s = (s.0.saturating_sub(1), Instant::now());
+    }
+}
+
+impl Activity {
+    fn new() -> Activity {
+        Activity {
+            state: std::sync::Mutex::new((0, Instant::now())),
+        }
+    }
+
+    fn begin(self: &Arc<Self>) -> Busy {
+        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        *s = (s.0 + 1, Instant::now());
+        Busy(Arc::clone(self))
+    }
+
+    fn is_idle_for(&self, idle: Duration) -> bool {
+        let s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        s.0 == 0 && s.1.elapsed() >= idle
+    }
+
+    /// When the connection will have been idle for `idle`, if nothing
+    /// happens before (a second from now while a request is in flight).
+    fn idle_deadline(&self, idle: Duration) -> Instant {
+        let s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        if s.0 > 0 {
+            Instant::now() + Duration::from_secs(1).min(idle)
+        } else {
+            s.1 + idle
+        }
+    }
+}
+
+/// Open connections per client address.
+#[derive(Clone, Default)]
+struct Clients(Arc<std::sync::Mutex<HashMap<IpAddr, usize>>>);
+
+/// One open connection of a client; leaves when dropped.
+struct Client(Clients, IpAddr);
+
+impl Clients {
+    /// A place for one more connection of `ip`, if it has fewer than `max`.
+    fn enter(&self, ip: IpAddr, max: usize) -> Option<Client> {
+        let mut map = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let n = map.entry(ip).or_insert(0);
+        if *n >= max.max(1) {
+            return None;
+        }
+        *n += 1;
+        Some(Client(self.clone(), ip))
+    }
+}
+
+impl Drop for Client {
+    fn drop(&mut self) {
+        let mut map = (self.0).0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = map.get_mut(&self.1) {
+            *n -= 1;
+            if *n == 0 {
+                map.remove(&self.1);
+            }
+        }
     }
 }
 
@@ -193,6 +329,7 @@ async fn respond(
     limits: Limits,
     handlers: Arc<Semaphore>,
     handler: Handler,
+    log: Arc<LogLimit>,
 ) -> Result<Response<Full<Bytes>>, Infallible> {
     let (parts, body) = req.into_parts();
     let declared = parts
@@ -271,7 +408,15 @@ async fn respond(
             }
         }
     };
-    if reply.status >= 400 {
+    let logged = match reply.status {
+        500.. => Some(0),
+        400.. => log.allow(),
+        _ => None,
+    };
+    if let Some(held) = logged {
+        if held > 0 {
+            eprintln!("mlrl-rater: ({held} more 4xx answers were not logged)");
+        }
         eprintln!(
             "mlrl-rater: {method} {} -> {} {}",
             path.chars().take(200).collect::<String>(),
