@@ -283,7 +283,7 @@ fn sigterm_checkpoints_the_iteration_in_flight_and_the_run_resumes() {
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     let status = child.wait().unwrap();
     let err = stderr_of(&mut child);
-    assert_eq!(status.code(), Some(3), "{err}");
+    assert_eq!(status.code(), Some(130), "{err}");
     assert!(err.contains("stopped; checkpoint at"), "{err}");
     assert_eq!(run_b.status().unwrap().unwrap().state, State::Interrupted);
     assert!(run_b.has_checkpoint());

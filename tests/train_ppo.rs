@@ -174,7 +174,7 @@ fn interrupted_by(signal: libc::c_int, name: &str) {
     };
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert_eq!(status.code(), Some(3), "{err}");
+    assert_eq!(status.code(), Some(130), "{err}");
     assert_eq!(
         run.status().unwrap().unwrap().state,
         State::Interrupted,

@@ -13,7 +13,7 @@
 //! Exit status: 0 when every run is done (slurm: when the array is submitted;
 //! with --wait, when it ended well), 1 if a run failed (they are listed),
 //! 2 for a bad sweep file or a directory expanded from a different one,
-//! 128 + the signal when stopped by SIGINT, SIGTERM or SIGHUP.
+//! 130 when stopped by SIGINT, SIGTERM or SIGHUP (as an interrupted `mlrl train`).
 
 use crate::sweep::local::{self, Finish};
 use crate::sweep::plan::{self, absolute, PlannedRun};
@@ -277,8 +277,10 @@ fn finish(end: Finish) -> anyhow::Result<()> {
             )
         }
         Finish::Stopped(signal) => {
-            eprintln!("mlrl sweep: stopped; run the same command again to resume");
-            std::process::exit(128 + signal)
+            eprintln!(
+                "mlrl sweep: stopped by signal {signal}; run the same command again to resume"
+            );
+            std::process::exit(super::train::EXIT_INTERRUPTED)
         }
     }
 }

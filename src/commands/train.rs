@@ -28,7 +28,7 @@
 //! - `rbrl`, `rbrl-kl`, `ppo`: the `mlrl-learner` process trains the run
 //!   (PPO in tch, actor processes over iceoryx2; the reward model and the KL
 //!   push-away for the rating algorithms) and ends its status: `done`,
-//!   `interrupted` (SIGINT/SIGTERM; exit status 3) or `failed`.
+//!   `interrupted` (SIGINT/SIGTERM; exit status 130, as `mlrl sweep`) or `failed`.
 
 use super::make_env;
 use anyhow::Context;
@@ -148,8 +148,11 @@ fn has_avx2() -> bool {
     false
 }
 
-/// Exit status of `mlrl-learner` (and so of `mlrl train`) for an interrupted run.
-const EXIT_INTERRUPTED: i32 = 3;
+/// Exit status of `mlrl-learner` for an interrupted run.
+const LEARNER_INTERRUPTED: i32 = 3;
+/// Exit status of `mlrl train` (and `mlrl sweep`) for an interrupted run:
+/// 128 + SIGINT, the shell's convention.
+pub const EXIT_INTERRUPTED: i32 = 130;
 
 /// `rbrl`, `rbrl-kl`, `ppo`: the `mlrl-learner` binary beside this one trains
 /// the run (it links libtorch, which this binary does not) and ends its
@@ -207,7 +210,7 @@ fn learner(run: &RunDir, config: &Config) -> anyhow::Result<()> {
             run.path.display()
         ))
         .into()),
-        Some(EXIT_INTERRUPTED) => {
+        Some(LEARNER_INTERRUPTED) => {
             eprintln!(
                 "mlrl train: {} interrupted; train it again to rerun it",
                 run.path.display()
