@@ -190,9 +190,10 @@ impl Options {
         let segments = run.join(RUN_SEGMENTS);
         if !segments.is_file() {
             return Err(input_error!(
-                "{} has no {RUN_SEGMENTS}: there is nothing to rate yet. A live training does \
-                 not feed the web rater yet (the learner-rater transport is not built); rate \
-                 saved segments with `--segments FILE`, or put them at {}",
+                "{} has no {RUN_SEGMENTS} and no training has started there: there is nothing \
+                 to rate yet. Start its training (`mlrl train --run-dir {}`) and this rater \
+                 attaches to it, or rate saved segments with `--segments FILE` (or put them at {})",
+                run.display(),
                 run.display(),
                 segments.display()
             ));
