@@ -2,7 +2,8 @@
 //! order — actor, then environment, then step — whatever order the chunks
 //! arrived in, so that a run with a fixed seed is deterministic.
 //!
-//! [`gather`] copies the chunks' columns (observations, actions,
+//! [`Rollout`] checks the chunks once and puts them in that order;
+//! [`gather`] copies their columns (observations, actions,
 //! log-probabilities, values, true rewards, episode ends) in f32, what the
 //! network trains on; [`advantages`] then runs [`crate::gae`] per
 //! environment on whichever reward PPO trains on — the true one (`ppo`) or
@@ -34,9 +35,9 @@ pub struct Batch {
     pub bootstrap_values: Vec<f32>,
 }
 
-/// [`gather`], then [`advantages`] on the true reward.
+/// [`Rollout::new`], [`gather`], then [`advantages`] on the true reward.
 pub fn assemble(chunks: &[(ChunkHeader, &[f64])], discount: Discount) -> Result<Batch, String> {
-    let mut batch = gather(chunks)?;
+    let mut batch = gather(&Rollout::new(chunks)?)?;
     let rewards = batch.rewards.clone();
     advantages(&mut batch, &rewards, discount);
     Ok(batch)
@@ -61,57 +62,88 @@ pub fn advantages(batch: &mut Batch, rewards: &[f32], discount: Discount) {
     }
 }
 
-/// The batch's columns from one chunk per actor, advantages not yet
-/// computed. `chunks` may come in any order; they must be one per actor
-/// index 0..K, with one layout and one policy version, and well-formed
-/// `ends` codes.
-pub fn gather(chunks: &[(ChunkHeader, &[f64])]) -> Result<Batch, String> {
-    let Some((first, _)) = chunks.first() else {
-        return Err("no chunks".into());
-    };
-    let layout = ChunkLayout::from_header(first);
-    let mut by_actor: Vec<Option<ChunkView>> = vec![None; chunks.len()];
-    for (h, payload) in chunks {
-        if h.version != CHUNK_VERSION {
-            return Err(format!(
-                "chunk of actor {} has layout version {}, expected {CHUNK_VERSION}",
-                h.actor, h.version
-            ));
-        }
-        if ChunkLayout::from_header(h) != layout {
-            return Err(format!(
-                "chunk of actor {} has layout {:?}, expected {layout:?}",
-                h.actor,
-                ChunkLayout::from_header(h)
-            ));
-        }
-        if h.policy_version != first.policy_version {
-            return Err(format!(
-                "chunk of actor {} comes from policy version {}, the others from {}",
-                h.actor, h.policy_version, first.policy_version
-            ));
-        }
-        let Ok(view) = ChunkView::new(layout, payload) else {
-            return Err(format!(
-                "chunk of actor {} has {} values, its layout needs {}",
-                h.actor,
-                payload.len(),
-                layout.len()
-            ));
+/// One iteration's K chunks, read in place, checked once and put in actor
+/// order: what every consumer of a rollout takes (the batch, the episode
+/// returns, the rating side's segments, the observation normaliser), so
+/// that none sorts or checks them again.
+pub struct Rollout<'a> {
+    layout: ChunkLayout,
+    /// In actor order, 0..K.
+    chunks: Vec<(ChunkHeader, &'a [f64])>,
+}
+
+impl<'a> Rollout<'a> {
+    /// `chunks` may come in any order; they must be one per actor index
+    /// 0..K, with one layout and one policy version.
+    pub fn new(chunks: &[(ChunkHeader, &'a [f64])]) -> Result<Rollout<'a>, String> {
+        let Some((first, _)) = chunks.first() else {
+            return Err("no chunks".into());
         };
-        match by_actor.get_mut(h.actor as usize) {
-            Some(slot @ None) => *slot = Some(view),
-            Some(Some(_)) => return Err(format!("two chunks from actor {}", h.actor)),
-            None => {
+        let layout = ChunkLayout::from_header(first);
+        let mut by_actor: Vec<Option<(ChunkHeader, &'a [f64])>> = vec![None; chunks.len()];
+        for &(h, payload) in chunks {
+            if h.version != CHUNK_VERSION {
                 return Err(format!(
-                    "chunk from actor {} but only {} chunks",
+                    "chunk of actor {} has layout version {}, expected {CHUNK_VERSION}",
+                    h.actor, h.version
+                ));
+            }
+            if ChunkLayout::from_header(&h) != layout {
+                return Err(format!(
+                    "chunk of actor {} has layout {:?}, expected {layout:?}",
                     h.actor,
-                    chunks.len()
-                ))
+                    ChunkLayout::from_header(&h)
+                ));
+            }
+            if h.policy_version != first.policy_version {
+                return Err(format!(
+                    "chunk of actor {} comes from policy version {}, the others from {}",
+                    h.actor, h.policy_version, first.policy_version
+                ));
+            }
+            if payload.len() != layout.len() {
+                return Err(format!(
+                    "chunk of actor {} has {} values, its layout needs {}",
+                    h.actor,
+                    payload.len(),
+                    layout.len()
+                ));
+            }
+            match by_actor.get_mut(h.actor as usize) {
+                Some(slot @ None) => *slot = Some((h, payload)),
+                Some(Some(_)) => return Err(format!("two chunks from actor {}", h.actor)),
+                None => {
+                    return Err(format!(
+                        "chunk from actor {} but only {} chunks",
+                        h.actor,
+                        chunks.len()
+                    ))
+                }
             }
         }
+        let chunks = by_actor
+            .into_iter()
+            .map(|c| c.expect("every slot was filled: K chunks, K distinct indices below K"))
+            .collect();
+        Ok(Rollout { layout, chunks })
     }
 
+    /// The chunks in actor order.
+    pub fn chunks(&self) -> &[(ChunkHeader, &'a [f64])] {
+        &self.chunks
+    }
+
+    /// The one layout of every chunk.
+    pub fn layout(&self) -> ChunkLayout {
+        self.layout
+    }
+}
+
+/// The batch's columns from a rollout, advantages not yet computed; an error
+/// for an `ends` code that is not one.
+pub fn gather(rollout: &Rollout) -> Result<Batch, String> {
+    let layout = rollout.layout;
+    let chunks = &rollout.chunks;
     let (o, a, t_len) = (layout.obs_dim, layout.action_dim, layout.steps);
     let rows = chunks.len() * layout.envs * t_len;
     let mut batch = Batch {
@@ -131,8 +163,8 @@ pub fn gather(chunks: &[(ChunkHeader, &[f64])]) -> Result<Batch, String> {
     };
     let to_f32 = |xs: &[f64]| xs.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let mut ends = vec![StepEnd::Continue; t_len];
-    for (actor, chunk) in by_actor.into_iter().enumerate() {
-        let c = chunk.expect("every slot was filled: K chunks, K distinct indices below K");
+    for (actor, (_, payload)) in chunks.iter().enumerate() {
+        let c = ChunkView::new(layout, payload).expect("lengths checked by Rollout::new");
         for env in 0..layout.envs {
             let row0 = batch.log_probs.len();
             batch.obs.extend(to_f32(c.obs_of(env)));

@@ -2,7 +2,8 @@
 //! environment's running sum of the true reward, closed where the chunk's end
 //! code says the episode ended (the `train_return` of `metrics.csv`).
 
-use mlrl_shared::wire::{ChunkHeader, ChunkLayout, END_CONTINUE};
+use crate::batch::Rollout;
+use mlrl_shared::wire::{ChunkLayout, END_CONTINUE};
 
 /// Per-environment running returns, in the batch's actor → env order.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -13,11 +14,9 @@ pub struct EpisodeReturns {
 
 impl EpisodeReturns {
     /// Adds one iteration's chunks (sorted by actor index).
-    pub fn add(&mut self, chunks: &[(ChunkHeader, &[f64])]) {
-        let mut sorted: Vec<&(ChunkHeader, &[f64])> = chunks.iter().collect();
-        sorted.sort_by_key(|(h, _)| h.actor);
+    pub fn add(&mut self, rollout: &Rollout) {
         let mut env_index = 0;
-        for (h, payload) in sorted {
+        for (h, payload) in rollout.chunks() {
             let l = ChunkLayout::from_header(h);
             for env in 0..l.envs {
                 if self.running.len() <= env_index {

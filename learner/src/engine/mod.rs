@@ -32,7 +32,7 @@ pub mod pool;
 pub mod ratings;
 pub mod tensorboard;
 
-use crate::batch::{advantages, gather, Batch};
+use crate::batch::{advantages, gather, Batch, Rollout};
 use crate::gae::Discount;
 use crate::kl::{KlPush, PolicyBatch};
 use crate::ppo::MinibatchCtx;
@@ -48,7 +48,7 @@ use mlrl_shared::config::{Algorithm, Config, CpuKernels, Device, RaterChoice};
 use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
 use mlrl_shared::run_dir::{self, EvalRow, RunDir};
 use mlrl_shared::seeding::{rng, Purpose};
-use mlrl_shared::wire::{ChunkHeader, ChunkLayout, WeightsHeader};
+use mlrl_shared::wire::{ChunkLayout, WeightsHeader};
 use mlrl_transport::{ChunkSource, LearnerEnd, ServiceNames, TransportError, WeightsSink};
 use pool::ActorPool;
 use rand::Rng as _;
@@ -340,10 +340,11 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
                 break None;
             }
             match transport.receive_chunks(k, version, Duration::from_millis(200), |chunks| {
+                let rollout = Rollout::new(chunks).map_err(anyhow::Error::msg)?;
                 if let Some(r) = ratings.as_mut() {
-                    r.observe(chunks)?;
+                    r.observe(&rollout)?;
                 }
-                take_rollout(chunks, &mut normaliser, config, &mut returns)
+                take_rollout(&rollout, &mut normaliser, config, &mut returns)
             }) {
                 Ok(r) => break Some(r?),
                 Err(TransportError::Timeout) => {
@@ -601,27 +602,25 @@ fn obs_stats(normaliser: &RunningMeanVar, config: &Config) -> (Vec<f32>, Vec<f32
     }
 }
 
-/// One iteration's batch from the K chunks (borrowed in place), and its raw
+/// One iteration's batch from the rollout (borrowed in place), and its raw
 /// observations (f32, for the reward model): gathered in actor → env → step
 /// order (advantages still to compute), observations
 /// normalised with the statistics the actors used (as they computed it, in
 /// f64 from the raw observation), then the normaliser updated with the raw
 /// observations and the episode returns followed.
 fn take_rollout(
-    chunks: &[(ChunkHeader, &[f64])],
+    rollout: &Rollout,
     normaliser: &mut RunningMeanVar,
     config: &Config,
     returns: &mut EpisodeReturns,
 ) -> anyhow::Result<(Batch, Vec<f32>)> {
-    let mut batch = gather(chunks).map_err(anyhow::Error::msg)?;
+    let mut batch = gather(rollout).map_err(anyhow::Error::msg)?;
     let raw_obs = batch.obs.clone();
     let (mean, var) = obs_stats(normaliser, config);
     let std: Vec<f64> = var.iter().map(|&v| (v as f64 + OBS_EPS).sqrt()).collect();
-    let mut sorted: Vec<&(ChunkHeader, &[f64])> = chunks.iter().collect();
-    sorted.sort_by_key(|(h, _)| h.actor);
     let o = batch.obs_dim;
     let mut row = 0;
-    for (h, payload) in &sorted {
+    for (h, payload) in rollout.chunks() {
         let l = ChunkLayout::from_header(h);
         // The obs region is [env][step][obs]: the batch's row order.
         let raw = &payload[l.obs()];
@@ -637,7 +636,7 @@ fn take_rollout(
                 .map_err(|e| anyhow::anyhow!("observation statistics: {e:?}"))?;
         }
     }
-    returns.add(chunks);
+    returns.add(rollout);
     Ok((batch, raw_obs))
 }
 

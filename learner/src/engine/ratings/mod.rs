@@ -43,11 +43,11 @@ pub use link::{Link, ALL_REFUSALS_PER_S, RATINGS_LOG, REFUSALS_PER_S, REFUSAL_BU
 pub use report::{mean_std, pearson, RoundLog, RoundReport, ROUND_METRICS};
 pub use rounds::{Pending, Queue, Rounds, Staged};
 
+use crate::batch::Rollout;
 use crate::kl::ClassStats;
 use crate::reward::{RatedSet, RewardModel};
 use mlrl_shared::config::Config;
 use mlrl_shared::seeding::{rng, Purpose, Rng};
-use mlrl_shared::wire::ChunkHeader;
 use mlrl_transport::ServiceNames;
 use report::{ranks, standardize};
 use serde::{Deserialize, Serialize};
@@ -175,9 +175,9 @@ impl Ratings {
         Ok(r)
     }
 
-    /// Cuts this iteration's chunks into candidate segments.
-    pub fn observe(&mut self, chunks: &[(ChunkHeader, &[f64])]) -> anyhow::Result<()> {
-        self.rounds.observe(chunks)
+    /// Cuts this iteration's rollout into candidate segments.
+    pub fn observe(&mut self, rollout: &Rollout) -> anyhow::Result<()> {
+        self.rounds.observe(rollout)
     }
 
     /// Whether a round is due after `env_steps`.

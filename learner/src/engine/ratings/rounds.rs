@@ -12,11 +12,11 @@
 //! while queries of the last one are pending.
 
 use super::feedback::Feedback;
+use crate::batch::Rollout;
 use crate::reward::{select, RewardModel};
 use crate::segments::{Segment, Segmenter};
 use mlrl_shared::config::{Config, QueryPool, QuerySelection};
 use mlrl_shared::seeding::{rng, Purpose, Rng};
-use mlrl_shared::wire::ChunkHeader;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -147,11 +147,9 @@ impl Rounds {
         })
     }
 
-    /// Cuts this iteration's chunks into candidate segments (in actor order).
-    pub fn observe(&mut self, chunks: &[(ChunkHeader, &[f64])]) -> anyhow::Result<()> {
-        let mut sorted: Vec<&(ChunkHeader, &[f64])> = chunks.iter().collect();
-        sorted.sort_by_key(|(h, _)| h.actor);
-        for (h, payload) in sorted {
+    /// Cuts this iteration's rollout into candidate segments (in actor order).
+    pub fn observe(&mut self, rollout: &Rollout) -> anyhow::Result<()> {
+        for (h, payload) in rollout.chunks() {
             self.segmenter
                 .push(h, payload)
                 .map_err(|e| anyhow::anyhow!("segments: {e}"))?;
