@@ -81,13 +81,13 @@ fn same_seed_same_metrics_another_seed_differs_and_the_policy_rolls_out() {
         .output()
         .unwrap();
     assert!(tb.status.success(), "{}", stderr(&tb));
-    // 18 of the 19 columns (train_return stays empty: no 1000-step episode
+    // 17 of the 19 columns (train_return stays empty: no 1000-step episode
     // ends in 500 steps per environment; checkpoint_s has a value in the row
-    // after the evaluation at 1200) and 2 eval tags; events: the file
-    // version, 5 rows, 3 evaluations.
+    // after the evaluation at 1200; eval_return is eval.csv's tag) and 2
+    // eval tags; events: the file version, 5 rows, 3 evaluations.
     assert_eq!(
         String::from_utf8_lossy(&tb.stdout).trim(),
-        "ok: 20 tags, 5 metrics rows, 9 events"
+        "ok: 19 tags, 5 metrics rows, 9 events"
     );
     // The losses are real numbers, and the policy changed what it does.
     let header = &ma[0];

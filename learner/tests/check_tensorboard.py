@@ -6,10 +6,13 @@ Reads RUN_DIR/tb/ twice: record by record (TFRecord framing with both masked
 CRC-32C checks, the first event's file_version "brain.Event:2", the file
 name) and through TensorBoard's own EventAccumulator (tensorboard 2.21.0,
 scripts/requirements.txt), whose scalars must be exactly metrics.csv's: one
-tag per column, a point at step env_steps for every non-empty cell, the value
-the cell's number as a float32; and eval.csv's return_mean and return_se as
-eval/return_mean and eval/return_se. Exit 0 and "ok: ..." when all agree,
-1 with the first difference otherwise.
+tag per column (SB3's names and namespaces, `tag()` below: the rule of
+learner/src/engine/metrics.rs `tb_tag`, written again here as the oracle),
+a point at step env_steps for every non-empty cell, the value the cell's
+number as a float32; and eval.csv's return_mean and return_se as
+eval/mean_reward and eval/mean_reward_se (metrics.csv's eval_return, the
+same number, is not a tag). Exit 0 and "ok: ..." when all agree, 1 with the
+first difference otherwise.
 """
 
 import csv
@@ -47,6 +50,31 @@ def records(path):
         pos += 16 + length
 
 
+SB3 = {
+    "iteration": "time/iterations",
+    "env_steps": "time/total_timesteps",
+    "wall_s": "time/time_elapsed",
+    "sps": "time/fps",
+    "train_return": "rollout/ep_rew_mean",
+    "policy_loss": "train/policy_gradient_loss",
+}
+TIME = {"collect_s", "update_s", "eval_s", "checkpoint_s"}
+
+
+def tag(col):
+    if col == "eval_return":
+        return None
+    if col in SB3:
+        return SB3[col]
+    if col.startswith("kl_"):
+        return "kl/" + col[3:]
+    if col in ("ratings", "rounds") or col.startswith("reward_"):
+        return "rating/" + col
+    if col in TIME:
+        return "time/" + col
+    return "train/" + col
+
+
 def expected(run):
     want = {}
     with open(os.path.join(run, "metrics.csv")) as f:
@@ -54,17 +82,17 @@ def expected(run):
     for row in rows:
         step = int(row["env_steps"])
         for col, cell in row.items():
-            if cell != "":
-                want.setdefault(col, []).append((step, float(np.float32(float(cell)))))
+            if cell != "" and tag(col) is not None:
+                want.setdefault(tag(col), []).append((step, float(np.float32(float(cell)))))
     eval_path = os.path.join(run, "eval.csv")
     if os.path.exists(eval_path):
         with open(eval_path) as f:
             for row in csv.DictReader(f):
                 step = int(row["env_steps"])
-                for col in ["return_mean", "return_se"]:
+                for col, name in [("return_mean", "mean_reward"), ("return_se", "mean_reward_se")]:
                     v = float(row[col])
                     if np.isfinite(v):
-                        want.setdefault(f"eval/{col}", []).append(
+                        want.setdefault(f"eval/{name}", []).append(
                             (step, float(np.float32(v)))
                         )
     return want, len(rows)

@@ -6,10 +6,14 @@
 //! differ between two runs of one config and seed ([`TIME_COLUMNS`]).
 //!
 //! Each row also goes to the run's TensorBoard event file (`tb/`, see
-//! [`super::tensorboard`]): every value of the row, tagged with its column's
-//! name, at step `env_steps`; with it, the `eval.csv` rows written since the
-//! last row (tags `eval/return_mean`, `eval/return_se`, at their own
-//! `env_steps`), so the evaluation at 0 steps arrives with the first row.
+//! [`super::tensorboard`]): every value of the row at step `env_steps`,
+//! under SB3's tag where SB3 has the quantity and in its namespaces
+//! otherwise ([`tb_tag`]: `rollout/ep_rew_mean`, `train/approx_kl`,
+//! `time/fps`, ..., and ours under `rating/` and `kl/`); with it, the
+//! `eval.csv` rows written since the last row (`eval/mean_reward` and
+//! `eval/mean_reward_se`, at their own `env_steps`), so the evaluation at 0
+//! steps arrives with the first row. The row's `eval_return` is that same
+//! number and is not written twice.
 
 use super::tensorboard::{EventWriter, TB_DIR};
 use mlrl_shared::run_dir::RunDir;
@@ -40,6 +44,40 @@ pub const BASE_COLUMNS: [&str; 19] = [
     "clip_range",
     "std",
 ];
+
+/// The TensorBoard tag of a `metrics.csv` column: SB3's name where SB3 logs
+/// the quantity (`rollout/ep_rew_mean`, `train/approx_kl`, `time/fps`, ...),
+/// else the column under the namespace SB3 would use (`train/`, `time/`),
+/// `rating/` for the rating runs' columns and `kl/` for RbRL-KL's; `None`
+/// for `eval_return`, which the `eval.csv` rows bring as `eval/mean_reward`.
+pub fn tb_tag(column: &str) -> Option<String> {
+    let sb3 = match column {
+        "eval_return" => return None,
+        "iteration" => "time/iterations",
+        "env_steps" => "time/total_timesteps",
+        "wall_s" => "time/time_elapsed",
+        "sps" => "time/fps",
+        "train_return" => "rollout/ep_rew_mean",
+        "policy_loss" => "train/policy_gradient_loss",
+        _ => "",
+    };
+    if !sb3.is_empty() {
+        return Some(sb3.to_string());
+    }
+    Some(if let Some(rest) = column.strip_prefix("kl_") {
+        format!("kl/{rest}")
+    } else if column == "ratings" || column == "rounds" || column.starts_with("reward_") {
+        format!("rating/{column}")
+    } else if TIME_COLUMNS.contains(&column) {
+        format!("time/{column}")
+    } else {
+        format!("train/{column}")
+    })
+}
+
+/// The tags of `eval.csv`'s `return_mean` and `return_se` (SB3's EvalCallback
+/// logs the first as `eval/mean_reward`).
+pub const EVAL_TAGS: [&str; 2] = ["eval/mean_reward", "eval/mean_reward_se"];
 
 /// Columns that measure time, not the run's numbers.
 pub const TIME_COLUMNS: [&str; 6] = [
@@ -180,18 +218,20 @@ impl MetricsWriter {
             self.tb.scalars(
                 eval.env_steps as i64,
                 [
-                    ("eval/return_mean", eval.return_mean),
-                    ("eval/return_se", eval.return_se),
+                    (EVAL_TAGS[0], eval.return_mean),
+                    (EVAL_TAGS[1], eval.return_se),
                 ],
             )?;
             self.evals_logged += 1;
         }
         let step = row.get("env_steps").copied().unwrap_or(0.0) as i64;
-        let values = self
+        let values: Vec<(String, f64)> = self
             .columns
             .iter()
-            .filter_map(|c| row.get(c).map(|&v| (c.as_str(), v)));
-        self.tb.scalars(step, values)
+            .filter_map(|c| Some((tb_tag(c)?, *row.get(c)?)))
+            .collect();
+        self.tb
+            .scalars(step, values.iter().map(|(t, v)| (t.as_str(), *v)))
     }
 
     /// Shows a row's progress towards `total` env steps on stderr: on a
@@ -314,6 +354,30 @@ mod tests {
         assert_eq!(eta(Duration::from_secs(185)), "3m05s");
     }
 
+    #[test]
+    fn tensorboard_tags_are_sb3s_where_sb3_has_the_quantity() {
+        let tag = |c: &str| tb_tag(c).unwrap();
+        assert_eq!(tag("train_return"), "rollout/ep_rew_mean");
+        assert_eq!(tag("approx_kl"), "train/approx_kl");
+        assert_eq!(tag("clip_fraction"), "train/clip_fraction");
+        assert_eq!(tag("policy_loss"), "train/policy_gradient_loss");
+        assert_eq!(tag("value_loss"), "train/value_loss");
+        assert_eq!(tag("explained_variance"), "train/explained_variance");
+        assert_eq!(tag("sps"), "time/fps");
+        assert_eq!(tag("env_steps"), "time/total_timesteps");
+        assert_eq!(tag("update_s"), "time/update_s");
+        assert_eq!(tag("reward_corr"), "rating/reward_corr");
+        assert_eq!(tag("ratings"), "rating/ratings");
+        assert_eq!(tag("kl_class_0"), "kl/class_0");
+        assert_eq!(tag("kl_active"), "kl/active");
+        assert_eq!(tb_tag("eval_return"), None);
+        assert_eq!(EVAL_TAGS[0], "eval/mean_reward");
+        // Every base column has a namespace.
+        for c in BASE_COLUMNS.iter().filter(|&&c| c != "eval_return") {
+            assert!(tag(c).contains('/'), "{c}");
+        }
+    }
+
     /// The venv's python (tensorboard 2.21.0), as the integration tests find it.
     fn python() -> std::path::PathBuf {
         let venv = std::env::var("MLRL_VENV")
@@ -374,10 +438,11 @@ mod tests {
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );
-        // 7 columns with values, and the two eval tags; 1 + 4 + 3 events.
+        // 7 columns with values, eval_return not a tag, and the two eval
+        // tags; 1 + 4 + 3 events.
         assert_eq!(
             String::from_utf8_lossy(&out.stdout).trim(),
-            "ok: 9 tags, 4 metrics rows, 8 events"
+            "ok: 8 tags, 4 metrics rows, 8 events"
         );
 
         // The check can fail: one value changed in metrics.csv.
@@ -387,7 +452,7 @@ mod tests {
         let out = check_tensorboard(dir.path());
         assert!(!out.status.success());
         assert!(
-            String::from_utf8_lossy(&out.stderr).contains("tag policy_loss"),
+            String::from_utf8_lossy(&out.stderr).contains("tag train/policy_gradient_loss"),
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
