@@ -109,6 +109,10 @@ fn a_rating_run_is_deterministic_for_its_seed() {
         log.iter().map(|r| r.1).collect::<Vec<_>>(),
         (1..=40).collect::<Vec<_>>()
     );
+    // The finished run keeps its reward model (its checkpoints are gone).
+    let reward = std::fs::metadata(run_a.file("reward.pt")).expect("reward.pt kept");
+    assert!(reward.len() > 0);
+    assert!(!run_a.has_checkpoint());
     let names = ServiceNames::for_run(&run_a.path).unwrap();
     assert!(
         names.leftover_files().is_empty(),

@@ -57,6 +57,10 @@ use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// A finished rating run's reward model in its run directory (the format
+/// of [`crate::reward::RewardModel::save`], which `RewardModel::load` reads).
+pub const REWARD_FILE: &str = "reward.pt";
+
 /// How a training ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -558,10 +562,19 @@ pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result
     );
     actors.stop(Duration::from_secs(10));
     pool::stop_rater(&mut rater);
+    if outcome == Outcome::Done {
+        save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
+        if let Some(r) = &ratings {
+            // The reward model stays with the finished run (its checkpoints go).
+            let path = run.file(REWARD_FILE);
+            r.model
+                .save(&path)
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+        }
+    }
     drop(ratings);
     drop(transport);
     if outcome == Outcome::Done {
-        save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
         // A finished run needs no checkpoint (a grid's would fill a disk).
         checkpoint::clear(run)?;
     }
