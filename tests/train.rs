@@ -91,11 +91,59 @@ fn another_runs_directory_is_refused_and_nothing_changes() {
     );
     let out = train(runs, &["eval.episodes=2"]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    // The message says what differs.
     assert!(
-        stderr(&out).contains("holds a different run's config"),
+        stderr(&out).contains("holds another run's config: it differs in eval.episodes:"),
         "{}",
         stderr(&out)
     );
     assert_eq!(std::fs::read(run.file("config.toml")).unwrap(), config);
     assert_eq!(std::fs::read(run.file("eval.csv")).unwrap(), eval);
+}
+
+#[test]
+fn task_algo_and_seed_are_shortcuts_for_their_sets() {
+    let dir = scratch("train-shortcuts");
+    let runs = dir.to_str().unwrap();
+    let out = mlrl(&[
+        "train",
+        "--task",
+        "cartpole-balance",
+        "--algo",
+        "random",
+        "--seed",
+        "4",
+        "--runs",
+        runs,
+        "--set",
+        "run.total_steps=2000",
+        "--set",
+        "eval.every_steps=1000",
+        "--set",
+        "eval.episodes=1",
+        "--set",
+        "actors.processes=1",
+        "--set",
+        "actors.envs_per_process=1",
+        "--set",
+        "ppo.steps_per_env=1000",
+        "--set",
+        "ppo.minibatch=64",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let config = std::fs::read_to_string(dir.join("cartpole-balance-seed4/config.toml")).unwrap();
+    assert!(config.contains("algorithm = \"random\""), "{config}");
+    assert!(config.contains("seed = 4"), "{config}");
+    // An unknown task names the config it looked for.
+    let out = mlrl(&["train", "--task", "no-such-task", "--runs", runs]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("configs/no-such-task.toml"),
+        "{}",
+        stderr(&out)
+    );
+    // --algo without a config is refused.
+    let out = mlrl(&["train", "--algo", "ppo", "--runs", runs]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("need a config"), "{}", stderr(&out));
 }

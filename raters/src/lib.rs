@@ -7,15 +7,43 @@
 //! they render with EGL/Mesa, which has crashed processes that also load a CUDA
 //! build of libtorch.
 //!
-//! - [`rater`]: the simulated rater (below); [`bins`], [`noise`], [`config`];
-//!   [`simulated`]: it as a process over the same store as the web rater.
-//! - [`web`]: the page, its HTTP server and access checks; [`video`]: segment
-//!   videos rendered once and cached; [`store`]: SQLite (WAL) with every
-//!   query, rater and rating, aggregation into the one rating the learner
-//!   receives ([`aggregate`]) and its exactly-once delivery; [`alpha`]:
-//!   Krippendorff's α; [`export`]: every rating as CSV or JSON Lines.
+//! # Where a segment goes, rater-side
+//!
+//! 1. **Query in from the learner**: the live training publishes a rating
+//!    query ([`live::LiveQueries`], over iceoryx2), or a segments file holds
+//!    it ([`ends::SegmentsFile`]); both are [`ends::QuerySource`]s, and
+//!    [`ends::Options::resolve`] picks the ends from `--segments FILE` or
+//!    `--run-dir RUN`.
+//! 2. **Stored**: [`ends::add_to_store`] makes it a query in the [`store`]
+//!    (SQLite, WAL; one store per run, shared by every rater of it).
+//! 3. **Shown and rated**: by people on the [`web`] page (its video rendered
+//!    once by [`video`]), or by the [`simulated`] rater from its true rewards
+//!    ([`SimulatedRater`], below); each rating goes into the store.
+//! 4. **Aggregated**: once a segment has its `ratings_per_segment` ratings,
+//!    the store makes them one ([`aggregate`]: median or mean) with the
+//!    next delivery seq.
+//! 5. **Sent back**: [`ends::deliver`] hands the undelivered aggregates to an
+//!    [`ends::RatingSink`] — the learner ([`live::LiveSink`]), or
+//!    [`ends::NoLearner`] — and records its ack, so each reaches the learner
+//!    exactly once.
+//!
+//! # Modules
+//!
+//! - [`ends`]: what every rater shares: the source and sink traits, the
+//!   segments file, the options and their one resolver, the store hand-offs.
 //! - [`live`]: the link to a live training (its rating services over
-//!   iceoryx2) as the [`web::source`] ends both raters attach through.
+//!   iceoryx2) as ends.
+//! - [`web`]: the page, its HTTP server, access checks and pump;
+//!   [`video`]: segment videos rendered once and cached.
+//! - [`simulated`]: the simulated rater as a process (one rating loop for a
+//!   segments file and a live run); [`rater`]: [`SimulatedRater`] itself,
+//!   from the pure steps in [`bins`] and [`noise`].
+//! - [`store`]: queries, raters, ratings, aggregation and exactly-once
+//!   delivery; [`alpha`]: Krippendorff's α; [`export`]: every rating as CSV
+//!   or JSON Lines.
+//!
+//! The modules build on each other in one direction: `ends` ← `live` ←
+//! (`web`, `simulated`), all over `store`.
 //!
 //! # The simulated rater
 //!
@@ -58,6 +86,7 @@
 pub mod aggregate;
 pub mod alpha;
 pub mod bins;
+pub mod ends;
 pub mod export;
 pub mod live;
 pub mod noise;

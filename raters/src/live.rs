@@ -1,6 +1,7 @@
 //! The raters' link to a live training: the run's rating services
 //! (`mlrl_transport::rating`) as a [`QuerySource`] ([`LiveQueries`]) and a
-//! [`RatingSink`] ([`LiveSink`]). The web rater and the simulated rater
+//! [`RatingSink`] ([`LiveSink`]), the live kind of the ends of
+//! [`crate::ends`]. The web rater and the simulated rater
 //! attach through [`attach`] (or a [`Link`], which attaches and detaches as
 //! the run starts and ends).
 //!
@@ -16,19 +17,16 @@
 //! n; a query of other classes is refused here) and, on the simulated
 //! raters' service, `has_rewards = 1` with the true rewards.
 
+use crate::ends::{QuerySource, RatingSink};
 use crate::store::Aggregated;
-use crate::web::source::{QuerySource, RatingSink};
-use crate::web::{Options, Rating};
-use mlrl_shared::config::Config;
 use mlrl_shared::rating_wire::{AckMsg, QueryHeader, RatingMsg};
-use mlrl_shared::run_dir::{RunDir, State, Status, CONFIG, RATINGS_DB, SEGMENTS};
+use mlrl_shared::run_dir::{RunDir, State, Status, RATINGS_DB};
 use mlrl_shared::segments_file::SegmentRecord;
 use mlrl_shared::{input_error, InputError};
 use mlrl_transport::rating::RaterEnd;
 use mlrl_transport::{ServiceNames, TransportError};
 use std::collections::{HashMap, HashSet};
-use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -278,30 +276,6 @@ impl RatingSink for LiveSink {
     }
 }
 
-/// The options of a rater of the run in `run`: the rating settings of its
-/// `config.toml`, the store in the run directory, segments from
-/// `RUN/segments.jsonl` (followed; it need not exist).
-pub fn run_options(run: &Path, bind: SocketAddr) -> Result<Options, InputError> {
-    if !run.is_dir() {
-        return Err(input_error!(
-            "--run-dir {}: no such directory",
-            run.display()
-        ));
-    }
-    let config = Config::load(run.join(CONFIG), &[])?;
-    let r = &config.rating;
-    let rating = Rating::new(
-        r.classes,
-        Some(r.labels()),
-        r.ratings_per_segment,
-        r.aggregate,
-    )?;
-    let mut opts =
-        Options::for_segments(&run.join(SEGMENTS), Some(run.to_path_buf()), rating, bind);
-    opts.follow = true;
-    Ok(opts)
-}
-
 /// What a [`Link`] found at its last check.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RunState {
@@ -402,11 +376,4 @@ impl Link {
             self.state = RunState::Waiting;
         }
     }
-}
-
-/// The run directory a store at `store_path` belongs to, if it is one (its
-/// directory holds a `config.toml`).
-pub fn run_dir_of_store(store_path: &Path) -> Option<PathBuf> {
-    let dir = store_path.parent()?;
-    dir.join(CONFIG).is_file().then(|| dir.to_path_buf())
 }

@@ -1,8 +1,8 @@
 //! The simulated rater as a process, `mlrl-rater simulated`: it attaches to
 //! a run directory or a segments file exactly as the web rater does — the
-//! same [`QuerySource`](crate::web::source::QuerySource), the same store
-//! (`ratings.sqlite`), signed in as one more rater — and rates each segment
-//! with [`SimulatedRater`] from its true rewards.
+//! same ends ([`crate::ends`]: a [`QuerySource`], a [`RatingSink`]), the
+//! same store (`ratings.sqlite`), signed in as one more rater — and rates
+//! each segment with [`SimulatedRater`] from its true rewards.
 //!
 //! So simulated and human ratings of the same segments sit side by side in
 //! one store: with `ratings_per_segment` ≥ 2 they are aggregated together,
@@ -18,18 +18,20 @@
 //! signal stops it. Killed and restarted at any time, it loses nothing and
 //! applies nothing twice: what is in the store is sent again until acked.
 //!
+//! Both modes are one loop (`rate_until_end`): each round its feed (the
+//! file, `FileFeed`; or the live link, `LiveFeed`) gives the new segments
+//! and the sink, the rater rates every open segment it has the rewards of
+//! (`Session::rate_open`), the aggregates are delivered through
+//! [`ends::deliver`], and the feed says when it is over.
+//!
 //! Determinism: segments are rated in the store's queue order with the
 //! generator `seeding::rng(seed, Purpose::Rater(id))`, so the same segments,
 //! config and seed give the same classes.
 
+use crate::ends::{self, NoLearner, Options, QuerySource, RatingSink, SegmentsFile};
 use crate::live::{Link, RunState};
 use crate::store::{Store, StoreError};
-use crate::web::app::add_to_store;
-use crate::web::source::QuerySource;
-use crate::web::source::RatingSink;
-use crate::web::Options;
 use crate::{RaterConfig, SimulatedRater};
-use mlrl_shared::run_dir::RATINGS_DB;
 use mlrl_shared::segments_file::SegmentRecord;
 use mlrl_shared::{input_error, InputError};
 use std::collections::HashMap;
@@ -64,60 +66,31 @@ pub fn run(
     who: &Identity,
     every: Duration,
 ) -> anyhow::Result<Tally> {
+    check_classes(&config, opts)?;
+    let rater = SimulatedRater::new(config, who.seed, who.id)?;
+    let (source, first, store) = opts.open()?;
+    // Segments added by another process (not in this file) cannot be rated
+    // from their rewards here: skipped.
+    let mut session = Session::sign_in(store, who, rater, opts, Strangers::Skip)?;
+    let mut feed = FileFeed {
+        source,
+        first: Some(first),
+        follow: opts.follow,
+        sink: NoLearner,
+    };
+    rate_until_end(&mut session, &mut feed, every)?;
+    Ok(session.tally)
+}
+
+fn check_classes(config: &RaterConfig, opts: &Options) -> Result<(), InputError> {
     if config.classes != opts.rating.classes {
         return Err(input_error!(
             "rater.classes = {}: expected the run's {} rating classes",
             config.classes,
             opts.rating.classes
-        )
-        .into());
+        ));
     }
-    let mut rater = SimulatedRater::new(config, who.seed, who.id)?;
-    let (mut source, first, store) = opts.open()?;
-    let (me, _token) = store.sign_in(&who.name).map_err(invalid_as_input)?;
-    let mut known: HashMap<String, SegmentRecord> = HashMap::new();
-    let mut tally = Tally::default();
-    let add = |store: &Store, segs: Vec<SegmentRecord>, known: &mut HashMap<_, _>| {
-        add_to_store(
-            store,
-            &segs,
-            opts.rating.classes,
-            opts.rating.ratings_per_segment,
-        )?;
-        known.extend(segs.into_iter().map(|s| (s.id.clone(), s)));
-        anyhow::Ok(())
-    };
-    add(&store, first, &mut known)?;
-    loop {
-        while let Some(meta) = store.next_for(me.id)? {
-            // Segments added by another process (not in this file) cannot be
-            // rated from their rewards here: pass over them.
-            let Some(seg) = known.get(&meta.id) else {
-                store.skip(me.id, &meta.id)?;
-                continue;
-            };
-            match rater.rate(&seg.rewards) {
-                Some(class) => match store.rate(me.id, &meta.id, class) {
-                    Ok(_) => tally.rated += 1,
-                    // Others completed it first: nothing to add.
-                    Err(StoreError::Invalid(_)) => store.skip(me.id, &meta.id)?,
-                    Err(e) => return Err(e.into()),
-                },
-                None => {
-                    store.skip(me.id, &meta.id)?;
-                    tally.skipped += 1;
-                }
-            }
-        }
-        if !opts.follow {
-            return Ok(tally);
-        }
-        std::thread::sleep(every);
-        match source.poll() {
-            Ok(new) => add(&store, new, &mut known)?,
-            Err(e) => eprintln!("mlrl-rater: {e} (keeping the segments read before)"),
-        }
-    }
+    Ok(())
 }
 
 /// How long a stopping live rater waits for the acks of its last delivery.
@@ -147,11 +120,11 @@ pub enum LiveEnd {
     NotLive,
 }
 
-/// Rates the live training of `run_dir` (see the module doc): waits up to
+/// Rates the live training of `opts.run` (see the module doc): waits up to
 /// `wait` for it to be live while the run is running or has no status,
 /// then rates every query and delivers, polling every `every`, until the
 /// status leaves `running` or `stop` is set. `opts` are the run's
-/// ([`crate::live::run_options`]).
+/// ([`Options::resolve`] of `--run-dir`).
 pub fn run_live(
     opts: &Options,
     config: RaterConfig,
@@ -160,128 +133,242 @@ pub fn run_live(
     every: Duration,
     stop: &AtomicBool,
 ) -> anyhow::Result<(Tally, LiveEnd)> {
-    if config.classes != opts.rating.classes {
-        return Err(input_error!(
-            "rater.classes = {}: expected the run's {} rating classes",
-            config.classes,
-            opts.rating.classes
-        )
-        .into());
-    }
-    let mut rater = SimulatedRater::new(config, who.seed, who.id)?;
-    let run_dir = &opts.state_dir;
+    check_classes(&config, opts)?;
+    let rater = SimulatedRater::new(config, who.seed, who.id)?;
+    let Some(run_dir) = &opts.run else {
+        return Err(input_error!("the live simulated rater needs a run directory").into());
+    };
     let node = format!("mlrl-rater-simulated-{}", who.id);
     let mut link = Link::new(run_dir, true, &node).with_classes(opts.rating.classes);
-    let mut tally = Tally::default();
     let started = Instant::now();
     loop {
         if stop.load(Ordering::Relaxed) {
-            return Ok((tally, LiveEnd::Stopped));
+            return Ok((Tally::default(), LiveEnd::Stopped));
         }
         match link.update()? {
             RunState::Attached => break,
-            RunState::Ended(_) => return Ok((tally, LiveEnd::NotLive)),
-            RunState::Waiting if started.elapsed() >= wait => return Ok((tally, LiveEnd::NotLive)),
+            RunState::Ended(_) => return Ok((Tally::default(), LiveEnd::NotLive)),
+            RunState::Waiting if started.elapsed() >= wait => {
+                return Ok((Tally::default(), LiveEnd::NotLive))
+            }
             RunState::Waiting => std::thread::sleep(every.min(crate::live::CHECK_EVERY)),
         }
     }
-    std::fs::create_dir_all(run_dir)?;
-    let store = Store::open(&run_dir.join(RATINGS_DB), opts.rating.aggregate)?;
-    let (me, _token) = store.sign_in(&who.name).map_err(invalid_as_input)?;
-    let mut known: HashMap<String, SegmentRecord> = HashMap::new();
+    let store = opts.open_store()?;
     // Open segments this process has no rewards for (from an earlier run
     // of it, or the web rater): passed over until their query comes again.
-    let mut unknown: Vec<String> = Vec::new();
-    loop {
-        let state = link.update()?;
-        let end = match state {
-            RunState::Ended(s) => Some(LiveEnd::RunEnded(s)),
-            _ if stop.load(Ordering::Relaxed) => Some(LiveEnd::Stopped),
+    let mut session = Session::sign_in(store, who, rater, opts, Strangers::PassOver)?;
+    let mut feed = LiveFeed { link, stop };
+    let end = match rate_until_end(&mut session, &mut feed, every)? {
+        End::Live(end) => end,
+        End::Done => unreachable!("a live feed ends with the run or a signal"),
+    };
+    Ok((session.tally, end))
+}
+
+/// How a rating loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum End {
+    /// A file read once: every segment in it open to the rater was rated.
+    Done,
+    /// The live run ended, or a signal.
+    Live(LiveEnd),
+}
+
+/// One round of a feed.
+enum Round<'a> {
+    /// Nothing attached to rate from (a live run detached); `Some` ends the
+    /// loop.
+    Idle(Option<End>),
+    /// The segments that arrived, the sink for the aggregates, and `Some`
+    /// in the last round.
+    Work {
+        new: Vec<SegmentRecord>,
+        sink: &'a mut dyn RatingSink,
+        end: Option<End>,
+    },
+}
+
+/// Where the loop's segments come from and its aggregates go, and when it
+/// ends.
+trait Feed {
+    fn round(&mut self) -> anyhow::Result<Round<'_>>;
+}
+
+/// A segments file: its segments first, then (following) what is
+/// appended; no learner.
+struct FileFeed {
+    source: SegmentsFile,
+    first: Option<Vec<SegmentRecord>>,
+    follow: bool,
+    sink: NoLearner,
+}
+
+impl Feed for FileFeed {
+    fn round(&mut self) -> anyhow::Result<Round<'_>> {
+        let new = match self.first.take() {
+            Some(first) => first,
+            None => self.source.poll().unwrap_or_else(|e| {
+                eprintln!("mlrl-rater: {e} (keeping the segments read before)");
+                Vec::new()
+            }),
+        };
+        Ok(Round::Work {
+            new,
+            sink: &mut self.sink,
+            end: (!self.follow).then_some(End::Done),
+        })
+    }
+}
+
+/// The live run's queries (with true rewards) and its learner, through a
+/// [`Link`]; ends when the run's status leaves `running` or `stop` is set.
+struct LiveFeed<'s> {
+    link: Link,
+    stop: &'s AtomicBool,
+}
+
+impl Feed for LiveFeed<'_> {
+    fn round(&mut self) -> anyhow::Result<Round<'_>> {
+        let end = match self.link.update()? {
+            RunState::Ended(s) => Some(End::Live(LiveEnd::RunEnded(s))),
+            _ if self.stop.load(Ordering::Relaxed) => Some(End::Live(LiveEnd::Stopped)),
             _ => None,
         };
-        let Some((queries, sink)) = link.ends() else {
-            // Detached (another attempt of the run): wait to attach again.
-            if let Some(end) = end {
-                return Ok((tally, end));
-            }
-            std::thread::sleep(every);
-            continue;
+        // Detached (another attempt of the run): wait to attach again.
+        let Some((queries, sink)) = self.link.ends() else {
+            return Ok(Round::Idle(end));
         };
-        match crate::web::source::QuerySource::poll(queries) {
-            Ok(new) if !new.is_empty() => {
-                add_to_store(
-                    &store,
-                    &new,
-                    opts.rating.classes,
-                    opts.rating.ratings_per_segment,
-                )?;
-                known.extend(new.into_iter().map(|s| (s.id.clone(), s)));
-                unknown.clear();
-            }
-            Ok(_) => {}
-            Err(e) => eprintln!("mlrl-rater: {e}"),
-        }
-        rate_open(
-            &store,
-            me.id,
-            &mut rater,
-            &mut known,
-            &mut unknown,
-            &mut tally,
-        )?;
-        deliver(&store, sink)?;
-        if let Some(end) = end {
-            if end != LiveEnd::Stopped {
-                let deadline = Instant::now() + LAST_ACKS;
-                while !store.undelivered(1)?.is_empty() && Instant::now() < deadline {
-                    std::thread::sleep(every);
-                    deliver(&store, sink)?;
+        let new = queries.poll().unwrap_or_else(|e| {
+            eprintln!("mlrl-rater: {e}");
+            Vec::new()
+        });
+        Ok(Round::Work { new, sink, end })
+    }
+}
+
+/// The one rating loop of both modes: each round, the feed's new segments
+/// into the store, every open segment rated, the aggregates delivered;
+/// after the last round of a run that ended, up to [`LAST_ACKS`] for the
+/// learner to ack what was sent.
+fn rate_until_end(
+    session: &mut Session,
+    feed: &mut dyn Feed,
+    every: Duration,
+) -> anyhow::Result<End> {
+    loop {
+        match feed.round()? {
+            Round::Idle(Some(end)) => return Ok(end),
+            Round::Idle(None) => {}
+            Round::Work { new, sink, end } => {
+                session.add(new)?;
+                session.rate_open()?;
+                ends::deliver(&session.store, sink)?;
+                if let Some(end) = end {
+                    if matches!(end, End::Live(LiveEnd::RunEnded(_))) {
+                        let deadline = Instant::now() + LAST_ACKS;
+                        while !session.store.undelivered(1)?.is_empty() && Instant::now() < deadline
+                        {
+                            std::thread::sleep(every);
+                            ends::deliver(&session.store, sink)?;
+                        }
+                    }
+                    return Ok(end);
                 }
             }
-            return Ok((tally, end));
         }
         std::thread::sleep(every);
     }
 }
 
-/// Rates every open segment it has the rewards of, in queue order.
-fn rate_open(
-    store: &Store,
-    me: i64,
-    rater: &mut SimulatedRater,
-    known: &mut HashMap<String, SegmentRecord>,
-    unknown: &mut Vec<String>,
-    tally: &mut Tally,
-) -> anyhow::Result<()> {
-    while let Some(meta) = store.next_for_excluding(me, unknown)? {
-        let Some(seg) = known.remove(&meta.id) else {
-            unknown.push(meta.id);
-            continue;
-        };
-        match rater.rate(&seg.rewards) {
-            Some(class) => match store.rate(me, &meta.id, class) {
-                Ok(_) => tally.rated += 1,
-                Err(StoreError::Invalid(_)) => store.skip(me, &meta.id)?,
-                Err(e) => return Err(e.into()),
-            },
-            None => {
-                store.skip(me, &meta.id)?;
-                tally.skipped += 1;
-            }
-        }
-    }
-    Ok(())
+/// What the rater does with an open segment it has no rewards for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Strangers {
+    /// Skips it in the store (it will never have them: a file's rater).
+    Skip,
+    /// Passes over it until new segments arrive (its query may come again).
+    PassOver,
 }
 
-/// Sends the store's unacked aggregates and records the learner's ack.
-fn deliver(store: &Store, sink: &mut dyn RatingSink) -> anyhow::Result<()> {
-    let batch = store.undelivered(1000)?;
-    if !batch.is_empty() {
-        if let Some(seq) = sink.deliver(&batch)? {
-            store.ack(seq)?;
-        }
+/// The simulated rater signed in to a store, with the rewards of the
+/// segments it was given.
+struct Session {
+    store: Store,
+    me: i64,
+    rater: SimulatedRater,
+    rating: ends::Rating,
+    /// The segments it has the rewards of and has not rated, by id.
+    known: HashMap<String, SegmentRecord>,
+    /// Open segments passed over ([`Strangers::PassOver`]).
+    unknown: Vec<String>,
+    strangers: Strangers,
+    tally: Tally,
+}
+
+impl Session {
+    fn sign_in(
+        store: Store,
+        who: &Identity,
+        rater: SimulatedRater,
+        opts: &Options,
+        strangers: Strangers,
+    ) -> anyhow::Result<Session> {
+        let (me, _token) = store.sign_in(&who.name).map_err(invalid_as_input)?;
+        Ok(Session {
+            store,
+            me: me.id,
+            rater,
+            rating: opts.rating.clone(),
+            known: HashMap::new(),
+            unknown: Vec::new(),
+            strangers,
+            tally: Tally::default(),
+        })
     }
-    Ok(())
+
+    /// New segments into the store, their rewards kept for rating.
+    fn add(&mut self, new: Vec<SegmentRecord>) -> anyhow::Result<()> {
+        if new.is_empty() {
+            return Ok(());
+        }
+        ends::add_to_store(
+            &self.store,
+            &new,
+            self.rating.classes,
+            self.rating.ratings_per_segment,
+        )?;
+        self.known
+            .extend(new.into_iter().map(|s| (s.id.clone(), s)));
+        self.unknown.clear();
+        Ok(())
+    }
+
+    /// Rates every open segment it has the rewards of, in queue order.
+    fn rate_open(&mut self) -> anyhow::Result<()> {
+        let (store, me) = (&self.store, self.me);
+        while let Some(meta) = store.next_for_excluding(me, &self.unknown)? {
+            let Some(seg) = self.known.remove(&meta.id) else {
+                match self.strangers {
+                    Strangers::Skip => store.skip(me, &meta.id)?,
+                    Strangers::PassOver => self.unknown.push(meta.id),
+                }
+                continue;
+            };
+            match self.rater.rate(&seg.rewards) {
+                Some(class) => match store.rate(me, &meta.id, class) {
+                    Ok(_) => self.tally.rated += 1,
+                    // Others completed it first: nothing to add.
+                    Err(StoreError::Invalid(_)) => store.skip(me, &meta.id)?,
+                    Err(e) => return Err(e.into()),
+                },
+                None => {
+                    store.skip(me, &meta.id)?;
+                    self.tally.skipped += 1;
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 fn invalid_as_input(e: StoreError) -> anyhow::Error {

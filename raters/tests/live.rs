@@ -5,9 +5,9 @@
 //! SIGKILL and restart, refusals are told once and not resent, the rater
 //! stops with the run or a signal, and no iceoryx2 file of the run is left.
 
+use mlrl_raters::ends::{QuerySource, RatingSink};
 use mlrl_raters::live::{self, LiveQueries, LiveSink};
 use mlrl_raters::store::{Aggregated, Store};
-use mlrl_raters::web::source::{QuerySource, RatingSink};
 use mlrl_shared::config::{Aggregate, Config};
 use mlrl_shared::rating_wire::{to_fixed, AckMsg, QueryHeader, RatingMsg};
 use mlrl_shared::run_dir::{RunDir, State, Status};

@@ -966,8 +966,8 @@ fn command_line_errors_exit_2_naming_the_problem() {
     }
     let (_, err) = run(&["web", "--run-dir", empty_run.to_str().unwrap()]);
     assert!(
-        err.contains("not built"),
-        "the run-dir error says live feeding is not there yet: {err}"
+        err.contains("nothing to rate yet") && err.contains("attaches to it"),
+        "the run-dir error says how to attach to a training: {err}"
     );
 }
 

@@ -3,8 +3,13 @@
 //!
 //! ```text
 //! mlrl train --config configs/cartpole-balance.toml [--set K=V ...] [--runs runs]
+//! mlrl train --task walker-walk --algo rbrl-kl --seed 3  # configs/walker-walk.toml
 //! mlrl train --run-dir runs/cartpole-balance-seed0      # the run's own config.toml
 //! ```
+//!
+//! `--task`, `--algo` and `--seed` are `--set run.task=...`, `run.algorithm`
+//! and `run.seed` (before the other `--set`s); `--task` without `--config`
+//! takes `configs/<task>.toml` from the current directory.
 //!
 //! With `--config`, the resolved config is written to `RUNS/<run.name>/config.toml`
 //! (or `--run-dir`); a directory that already holds a different config is
@@ -40,11 +45,21 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The run's config file (with its `base` files); writes the run directory.
+    /// The run's config file (with its `base` files); writes the run
+    /// directory. Default with --task: configs/<task>.toml.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The task: `--set run.task=TASK` (`mlrl tasks` lists them).
+    #[arg(long)]
+    task: Option<String>,
+    /// The algorithm: `--set run.algorithm=ALGO` (ppo, rbrl, rbrl-kl, random).
+    #[arg(long)]
+    algo: Option<String>,
+    /// The seed: `--set run.seed=SEED`.
+    #[arg(long)]
+    seed: Option<u64>,
     /// Override a config value, e.g. `--set run.seed=3` (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
+    #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// Where run directories go with --config: RUNS/<run.name>.
     #[arg(long, default_value = "runs")]
@@ -238,15 +253,46 @@ fn learner(run: &RunDir, config: &Config) -> anyhow::Result<()> {
 
 /// The run directory and its config, written or read as the flags say.
 fn prepare(args: &Args) -> anyhow::Result<(RunDir, Config)> {
-    let Some(config_path) = &args.config else {
+    let shortcuts = args.task.is_some() || args.algo.is_some() || args.seed.is_some();
+    let default_config = args
+        .task
+        .as_ref()
+        .map(|t| PathBuf::from("configs").join(format!("{t}.toml")));
+    let Some(config_path) = args.config.clone().or(default_config) else {
+        if shortcuts || !args.set.is_empty() {
+            return Err(input_error!(
+                "--algo, --seed and --set need a config: give --config FILE or --task TASK \
+                 (which takes configs/<task>.toml)"
+            )
+            .into());
+        }
         let Some(dir) = &args.run_dir else {
-            return Err(input_error!("give --config FILE or --run-dir DIR").into());
+            return Err(input_error!("give --config FILE, --task TASK or --run-dir DIR").into());
         };
         let run = RunDir::new(dir);
         let config = Config::load(run.file(run_dir::CONFIG), &[])?;
         return Ok((run, config));
     };
-    let config = Config::load(config_path, &args.set)?;
+    if args.config.is_none() && !config_path.is_file() {
+        return Err(input_error!(
+            "--task {}: no {} here (run from the checkout, or give --config FILE)",
+            args.task.as_deref().unwrap_or_default(),
+            config_path.display()
+        )
+        .into());
+    }
+    let mut sets: Vec<String> = Vec::new();
+    if let Some(t) = &args.task {
+        sets.push(format!("run.task={t}"));
+    }
+    if let Some(a) = &args.algo {
+        sets.push(format!("run.algorithm={a}"));
+    }
+    if let Some(s) = args.seed {
+        sets.push(format!("run.seed={s}"));
+    }
+    sets.extend(args.set.iter().cloned());
+    let config = Config::load(&config_path, &sets)?;
     let name = config.run.name.clone().expect("load fills in run.name");
     let run = RunDir::new(
         args.run_dir
@@ -260,13 +306,19 @@ fn prepare(args: &Args) -> anyhow::Result<(RunDir, Config)> {
     match std::fs::read_to_string(&existing) {
         Ok(old) if old == text => {}
         Ok(_) => {
+            let what = match Config::load(&existing, &[]) {
+                Ok(there) => format!(
+                    "it differs in {}",
+                    crate::sweep::plan::differences(&there, &config)
+                ),
+                Err(e) => format!("it does not load ({e})"),
+            };
             return Err(InputError(format!(
-                "{} holds a different run's config: expected the same config as {} with the \
-                 --set overrides (pick another run.name or --run-dir, or remove that directory)",
+                "{} holds another run's config: {what} (there → this run). Pick another \
+                 --set run.name=NAME or --run-dir, or remove that directory",
                 existing.display(),
-                config_path.display()
             ))
-            .into())
+            .into());
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             run_dir::write_atomic(&existing, text.as_bytes())

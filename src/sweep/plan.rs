@@ -270,7 +270,8 @@ pub fn absolute(path: &Path) -> anyhow::Result<PathBuf> {
 }
 
 /// The keys whose values differ between two configs, `key: old → new`.
-fn differences(old: &Config, new: &Config) -> String {
+/// The keys where `old` and `new` differ, `key: old → new`, comma-separated.
+pub(crate) fn differences(old: &Config, new: &Config) -> String {
     let (old, new) = (leaves(old), leaves(new));
     let mut keys: Vec<&String> = old.keys().chain(new.keys()).collect();
     keys.sort();

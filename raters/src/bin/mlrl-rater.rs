@@ -22,14 +22,14 @@
 //! `--wait-secs` for it to start), else the run's `segments.jsonl`.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use mlrl_raters::ends::{Input, NothingYet, Options, Rating};
 use mlrl_raters::export::{export, export_to_file, ExportFormat};
-use mlrl_raters::live;
 use mlrl_raters::simulated::{self, Identity, LiveEnd};
 use mlrl_raters::store::Store;
-use mlrl_raters::web::{self, Options, Rating};
+use mlrl_raters::web;
 use mlrl_raters::RaterConfig;
 use mlrl_shared::config::{Aggregate, Config};
-use mlrl_shared::run_dir::{RunDir, CONFIG, RATINGS_DB, SEGMENTS, STATUS};
+use mlrl_shared::run_dir::{RunDir, CONFIG, RATINGS_DB, SEGMENTS};
 use mlrl_shared::{input_error, InputError};
 use std::io::Write;
 use std::net::SocketAddr;
@@ -166,8 +166,8 @@ fn main() {
     }
 }
 
-/// The rater options from `--segments ...` or `--run-dir`.
-fn options(args: &SourceArgs, bind: SocketAddr) -> anyhow::Result<Options> {
+/// What `--segments ...` or `--run-dir` names.
+fn input(args: &SourceArgs) -> anyhow::Result<Input> {
     match (&args.segments, &args.run_dir) {
         (Some(file), None) => {
             let how = match args.aggregate {
@@ -180,24 +180,20 @@ fn options(args: &SourceArgs, bind: SocketAddr) -> anyhow::Result<Options> {
                 args.ratings_per_segment,
                 how,
             )?;
-            Ok(Options::for_segments(
-                file,
-                args.state_dir.clone(),
+            Ok(Input::Segments {
+                file: file.clone(),
+                state_dir: args.state_dir.clone(),
                 rating,
-                bind,
-            ))
+            })
         }
-        // A started run may have no segments file: its training feeds the rater.
-        (None, Some(run)) if run.join(STATUS).is_file() && !run.join(SEGMENTS).is_file() => {
-            Ok(live::run_options(run, bind)?)
-        }
-        (None, Some(run)) => Ok(Options::for_run_dir(run, bind)?),
+        (None, Some(run)) => Ok(Input::RunDir(run.clone())),
         _ => unreachable!("clap requires exactly one of --segments and --run-dir"),
     }
 }
 
 fn run_web(args: WebArgs) -> anyhow::Result<()> {
-    let mut opts = options(&args.source, args.bind)?;
+    let rater = Options::resolve(&input(&args.source)?, NothingYet::Refuse)?;
+    let mut opts = web::Options::new(rater, args.bind);
     opts.invite = args.invite;
     if !(args.session_hours.is_finite()
         && args.session_hours > 0.0
@@ -211,7 +207,7 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
     }
     opts.session_ttl = std::time::Duration::from_secs_f64(args.session_hours * 3600.0);
     opts.lease = std::time::Duration::from_secs(args.lease_seconds.clamp(1, 86_400));
-    let state_dir = opts.state_dir.clone();
+    let state_dir = opts.rater.state_dir.clone();
     let running = web::start(opts)?;
     let mut out = std::io::stdout().lock();
     writeln!(out, "listening on {}", running.url)?;
@@ -232,11 +228,7 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
 }
 
 fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
-    let unused: SocketAddr = ([127, 0, 0, 1], 0).into();
-    let mut opts = match &args.source.run_dir {
-        Some(run) => live::run_options(run, unused)?,
-        None => options(&args.source, unused)?,
-    };
+    let mut opts = Options::resolve(&input(&args.source)?, NothingYet::Wait)?;
     opts.follow = args.follow;
     let run_config = match &args.source.run_dir {
         Some(run) => Some(Config::load(run.join(CONFIG), &[])?),
@@ -280,8 +272,6 @@ fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
                     "mlrl-rater: no live training of {}: rating its {SEGMENTS}",
                     run.display()
                 );
-                opts = Options::for_run_dir(run, unused)?;
-                opts.follow = args.follow;
                 // The file loop does not look at the flag: signals end it at once.
                 stop.store(true, std::sync::atomic::Ordering::Relaxed);
             }

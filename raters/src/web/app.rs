@@ -1,18 +1,20 @@
 //! The web rater's shared state: the store, the segments it can show (with
 //! their physics states, for rendering), the video cache, access control
-//! and the rating settings. Handlers (`routes`) and the pump (`source`)
+//! and the rating settings. Handlers (`routes`) and the pump (`pump`)
 //! borrow it from every worker thread.
 
 use super::access::Access;
 use super::stats;
-use crate::store::{SegmentMeta, Store, StoreError};
+use crate::store::Store;
 use crate::video::VideoCache;
 use mlrl_shared::segments_file::SegmentRecord;
-use mlrl_shared::InputError;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Mutex, RwLock};
 use std::time::Duration;
+
+/// Where it always was (the fuzz checks use it here); it lives in [`crate::ends`].
+pub use crate::ends::add_to_store;
 
 /// How segments are rated.
 #[derive(Debug, Clone, PartialEq)]
@@ -104,35 +106,4 @@ impl App {
             );
         }
     }
-}
-
-/// Adds segments to `store` as queries of `classes` classes asking for
-/// `wanted` ratings each; a segment already there with the same settings is
-/// kept as it is, one with other settings is an input error.
-pub fn add_to_store(
-    store: &Store,
-    segments: &[SegmentRecord],
-    classes: u32,
-    wanted: u32,
-) -> anyhow::Result<()> {
-    for seg in segments {
-        let meta = SegmentMeta {
-            id: seg.id.clone(),
-            task: seg.task.clone(),
-            steps: seg.len(),
-            n_classes: classes,
-        };
-        match store.add_segment(&meta, wanted) {
-            Ok(_) => {}
-            // The state directory holds this id with other settings.
-            Err(StoreError::Invalid(e)) => {
-                return Err(InputError(format!(
-                    "{e}; rate with the settings it was added with, or use another state directory"
-                ))
-                .into())
-            }
-            Err(e) => return Err(e.into()),
-        }
-    }
-    Ok(())
 }

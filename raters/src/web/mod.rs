@@ -16,9 +16,10 @@
 //! [`http`] (requests, replies, parsers), [`access`] (host, origin,
 //! cookie, CSRF, invite and sign-in limits), [`limit`] (back-off, token
 //! buckets, the log's limit), [`routes`] (the handlers), [`app`] (the
-//! shared state), [`source`] (where segments come from and where aggregates
-//! go: the ends a live training will plug into), [`stats`] (the progress page
-//! and `rater_metrics.csv`), [`tasks`] (what "good" means for each task).
+//! shared state), [`pump`] (the thread that moves segments in from the
+//! rater's ends and aggregates out to them, [`crate::ends`]), [`stats`]
+//! (the progress page and `rater_metrics.csv`), [`tasks`] (what "good"
+//! means for each task).
 //!
 //! # Holding up under hostile clients
 //!
@@ -49,92 +50,42 @@
 //! - Videos are served only for segments in the store, only as plain files
 //!   (no links); a failed render's reason goes to the log, not the client.
 //!
-//! Two ways to start it:
+//! Two ways to start it ([`crate::ends::Options::resolve`]):
 //!
 //! - `--segments FILE`: segments saved earlier (a segments file). The store,
 //!   the video cache and the metrics live in a state directory, by default
 //!   `FILE.rater/`.
 //! - `--run-dir RUN`: the run's `config.toml` sets the classes, labels,
 //!   ratings per segment and aggregation; the store is `RUN/ratings.sqlite`,
-//!   videos `RUN/videos/`, and segments come from `RUN/segments.jsonl`,
-//!   followed as it grows. **Not yet:** a live training does not write that
-//!   file, and the aggregates reach no learner — the learner/rater transport
-//!   (iceoryx2) cannot be built here yet; it will be another
-//!   [`source::QuerySource`] and [`source::RatingSink`].
+//!   videos `RUN/videos/`, and segments come from the run's live training
+//!   whenever it is live ([`crate::live`], the aggregates going back to its
+//!   learner) and from `RUN/segments.jsonl`, followed as it grows.
 
 pub mod access;
 pub mod app;
 pub mod http;
 pub mod limit;
+pub mod pump;
 pub mod routes;
 pub mod server;
-pub mod source;
 pub mod stats;
 pub mod tasks;
 
-use crate::store::Store;
+use crate::ends::{self, NoLearner};
 use crate::video::VideoCache;
 use app::{App, Settings};
-use mlrl_shared::config::{
-    check_classes, check_labels, check_ratings_per_segment, default_labels, Aggregate, Config,
-};
-use mlrl_shared::run_dir::{CONFIG, RATINGS_DB, VIDEOS};
-use mlrl_shared::segments_file::SegmentRecord;
+use mlrl_shared::run_dir::VIDEOS;
 use mlrl_shared::{input_error, InputError};
-use source::{NoLearner, SegmentsFile};
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
-
-/// The segments file a run directory's rater reads (and a live training
-/// will write, once the transport exists).
-pub use mlrl_shared::run_dir::SEGMENTS as RUN_SEGMENTS;
-
-/// How ratings are gathered.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Rating {
-    pub classes: u32,
-    pub labels: Vec<String>,
-    pub ratings_per_segment: u32,
-    pub aggregate: Aggregate,
-}
-
-impl Rating {
-    /// Checks the values; errors name the flag.
-    pub fn new(
-        classes: u32,
-        labels: Option<Vec<String>>,
-        ratings_per_segment: u32,
-        aggregate: Aggregate,
-    ) -> Result<Rating, InputError> {
-        check_classes("--classes", classes)?;
-        check_ratings_per_segment("--ratings-per-segment", ratings_per_segment)?;
-        let labels = match labels {
-            None => default_labels(classes),
-            Some(l) => {
-                check_labels(("--labels", &l), ("--classes", classes))?;
-                l.into_iter().map(|s| s.trim().to_string()).collect()
-            }
-        };
-        Ok(Rating {
-            classes,
-            labels,
-            ratings_per_segment,
-            aggregate,
-        })
-    }
-}
 
 /// What `mlrl-rater web` serves.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Options {
-    /// The segments file and whether to follow it as it grows.
-    pub segments: PathBuf,
-    pub follow: bool,
-    /// Holds `ratings.sqlite`, `videos/`, `rater_metrics.csv`, `rater_secret`.
-    pub state_dir: PathBuf,
-    pub rating: Rating,
+    /// What it rates: the segments, the state directory, the rating
+    /// settings, the run ([`ends::Options::resolve`]).
+    pub rater: ends::Options,
     pub bind: SocketAddr,
     /// The sign-in code; generated when binding beyond loopback without one.
     pub invite: Option<String>,
@@ -152,88 +103,16 @@ pub const DEFAULT_SESSION_TTL: Duration = crate::store::DEFAULT_SESSION_TTL;
 pub const DEFAULT_LEASE: Duration = Duration::from_secs(180);
 
 impl Options {
-    /// `--segments FILE`: the state directory defaults to `FILE.rater/`.
-    pub fn for_segments(
-        file: &Path,
-        state_dir: Option<PathBuf>,
-        rating: Rating,
-        bind: SocketAddr,
-    ) -> Options {
-        let state_dir = state_dir.unwrap_or_else(|| {
-            let mut name = file.as_os_str().to_owned();
-            name.push(".rater");
-            PathBuf::from(name)
-        });
+    /// Serving `rater` on `bind`, with the default sign-in, lease and limits.
+    pub fn new(rater: ends::Options, bind: SocketAddr) -> Options {
         Options {
-            segments: file.to_path_buf(),
-            follow: false,
-            state_dir,
-            rating,
+            rater,
             bind,
             invite: None,
             session_ttl: DEFAULT_SESSION_TTL,
             lease: DEFAULT_LEASE,
             limits: server::Limits::default(),
         }
-    }
-
-    /// `--run-dir RUN`: the rating settings from `RUN/config.toml`, segments
-    /// from `RUN/segments.jsonl`.
-    pub fn for_run_dir(run: &Path, bind: SocketAddr) -> Result<Options, InputError> {
-        if !run.is_dir() {
-            return Err(input_error!(
-                "--run-dir {}: no such directory",
-                run.display()
-            ));
-        }
-        let config = Config::load(run.join(CONFIG), &[])?;
-        let segments = run.join(RUN_SEGMENTS);
-        if !segments.is_file() {
-            return Err(input_error!(
-                "{} has no {RUN_SEGMENTS} and no training has started there: there is nothing \
-                 to rate yet. Start its training (`mlrl train --run-dir {}`) and this rater \
-                 attaches to it, or rate saved segments with `--segments FILE` (or put them at {})",
-                run.display(),
-                run.display(),
-                segments.display()
-            ));
-        }
-        let r = &config.rating;
-        let rating = Rating::new(
-            r.classes,
-            Some(r.labels()),
-            r.ratings_per_segment,
-            r.aggregate,
-        )?;
-        Ok(Options {
-            segments,
-            follow: true,
-            state_dir: run.to_path_buf(),
-            rating,
-            bind,
-            invite: None,
-            session_ttl: DEFAULT_SESSION_TTL,
-            lease: DEFAULT_LEASE,
-            limits: server::Limits::default(),
-        })
-    }
-}
-
-impl Options {
-    /// What every rater attached to these options starts from: the segments
-    /// source with the segments already in it, and the store in the state
-    /// directory (made if needed). The web rater and the simulated rater
-    /// both start here.
-    pub fn open(&self) -> anyhow::Result<(SegmentsFile, Vec<SegmentRecord>, Store)> {
-        let (source, first) = SegmentsFile::open(&self.segments, self.follow)?;
-        std::fs::create_dir_all(&self.state_dir).map_err(|e| {
-            input_error!(
-                "cannot make the state directory {}: {e}",
-                self.state_dir.display()
-            )
-        })?;
-        let store = Store::open(&self.state_dir.join(RATINGS_DB), self.rating.aggregate)?;
-        Ok((source, first, store))
     }
 }
 
@@ -276,18 +155,19 @@ pub fn start(opts: Options) -> anyhow::Result<Running> {
         (None, true) => None,
         (None, false) => Some(access::make_invite()),
     };
-    let (source, first, store) = opts.open()?;
+    let rater = &opts.rater;
+    let (source, first, store) = rater.open()?;
     let store = store.with_session_ttl(opts.session_ttl);
-    let videos = VideoCache::new(&opts.state_dir.join(VIDEOS))?;
-    let secret = access::load_or_make_secret(&opts.state_dir)?;
+    let videos = VideoCache::new(&rater.state_dir.join(VIDEOS))?;
+    let secret = access::load_or_make_secret(&rater.state_dir)?;
     let listener =
         server::bind(opts.bind).map_err(|e| input_error!("cannot listen on {}: {e}", opts.bind))?;
     let addr = listener.local_addr()?;
     let settings = Settings {
-        classes: opts.rating.classes,
-        labels: opts.rating.labels.clone(),
-        ratings_per_segment: opts.rating.ratings_per_segment,
-        metrics_path: opts.state_dir.join(stats::RATER_METRICS),
+        classes: rater.rating.classes,
+        labels: rater.rating.labels.clone(),
+        ratings_per_segment: rater.rating.ratings_per_segment,
+        metrics_path: rater.state_dir.join(stats::RATER_METRICS),
         lease: opts.lease,
     };
     let app = Arc::new(App::new(
@@ -299,11 +179,13 @@ pub fn start(opts: Options) -> anyhow::Result<Running> {
     app.add_segments(first)?;
     {
         let app = Arc::clone(&app);
+        let run = rater.run.clone();
         std::thread::Builder::new()
             .name("mlrl-rater-pump".into())
             .spawn(move || {
-                source::pump_forever(
+                pump::pump_forever(
                     &app,
+                    run.as_deref(),
                     Box::new(source),
                     Box::new(NoLearner),
                     Duration::from_secs(1),

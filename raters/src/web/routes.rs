@@ -334,7 +334,7 @@ type StatsNow = (
 /// said on stderr), for the stats page and API.
 fn stats_now(app: &App) -> Result<StatsNow, ApiError> {
     let s = app.store();
-    let run = crate::live::run_dir_of_store(s.path()).map(|dir| {
+    let run = crate::ends::run_dir_of_store(s.path()).map(|dir| {
         stats::run_progress(&dir).unwrap_or_else(|e| {
             eprintln!("mlrl-rater: {e}");
             None

@@ -1,43 +1,13 @@
-//! Where the web rater's segments come from and where its aggregated
-//! ratings go: the two ends a live training plugs into.
-//!
-//! - [`QuerySource`]: yields segments to rate. [`SegmentsFile`] reads a
-//!   segments file (`mlrl_shared::segments_file`) once, or follows it as it
-//!   grows (`--run-dir`: `RUN/segments.jsonl`).
-//! - [`RatingSink`]: receives the aggregated ratings in `seq` order and says
-//!   which it has taken, so the store can mark them delivered
-//!   (`Store::ack`). [`NoLearner`] takes none: without a training the
-//!   aggregates stay in the store for `mlrl-rater export`.
-//!
-//! - The live training's ends, [`crate::live::LiveQueries`] and
-//!   [`crate::live::LiveSink`]: [`pump_forever`] of a run directory's store
-//!   attaches to them while the run's training is live (and keeps reading
-//!   the segments file beside them).
+//! [`SegmentsFile`]: a segments file (`mlrl_shared::segments_file`) as a
+//! [`QuerySource`], read once (`--segments FILE`) or followed as it grows
+//! (`--run-dir RUN`: `RUN/segments.jsonl`).
 
-use super::app::App;
-use crate::live::{Link, RunState};
-use crate::store::Aggregated;
+use super::QuerySource;
 use mlrl_shared::segments_file::{self, SegmentRecord};
 use mlrl_shared::InputError;
 use std::collections::HashSet;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
-
-/// Yields segments to rate.
-pub trait QuerySource: Send {
-    /// The segments that arrived since the last call; each segment at most
-    /// once over the source's life.
-    fn poll(&mut self) -> Result<Vec<SegmentRecord>, InputError>;
-}
-
-/// Receives aggregated ratings.
-pub trait RatingSink: Send {
-    /// Hands over `ratings` (ascending `seq`, possibly repeating ones sent
-    /// before an ack); returns the highest `seq` the receiver has durably
-    /// taken, or `None` if it has taken nothing.
-    fn deliver(&mut self, ratings: &[Aggregated]) -> anyhow::Result<Option<u64>>;
-}
 
 /// A segments file, read once or followed.
 ///
@@ -170,98 +140,6 @@ impl QuerySource for SegmentsFile {
             self.pending = out;
             Err(InputError(errors.join("; ")))
         }
-    }
-}
-
-/// No learner to receive ratings (segments-file mode, and run directories
-/// until the transport exists): nothing is delivered.
-pub struct NoLearner;
-
-impl RatingSink for NoLearner {
-    fn deliver(&mut self, _ratings: &[Aggregated]) -> anyhow::Result<Option<u64>> {
-        Ok(None)
-    }
-}
-
-/// One round of moving work: new segments from `source` into the store (and
-/// their videos into the render queue), undelivered aggregates to `sink`,
-/// and the sink's ack back into the store.
-pub fn pump(
-    app: &App,
-    source: &mut dyn QuerySource,
-    sink: &mut dyn RatingSink,
-) -> anyhow::Result<()> {
-    match source.poll() {
-        Ok(new) => app.add_segments(new)?,
-        Err(e) => eprintln!("mlrl-rater: {e} (keeping the segments read before)"),
-    }
-    let batch = app.store().undelivered(1000)?;
-    if !batch.is_empty() {
-        if let Some(seq) = sink.deliver(&batch)? {
-            app.store().ack(seq)?;
-        }
-    }
-    Ok(())
-}
-
-/// Two sources as one.
-struct Both<'a>(&'a mut dyn QuerySource, &'a mut dyn QuerySource);
-
-impl QuerySource for Both<'_> {
-    fn poll(&mut self) -> Result<Vec<SegmentRecord>, InputError> {
-        // One source's error must not drop what the other yielded.
-        match (self.0.poll(), self.1.poll()) {
-            (Ok(mut a), Ok(b)) => {
-                a.extend(b);
-                Ok(a)
-            }
-            (Ok(a), Err(e)) | (Err(e), Ok(a)) => {
-                eprintln!("mlrl-rater: {e}");
-                Ok(a)
-            }
-            (Err(e), Err(f)) => Err(InputError(format!("{e}; {f}"))),
-        }
-    }
-}
-
-/// Runs [`pump`] every `every` until the process ends; errors are printed
-/// and the loop goes on. When the store is a run directory's, it attaches
-/// to the run's live training ([`crate::live::Link`], the queries without
-/// rewards) whenever there is one: its queries join `source`'s and the
-/// aggregates go to its learner instead of `sink`.
-pub fn pump_forever(
-    app: &App,
-    mut source: Box<dyn QuerySource>,
-    mut sink: Box<dyn RatingSink>,
-    every: Duration,
-) -> ! {
-    let mut link = crate::live::run_dir_of_store(app.store().path())
-        .map(|run| Link::new(&run, false, "mlrl-rater-web").with_classes(app.settings.classes));
-    loop {
-        let state = match link.as_mut().map(Link::update) {
-            Some(Err(e)) => {
-                eprintln!("mlrl-rater: {e:#}");
-                None
-            }
-            Some(Ok(s)) => Some(s),
-            None => None,
-        };
-        let live = link.as_mut().and_then(Link::ends);
-        let pumped = match live {
-            Some((queries, live_sink)) => {
-                let mut both = Both(queries, source.as_mut());
-                pump(app, &mut both, live_sink)
-            }
-            None => pump(app, source.as_mut(), sink.as_mut()),
-        };
-        if let Err(e) = pumped {
-            eprintln!("mlrl-rater: {e:#}");
-        }
-        if let (Some(RunState::Ended(_)), Some(l)) = (state, link.as_mut()) {
-            // After a last delivery: the training is over.
-            l.detach();
-        }
-        std::thread::sleep(every);
     }
 }
 
