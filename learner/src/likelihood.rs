@@ -7,7 +7,7 @@
 //! reward model's predicted segment returns p_j and the ratings c_j ∈ 0..n.
 //! Not for: the reward model itself, batching or early stopping.
 //!
-//! The steps (`../shared/paper/NOTES.md` §2):
+//! The steps (`docs/paper.md` §3):
 //!
 //! 1. Min-max normalise within the minibatch: x_j = (p_j − min p) / D with
 //!    D = max(max p − min p, ε). With a range of at least ε this is exact

@@ -20,7 +20,7 @@ use mlrl_shared::config::TASKS;
 use mlrl_shared::{input_error, InputError};
 use std::path::Path;
 
-/// Seeds behind every number of the paper's Table 2 (NOTES.md §1.7).
+/// Seeds behind every number of the paper's Table 2 (`docs/paper.md`, item 7).
 pub const PAPER_SEEDS: usize = 10;
 
 /// Where the transcription lives, relative to the repository root.

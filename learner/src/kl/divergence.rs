@@ -1,7 +1,7 @@
 //! The closed-form Gaussian KL in libtorch, differentiable, and the bounds B.
 //!
 //! `KL(P‖Q) = ½ [ ‖Lq⁻¹Lp‖²_F + ‖Lq⁻¹(μq−μp)‖² − k + ln det Σq − ln det Σp ]`
-//! (NOTES §1.1's corrected form; [`crate::stats::kl`] is its f64 reference),
+//! (`docs/paper.md` §1.1's corrected form; [`crate::stats::kl`] is its f64 reference),
 //! from the means and lower Cholesky factors, batched over leading
 //! dimensions with broadcasting: one policy Gaussian against C classes is one
 //! triangular solve.

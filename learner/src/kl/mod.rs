@@ -7,7 +7,7 @@
 //! pull (ablation): loss = +coef · Σᵢ ωᵢ · B(KL(Dᵢ ‖ Dπ))     (the paper's printed sign)
 //! ```
 //!
-//! The PPO loss is minimised, so `push` raises each KL up to the bound: NOTES
+//! The PPO loss is minimised, so `push` raises each KL up to the bound: `docs/paper.md`
 //! §1.2 (the printed sign pulls towards the low classes; the text says push),
 //! §1.1 (the corrected closed form, [`divergence::kl`]), §1.3 (the push must
 //! be bounded: shrinking Σπ sends the KL to infinity), §1.4 (the Gaussians

@@ -1,6 +1,6 @@
 //! Multivariate Gaussians with a cached Cholesky factor, and their closed-form
 //! KL divergence in f64 — the corrected form of the paper's Definition 3.1
-//! (NOTES §1.1):
+//! (`docs/paper.md` §1.1):
 //!
 //! ```text
 //! KL(P‖Q) = ½ [ tr(Σq⁻¹Σp) + (μq−μp)ᵀ Σq⁻¹ (μq−μp) − k + ln(det Σq / det Σp) ]

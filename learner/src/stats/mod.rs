@@ -1,7 +1,7 @@
 //! The f64 statistics of RbRL-KL and of the observation normaliser.
 //!
-//! For: the per-class state-action Gaussians `Dᵢ` of the KL push-away (NOTES
-//! §1.1, §1.4) — streaming moments over the (s, a) rows of rating class i
+//! For: the per-class state-action Gaussians `Dᵢ` of the KL push-away
+//! (`docs/paper.md` §1.1, §1.4) — streaming moments over the (s, a) rows of rating class i
 //! ([`moments`]), each class's Gaussian with a ridge that keeps it positive
 //! definite however degenerate its rows, and the closed-form Gaussian KL
 //! ([`gaussian`]) on faer's
