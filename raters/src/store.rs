@@ -44,11 +44,36 @@
 //!
 //! # Threads and processes
 //!
-//! [`Store`] holds one connection behind a mutex and is `Send + Sync`: share
-//! it between the web server's threads in an `Arc`. Several processes (or
-//! several `Store::open` of the same file) also work: WAL lets readers run
-//! beside the one writer, writes take the lock up front (`BEGIN IMMEDIATE`),
-//! and a busy database is waited on for up to [`BUSY_TIMEOUT`].
+//! [`Store`] is `Send + Sync`: share it between the web server's threads in
+//! an `Arc`. It holds one writer and [`READERS`] readers, each a connection
+//! behind a mutex of its own.
+//!
+//! - Every call that writes goes through the writer, one at a time, in one
+//!   transaction that takes the write lock up front (`BEGIN IMMEDIATE`), so
+//!   what it reads to decide (a rating's checks, a lease's room, an ack's
+//!   bound) is what it writes against.
+//! - Every call that only reads (the sign-in check of each request,
+//!   [`Store::next_for`], [`Store::waiting_for`], [`Store::segment`], the
+//!   counts and α of `/stats`, [`Store::undelivered`], …) goes through a
+//!   reader, opened `SQLITE_OPEN_READ_ONLY`. WAL lets it read the last
+//!   committed state while a writer holds the write lock, so a write that
+//!   waits for that lock (another process's long transaction, up to
+//!   [`BUSY_TIMEOUT`]) or a large one holds up no read. A read sees every
+//!   write that returned before it began; reads in one call are not one
+//!   snapshot unless they are one statement ([`Store::counts`]).
+//!
+//! The readers are a fixed handful opened with the store, not a pool crate
+//! (r2d2_sqlite, the one for this rusqlite, would bring r2d2 and its
+//! scheduler thread into the workspace's lock file): a local file needs no
+//! health checks, reconnects or growth, and opening them up front makes a
+//! file that cannot be read fail at [`Store::open`], not at some request. A
+//! read takes the first free reader (`try_lock`, starting from the next in
+//! turn), else waits for that one; reads are short, so a few serve many
+//! request threads.
+//!
+//! Several processes (or several `Store::open` of the same file) also work:
+//! WAL lets readers run beside the one writer, and a busy database is
+//! waited on for up to [`BUSY_TIMEOUT`].
 //!
 //! # Sessions, personal codes, leases
 //!
@@ -95,15 +120,18 @@ pub use names::MAX_NAME_CHARS;
 use crate::aggregate::aggregate;
 use mlrl_shared::config::{Aggregate, CLASSES, RATINGS_PER_SEGMENT};
 use rand::RngCore;
-use rusqlite::{params, Connection, OptionalExtension, TransactionBehavior};
+use rusqlite::{params, Connection, OpenFlags, OptionalExtension, TransactionBehavior};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, PoisonError, TryLockError};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// How long a statement waits for another connection's write lock.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+/// Read-only connections a store opens beside its writer (module doc).
+pub const READERS: usize = 4;
 /// Longest segment id and task name, in characters.
 pub const MAX_ID_CHARS: usize = 200;
 /// How long a session lasts unless [`Store::with_session_ttl`] says otherwise.
@@ -210,7 +238,10 @@ fn invalid<T>(msg: String) -> Result<T, StoreError> {
 
 /// The rating store; see the module doc.
 pub struct Store {
-    conn: Mutex<Connection>,
+    // Before `writer`: dropped first, so the writer closes last and, as the
+    // file's last connection, checkpoints the WAL into it.
+    readers: Readers,
+    writer: Mutex<Connection>,
     how: Aggregate,
     path: PathBuf,
     clock: Box<dyn Fn() -> u64 + Send + Sync>,
@@ -258,6 +289,7 @@ impl Store {
         schema::migrate(&mut conn)?;
         conn.execute_batch("PRAGMA foreign_keys=ON;")?;
         fill_name_keys(&mut conn)?;
+        let readers = Readers::open(path)?;
         // The journal files SQLite made beside it hold the same data.
         for suffix in ["-wal", "-shm"] {
             let mut p = path.as_os_str().to_owned();
@@ -268,7 +300,8 @@ impl Store {
             }
         }
         Ok(Store {
-            conn: Mutex::new(conn),
+            readers,
+            writer: Mutex::new(conn),
             how,
             path: path.to_path_buf(),
             clock: Box::new(now_unix),
@@ -304,10 +337,16 @@ impl Store {
         self.how
     }
 
-    fn conn(&self) -> MutexGuard<'_, Connection> {
+    /// The connection that writes: every call that writes, one at a time.
+    fn writer(&self) -> MutexGuard<'_, Connection> {
         // A panic while holding the lock dropped its transaction, which rolls
         // back: the connection is fine to use again.
-        self.conn.lock().unwrap_or_else(PoisonError::into_inner)
+        self.writer.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// A read-only connection, for a call that only reads.
+    fn reader(&self) -> MutexGuard<'_, Connection> {
+        self.readers.get()
     }
 
     fn now(&self) -> i64 {
@@ -343,7 +382,7 @@ impl Store {
                 RATINGS_PER_SEGMENT.end()
             ));
         }
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         let existing = tx
             .query_row(
@@ -391,7 +430,7 @@ impl Store {
 
     /// The segment with this id, if any.
     pub fn segment(&self, id: &str) -> Result<Option<SegmentMeta>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let seg = conn
             .query_row(
                 "SELECT id, task, steps, n_classes FROM segments WHERE id = ?1",
@@ -409,7 +448,7 @@ impl Store {
     /// session's token is returned; their other sessions go on.
     pub fn sign_in(&self, name: &str) -> Result<(Rater, String), StoreError> {
         let now = self.now();
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         let (id, name) = match find_rater(&tx, name)? {
             Found::Rater { id, name, .. } => (id, name),
@@ -430,7 +469,7 @@ impl Store {
     /// Whether signing in as `name` would claim a new name (false for a
     /// taken name, any case, and for a name the store refuses).
     pub fn is_new_name(&self, name: &str) -> Result<bool, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         match find_rater(&conn, name) {
             Ok(Found::New(_)) => Ok(true),
             Ok(Found::Rater { .. }) | Err(StoreError::Invalid(_)) => Ok(false),
@@ -451,7 +490,7 @@ impl Store {
         code: Option<&str>,
     ) -> Result<Option<Session>, StoreError> {
         let now = self.now();
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         let (id, name, new_code) = match find_rater(&tx, name)? {
             Found::Rater {
@@ -517,7 +556,7 @@ impl Store {
     /// Ends the session of `token`: it signs no one in any more. Whether
     /// there was such a session.
     pub fn sign_out(&self, token: &str) -> Result<bool, StoreError> {
-        let conn = self.conn();
+        let conn = self.writer();
         let n = conn.execute(
             "DELETE FROM sessions WHERE token_hash = ?1",
             [token_hash(token)],
@@ -535,7 +574,7 @@ impl Store {
         {
             return Ok(None);
         }
-        let conn = self.conn();
+        let conn = self.reader();
         let rater = conn
             .query_row(
                 "SELECT r.id, r.name FROM sessions s JOIN raters r ON r.id = s.rater_id
@@ -555,7 +594,7 @@ impl Store {
     /// The oldest segment that still needs ratings and that `rater` has
     /// neither rated nor skipped.
     pub fn next_for(&self, rater: i64) -> Result<Option<SegmentMeta>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         rater_name(&conn, rater)?;
         let sql = format!(
             "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
@@ -574,7 +613,7 @@ impl Store {
         rater: i64,
         exclude: &[String],
     ) -> Result<Option<SegmentMeta>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         rater_name(&conn, rater)?;
         let sql = format!(
             "SELECT s.id, s.task, s.steps, s.n_classes FROM segments s WHERE {OPEN_TO_RATER}
@@ -590,7 +629,7 @@ impl Store {
     /// How many segments [`next_for`](Self::next_for) could still give
     /// `rater` (if no one else rated them first).
     pub fn waiting_for(&self, rater: i64) -> Result<usize, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         rater_name(&conn, rater)?;
         let sql = format!("SELECT COUNT(*) FROM segments s WHERE {OPEN_TO_RATER}");
         let n: i64 = conn.query_row(&sql, params![rater, self.now()], |r| r.get(0))?;
@@ -624,7 +663,7 @@ impl Store {
         class: u32,
         leased: bool,
     ) -> Result<Option<Aggregated>, StoreError> {
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         let name = rater_name(&tx, rater)?;
         let (n_classes, wanted) = segment_shape(&tx, segment_id)?;
@@ -693,7 +732,7 @@ impl Store {
     /// The class `rater` gave `segment_id`, if they rated it (to tell a
     /// retried rating from a different second one).
     pub fn rating_of(&self, rater: i64, segment_id: &str) -> Result<Option<u32>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let class = conn
             .query_row(
                 "SELECT class FROM ratings WHERE rater_id = ?1 AND segment_id = ?2",
@@ -707,7 +746,7 @@ impl Store {
     /// `rater` passes on `segment_id`: [`next_for`](Self::next_for) will not
     /// give it to them again (they may still rate it). Idempotent.
     pub fn skip(&self, rater: i64, segment_id: &str) -> Result<(), StoreError> {
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         rater_name(&tx, rater)?;
         segment_shape(&tx, segment_id)?;
@@ -721,6 +760,54 @@ impl Store {
         )?;
         tx.commit()?;
         Ok(())
+    }
+}
+
+/// The store's read-only connections (module doc): a read takes the first
+/// free one, starting from the next in turn, else waits for that one.
+struct Readers {
+    conns: Vec<Mutex<Connection>>,
+    turn: AtomicUsize,
+}
+
+impl Readers {
+    /// [`READERS`] connections to `path`, which the writer has opened (and
+    /// so put in WAL mode and migrated) already.
+    fn open(path: &Path) -> Result<Readers, StoreError> {
+        let conns = (0..READERS)
+            .map(|_| {
+                // As `Connection::open` opens the writer, but read-only.
+                let flags = OpenFlags::SQLITE_OPEN_READ_ONLY
+                    | OpenFlags::SQLITE_OPEN_URI
+                    | OpenFlags::SQLITE_OPEN_NO_MUTEX;
+                let conn = Connection::open_with_flags(path, flags)?;
+                // Readers wait only in SQLite's rare cases (a WAL being
+                // recovered after a crash), but those they wait out.
+                conn.busy_timeout(BUSY_TIMEOUT)?;
+                Ok(Mutex::new(conn))
+            })
+            .collect::<Result<_, StoreError>>()?;
+        Ok(Readers {
+            conns,
+            turn: AtomicUsize::new(0),
+        })
+    }
+
+    fn get(&self) -> MutexGuard<'_, Connection> {
+        let n = self.conns.len();
+        let first = self.turn.fetch_add(1, Ordering::Relaxed) % n;
+        for i in 0..n {
+            match self.conns[(first + i) % n].try_lock() {
+                Ok(conn) => return conn,
+                // A panic while reading ended its statement: the connection
+                // is fine to use again.
+                Err(TryLockError::Poisoned(p)) => return p.into_inner(),
+                Err(TryLockError::WouldBlock) => {}
+            }
+        }
+        self.conns[first]
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
     }
 }
 
@@ -933,6 +1020,49 @@ mod tests {
     fn store_is_send_and_sync() {
         fn assert_send_sync<T: Send + Sync>() {}
         assert_send_sync::<Store>();
+    }
+
+    /// A store in a fresh file, removed with its journals when dropped.
+    struct Scratch(PathBuf);
+
+    impl Scratch {
+        fn new(name: &str) -> Scratch {
+            let dir =
+                std::env::temp_dir().join(format!("mlrl-store-unit-{name}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).unwrap();
+            Scratch(dir)
+        }
+    }
+
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    #[test]
+    fn readers_only_read_and_a_busy_one_is_passed_over() {
+        let dir = Scratch::new("readers");
+        let store = Store::open(&dir.0.join("ratings.sqlite"), Aggregate::Median).unwrap();
+        store.sign_in("alice").unwrap();
+        let held: Vec<_> = (0..READERS - 1).map(|_| store.reader()).collect();
+        // The one reader left answers; the held ones are not waited for.
+        assert_eq!(store.counts().unwrap().raters, 1);
+        for conn in &held {
+            let e = conn.execute("DELETE FROM raters", []).unwrap_err();
+            assert_eq!(
+                e.sqlite_error_code(),
+                Some(rusqlite::ErrorCode::ReadOnly),
+                "{e}"
+            );
+        }
+        drop(held);
+        assert_eq!(store.counts().unwrap().raters, 1);
+        // The writer closes last: the WAL is checkpointed into the file and
+        // removed, as with one connection.
+        drop(store);
+        assert!(!dir.0.join("ratings.sqlite-wal").exists());
     }
 
     #[test]

@@ -769,6 +769,71 @@ fn leases_hold_under_concurrent_requests() {
     );
 }
 
+/// Issue 29: a write that waits for the database's write lock (held here
+/// by another connection, as another process or a long transaction would
+/// hold it) holds up no read. While the store's own write waits, the reads
+/// every request makes (the sign-in check), those of /stats, /api/next's
+/// listing and the video lookup answer, from many threads at once, with
+/// what is committed (not the other connection's uncommitted row); then
+/// the lock is freed and the write goes through.
+#[test]
+fn reads_answer_while_a_write_waits_for_the_lock() {
+    use std::time::Duration;
+    let dir = TempDir::new("read-beside-write");
+    let store = open(&dir.db());
+    store.add_segment(&seg("s1", 3), 2).unwrap();
+    store.add_segment(&seg("s2", 3), 2).unwrap();
+    let (alice, token) = store.sign_in("alice").unwrap();
+    store.rate(alice.id, "s1", 2).unwrap();
+    let counts = store.counts().unwrap();
+    // Another connection's long write: it holds the write lock until it commits.
+    let other = rusqlite::Connection::open(dir.db()).unwrap();
+    other
+        .execute_batch(
+            "BEGIN IMMEDIATE;
+             INSERT INTO segments (id, seq, task, steps, n_classes, wanted, created_unix)
+             VALUES ('s9', 9, 'walker-walk', 50, 3, 2, 0);",
+        )
+        .unwrap();
+    std::thread::scope(|scope| {
+        // The store's write waits for the lock (up to its BUSY_TIMEOUT, 10 s).
+        let write = scope.spawn(|| store.skip(alice.id, "s2"));
+        std::thread::sleep(Duration::from_millis(500));
+        assert!(!write.is_finished(), "the write waits for the lock");
+        let reads: Vec<_> = (0..8)
+            .map(|_| {
+                scope.spawn(|| {
+                    assert_eq!(store.rater_by_token(&token).unwrap(), Some(alice.clone()));
+                    assert_eq!(store.counts().unwrap(), counts);
+                    assert_eq!(store.per_rater().unwrap(), vec![("alice".to_string(), 1)]);
+                    assert_eq!(store.alpha().unwrap(), None);
+                    assert_eq!(store.segment("s2").unwrap(), Some(seg("s2", 3)));
+                    assert_eq!(store.segment("s9").unwrap(), None, "not committed yet");
+                    assert_eq!(store.waiting_for(alice.id).unwrap(), 1);
+                    assert_eq!(store.next_for(alice.id).unwrap(), Some(seg("s2", 3)));
+                    assert_eq!(store.rating_of(alice.id, "s1").unwrap(), Some(2));
+                    assert_eq!(store.undelivered(10).unwrap(), vec![]);
+                })
+            })
+            .collect();
+        for r in reads {
+            r.join().expect("the reads answer");
+        }
+        assert!(
+            !write.is_finished(),
+            "every read answered while the write still waited for the lock"
+        );
+        other.execute_batch("COMMIT").unwrap();
+        write
+            .join()
+            .unwrap()
+            .expect("the write goes through once the lock is free");
+    });
+    // The skip landed, and the other connection's segment is there now.
+    assert_eq!(store.next_for(alice.id).unwrap(), Some(seg("s9", 3)));
+    assert_eq!(store.counts().unwrap().segments, 3);
+}
+
 #[cfg(unix)]
 #[test]
 fn the_database_is_private_to_its_owner() {

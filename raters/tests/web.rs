@@ -1794,6 +1794,72 @@ fn load_figures() {
     );
 }
 
+/// Issue 29's stall, measured (not run by default: about 6 s). Another
+/// connection holds the database's write lock for 5 s, as a long write of
+/// another process would, while a skip's write waits for it in the server;
+/// 0.5 s in, another rater's honest reads, one after another: /api/stats,
+/// /api/session (the sign-in check every request makes) and a clip's video
+/// lookup; then /api/next (its lease is a write: it waits for the lock).
+/// `cargo test -p mlrl-raters --test web -- --ignored --nocapture locked_database_figures`.
+#[test]
+#[ignore]
+fn locked_database_figures() {
+    let (dir, s) = loopback_server("locked", 4, &[]);
+    let (alice, bob) = (s.sign_in("alice"), s.sign_in("bob"));
+    let clip = s.get("/api/next", Some(&alice.cookie)).json()["segment"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    s.get("/api/next", Some(&bob.cookie));
+    let video = format!("/video/{clip}.webm");
+    let reads = ["/api/stats", "/api/session", video.as_str()];
+    let timed = |path: &str| {
+        let t = Instant::now();
+        let r = s.get(path, Some(&bob.cookie));
+        (r.status, t.elapsed())
+    };
+    for path in reads {
+        let (status, took) = timed(path);
+        println!("UNLOCKED GET {path}: {status} in {took:?}");
+    }
+    let db = dir.join("segments.jsonl.rater/ratings.sqlite");
+    let hold = Duration::from_secs(5);
+    std::thread::scope(|scope| {
+        let (locked_tx, locked_rx) = std::sync::mpsc::channel();
+        let holder = scope.spawn(move || {
+            let other = rusqlite::Connection::open(db).unwrap();
+            other.execute_batch("BEGIN IMMEDIATE").unwrap();
+            let locked = Instant::now();
+            locked_tx.send(locked).unwrap();
+            std::thread::sleep(hold);
+            other.execute_batch("COMMIT").unwrap();
+            locked.elapsed()
+        });
+        let locked = locked_rx.recv().unwrap();
+        let write = scope.spawn(|| {
+            let t = Instant::now();
+            let r = s.post("/api/skip", &alice, &json!({ "segment": clip }));
+            (r.status, t.elapsed())
+        });
+        std::thread::sleep(Duration::from_millis(500));
+        for path in reads {
+            let (status, took) = timed(path);
+            println!(
+                "LOCKED GET {path} (sent {:.2?} into the {hold:?} hold, a skip waiting): {status} in {took:?}",
+                locked.elapsed() - took
+            );
+        }
+        let next = timed("/api/next");
+        println!("LOCK released after {:.2?}", holder.join().unwrap());
+        let (status, took) = write.join().unwrap();
+        println!("LOCKED POST /api/skip (sent at the lock): {status} in {took:.2?}");
+        println!(
+            "LOCKED GET /api/next (a lease, a write; sent after the reads): {} in {:.2?}",
+            next.0, next.1
+        );
+    });
+}
+
 // --- in a browser -----------------------------------------------------------
 
 /// Runs `tests/web/rate.mjs` against `url`; `on_line` sees each line it prints.

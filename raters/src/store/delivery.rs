@@ -77,7 +77,7 @@ impl Store {
         after: u64,
         limit: usize,
     ) -> Result<Vec<Aggregated>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let mut stmt = conn.prepare(
             "SELECT seq, segment_id, class, n_ratings FROM aggregated WHERE seq > ?1 ORDER BY seq LIMIT ?2",
         )?;
@@ -96,7 +96,7 @@ impl Store {
 
     /// The highest seq the learner acked (0: none).
     pub fn acked_seq(&self) -> Result<u64, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let acked: i64 =
             conn.query_row("SELECT acked_seq FROM delivery WHERE id = 1", [], |r| {
                 r.get(0)
@@ -108,7 +108,7 @@ impl Store {
     /// older ack changes nothing. Acking a seq not yet aggregated is an error
     /// (it would swallow aggregates still to come).
     pub fn ack(&self, upto_seq: u64) -> Result<(), StoreError> {
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         let last: i64 = tx.query_row("SELECT COALESCE(MAX(seq), 0) FROM aggregated", [], |r| {
             r.get(0)

@@ -48,7 +48,7 @@ impl Store {
         exclude: &[String],
         lease: Duration,
     ) -> Result<Option<SegmentMeta>, StoreError> {
-        let mut conn = self.conn();
+        let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
         rater_name(&tx, rater)?;
         let now = self.now();
@@ -121,7 +121,7 @@ impl Store {
 
     /// How many live leases `rater` holds.
     pub fn leases_of(&self, rater: i64) -> Result<usize, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let n: i64 = conn.query_row(
             "SELECT COUNT(*) FROM leases WHERE rater_id = ?1 AND expires_unix > ?2",
             params![rater, self.now()],

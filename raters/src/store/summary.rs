@@ -7,7 +7,7 @@ use crate::alpha::krippendorff_alpha_ordinal;
 impl Store {
     /// Every individual rating, by time, then by order of arrival.
     pub fn ratings(&self) -> Result<Vec<RatingRow>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let mut stmt = conn.prepare(
             "SELECT r.segment_id, s.task, p.name, r.class, r.created_unix
              FROM ratings r JOIN segments s ON s.id = r.segment_id JOIN raters p ON p.id = r.rater_id
@@ -30,7 +30,7 @@ impl Store {
     /// For each segment with ratings, in order of arrival, the classes it
     /// was given (the units of Krippendorff's α).
     pub fn units(&self) -> Result<Vec<Vec<u32>>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let mut stmt = conn.prepare(
             "SELECT s.seq, r.class FROM ratings r JOIN segments s ON s.id = r.segment_id
              ORDER BY s.seq, r.id",
@@ -57,7 +57,7 @@ impl Store {
 
     /// What the store holds, from one consistent snapshot.
     pub fn counts(&self) -> Result<Counts, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let counts = conn.query_row(
             "SELECT (SELECT COUNT(*) FROM segments),
                     (SELECT COUNT(*) FROM segments WHERE done = 0),
@@ -85,7 +85,7 @@ impl Store {
     /// Ratings per rater name, every rater (also those with none), most
     /// first, then by name.
     pub fn per_rater(&self) -> Result<Vec<(String, usize)>, StoreError> {
-        let conn = self.conn();
+        let conn = self.reader();
         let mut stmt = conn.prepare(
             "SELECT p.name, COUNT(r.id) AS n FROM raters p LEFT JOIN ratings r ON r.rater_id = p.id
              GROUP BY p.id ORDER BY n DESC, p.name",

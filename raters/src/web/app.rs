@@ -52,7 +52,8 @@ impl App {
         }
     }
 
-    /// The store (`Sync`: it serialises its own calls, each one transaction).
+    /// The store (`Sync`: its writes go one at a time, each one transaction;
+    /// its reads go beside them, on read-only connections).
     pub fn store(&self) -> &Store {
         &self.store
     }
