@@ -672,8 +672,8 @@ impl Default for KlConfig {
             weights: None,
             coef: 0.01,
             bound: KlBound::Hinge,
-            target: 10.0,
-            target_unit: KlTargetUnit::Nats,
+            target: 2.0,
+            target_unit: KlTargetUnit::NatsPerDim,
             direction: KlDirection::Push,
             ridge: 1e-3,
         }

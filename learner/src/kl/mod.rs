@@ -14,10 +14,11 @@
 //! are over per-step concat(s, a) rows; the policy's actions are drawn from
 //! πθ so the gradient reaches θ).
 //!
-//! **The bound B, default `hinge` at 10 nats** (`[kl] bound`, `target`):
+//! **The bound B, default `hinge` at 2 nats per dimension of the rows**
+//! (`[kl] bound`, `target`, `target_unit`; tuned in `docs/results/kl/`):
 //! `min(KL, target)`. Below the target it passes the paper's gradient
-//! unchanged; at and above it, none — a class the policy is already 10 nats
-//! from exerts no force, and the term can never be lowered below
+//! unchanged; at and above it, none — a class the policy is already past
+//! the target from exerts no force, and the term can never be lowered below
 //! `−coef·Σω·target` however narrow Σπ gets. `tanh` would damp the gradient
 //! everywhere (to 42% at the target) and never stop pushing, so it still
 //! rewards shrinking Σπ without end, only slowly; `clip` is the hinge with a
@@ -25,8 +26,9 @@
 //! for πθ to raise `KL(Dᵢ‖Dπ)` is to narrow its action distribution where
 //! `Dᵢ` has mass; the target is what limits that, so keep it moderate.
 //! A KL between Gaussians grows with their dimension (quadruped-walk's
-//! 90-dimensional rows sit at 98–152 nats, past any 10-nat hinge), so
-//! `target_unit = "nats_per_dim"` scales the target with it.
+//! 90-dimensional rows sit at 98–152 nats, past a 10-nat hinge: `kl_active`
+//! 0.00), so `target_unit = "nats_per_dim"` (the default) scales the target
+//! with it.
 //!
 //! Parts: [`classes`] (the class moments as ratings arrive, and the class
 //! Gaussians), [`policy`] (`Dπ` from a minibatch), [`divergence`] (KL in

@@ -436,7 +436,20 @@ fn config_weights_reach_the_term() {
     let p = KlPush::new(&cfg, 4, 30);
     assert_eq!(p.weights, vec![1.0, 0.5, 0.25]);
     assert_eq!((p.bound, p.direction), (KlBound::Hinge, KlDirection::Push));
-    assert_eq!(p.target, 10.0, "nats: whatever the dimension");
+    assert_eq!(
+        p.target, 60.0,
+        "the default: 2 nats per dimension, 30 of them"
+    );
+    let nats = KlConfig {
+        target: 10.0,
+        target_unit: mlrl_shared::config::KlTargetUnit::Nats,
+        ..KlConfig::default()
+    };
+    assert_eq!(
+        KlPush::new(&nats, 4, 30).target,
+        10.0,
+        "nats: whatever the dimension"
+    );
     let per_dim = KlConfig {
         target: 1.5,
         target_unit: mlrl_shared::config::KlTargetUnit::NatsPerDim,
