@@ -102,7 +102,9 @@
 //!
 //! Leases (`store/leases.rs`): [`Store::lease_next`] gives a rater the next
 //! segment and leases it to them for a while, at most [`MAX_LEASES`] at
-//! once; a segment that asks for k ratings is leased to at most k people
+//! once, and (the web, [`Store::lease_next_from`]) at most
+//! [`MAX_LEASES_PER_ADDRESS`] for all the raters of one client address
+//! together, so throwaway names cannot hoard the clips; a segment that asks for k ratings is leased to at most k people
 //! at once (counting its ratings), so concurrent raters get different
 //! segments. Rating or skipping ends the lease; it also expires.
 
@@ -114,7 +116,7 @@ pub mod sha256;
 mod summary;
 
 pub use delivery::Delivery;
-pub use leases::MAX_LEASES;
+pub use leases::{MAX_LEASES, MAX_LEASES_PER_ADDRESS};
 pub use names::MAX_NAME_CHARS;
 
 use crate::aggregate::aggregate;

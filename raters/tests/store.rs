@@ -610,7 +610,7 @@ fn the_file_is_in_wal_mode_with_a_schema_version() {
     let version: i64 = conn
         .query_row("SELECT version FROM schema_version", [], |r| r.get(0))
         .unwrap();
-    assert_eq!(version, 3);
+    assert_eq!(version, 4);
     drop(store);
 
     // A file from a newer program is refused, not mangled.
@@ -735,6 +735,50 @@ fn leases_give_concurrent_raters_different_segments() {
     // `exclude` may name only clips the rater was shown.
     let e = invalid_message(store.lease_next(ids[1], &["b".to_string()], lease));
     assert!(e.contains("\"b\", a clip you were not shown"), "{e}");
+}
+
+#[test]
+fn the_raters_of_one_address_share_a_cap_on_leases() {
+    let dir = TempDir::new("leases-address");
+    let now = Arc::new(AtomicU64::new(1_000_000));
+    let clock = Arc::clone(&now);
+    let store = open(&dir.db()).with_clock(move || clock.load(Ordering::Relaxed));
+    for i in 0..6 {
+        store.add_segment(&seg(&format!("s{i}"), 3), 1).unwrap();
+    }
+    let lease = std::time::Duration::from_secs(100);
+    let ids: Vec<i64> = ["p", "q", "r"]
+        .iter()
+        .map(|n| store.sign_in(n).unwrap().0.id)
+        .collect();
+    let next = |r: i64, from: &str| {
+        store
+            .lease_next_from(r, &[], lease, from, 2)
+            .unwrap()
+            .map(|s| s.id)
+    };
+    assert_eq!(next(ids[0], "10.0.0.1").as_deref(), Some("s0"));
+    assert_eq!(next(ids[1], "10.0.0.1").as_deref(), Some("s1"));
+    // The address holds its two: nothing new for it, not even another name.
+    assert_eq!(next(ids[2], "10.0.0.1"), None);
+    // A lease renewed does not count twice.
+    assert_eq!(next(ids[0], "10.0.0.1").as_deref(), Some("s0"));
+    // Another address is not held back; the local way in has no cap.
+    assert_eq!(next(ids[2], "10.0.0.2").as_deref(), Some("s2"));
+    assert_eq!(
+        store
+            .lease_next(ids[2], &[], lease)
+            .unwrap()
+            .map(|s| s.id)
+            .as_deref(),
+        Some("s2")
+    );
+    // A rating frees its place.
+    store.rate_leased(ids[1], "s1", 1).unwrap();
+    assert_eq!(next(ids[1], "10.0.0.1").as_deref(), Some("s3"));
+    // Leases expire, and the place with them.
+    now.fetch_add(100, Ordering::Relaxed);
+    assert!(next(ids[2], "10.0.0.1").is_some());
 }
 
 #[test]

@@ -1436,6 +1436,49 @@ fn exclude_names_only_shown_clips_and_a_rater_holds_few_leases() {
     assert_eq!(r["segment"], "cp-0", "{r}");
 }
 
+#[test]
+fn the_names_of_one_address_together_hold_few_leases() {
+    use mlrl_raters::store::{MAX_LEASES, MAX_LEASES_PER_ADDRESS};
+    // Fewer clips than three throwaway names could hold (issue 29: one
+    // address with 15 names held all 60 clips and honest raters got none).
+    let names = 3;
+    let n = names * MAX_LEASES - 2;
+    assert!(n > MAX_LEASES_PER_ADDRESS);
+    let (_dir, s) = loopback_server("hoard-names", n, &[]);
+    let server_addr: std::net::SocketAddr = s.addr.parse().unwrap();
+    let next_from = |from: &str, session: &Session, exclude: &[String]| {
+        let q = if exclude.is_empty() {
+            String::new()
+        } else {
+            format!("?exclude={}", exclude.join(","))
+        };
+        let h = [("Cookie", session.cookie.clone())];
+        let c = connect_from(from, server_addr);
+        let r = send(c, &s.addr, "GET", &format!("/api/next{q}"), &h, b"");
+        assert_eq!(r.status, 200, "{}", r.text());
+        r.json()
+    };
+    // Each name asks from 127.0.0.2 for all it may hold, keeping the rest.
+    let mut held = 0;
+    for i in 0..names {
+        let mallory = s.sign_in(&format!("mallory {i}"));
+        let mut shown: Vec<String> = vec![];
+        for _ in 0..MAX_LEASES {
+            let r = next_from("127.0.0.2", &mallory, &shown);
+            match r["segment"].as_str() {
+                Some(id) => shown.push(id.to_string()),
+                None => assert_ne!(r["state"], "segment", "{r}"),
+            }
+        }
+        held += shown.len();
+    }
+    assert_eq!(held, MAX_LEASES_PER_ADDRESS, "clips held from one address");
+    // A rater of another address still gets clips.
+    let ada = s.sign_in("Ada");
+    let r = next_from("127.0.0.3", &ada, &[]);
+    assert_eq!(r["state"], "segment", "{r}");
+}
+
 /// A TCP connection to `addr` from the loopback address `src` (another
 /// client than 127.0.0.1 as far as the server can tell).
 fn connect_from(src: &str, addr: std::net::SocketAddr) -> TcpStream {
@@ -1553,6 +1596,56 @@ fn idle_keep_alive_connections_are_closed_after_the_idle_timeout() {
         took >= Duration::from_millis(800) && took < Duration::from_secs(3),
         "closed after {took:?}"
     );
+    srv.stop();
+}
+
+#[test]
+fn a_full_server_closes_its_oldest_idle_connection_for_a_new_one() {
+    use mlrl_raters::web::server::Limits;
+    let limits = Limits {
+        max_connections: 32,
+        max_per_client: 8,
+        idle_timeout: Duration::from_secs(5),
+        ..Limits::default()
+    };
+    let srv = plain_server(limits);
+    // Issue 29: idle keep-alive connections spread over many addresses,
+    // each within its share, fill the server; here 4 x 8 = the cap.
+    let mut idle: Vec<TcpStream> = vec![];
+    for i in 0..limits.max_connections {
+        let from = format!("127.0.0.{}", 10 + i / limits.max_per_client);
+        let mut c = connect_from(&from, srv.addr);
+        c.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+        c.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let mut b = [0u8; 512];
+        assert!(c.read(&mut b).unwrap() > 0, "connection {i} answered");
+        idle.push(c);
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    // An honest request is answered at once, not when idle ones time out.
+    let started = Instant::now();
+    let r = request(&srv.addr.to_string(), "GET", "/", &[], b"");
+    let took = started.elapsed();
+    assert_eq!(r.status, 200);
+    assert!(
+        took < Duration::from_millis(2500),
+        "an honest request took {took:?} (idle timeout {:?})",
+        limits.idle_timeout
+    );
+    // The one that made room is the connection idle longest.
+    let mut first = &idle[0];
+    first
+        .set_read_timeout(Some(Duration::from_secs(1)))
+        .unwrap();
+    let mut b = [0u8; 512];
+    let closed = match first.read(&mut b) {
+        Ok(n) => n == 0,
+        Err(e) => !matches!(
+            e.kind(),
+            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+        ),
+    };
+    assert!(closed, "the oldest idle connection was closed");
     srv.stop();
 }
 

@@ -12,6 +12,16 @@
 //!   in `exclude`, and those only up to the cap (the newest kept); a lease
 //!   is renewed only by being given again, so it cannot be held forever
 //!   on the side.
+//! - All the raters asking from one address together hold at most
+//!   [`MAX_LEASES_PER_ADDRESS`] live leases ([`Store::lease_next_from`]; a
+//!   lease records the address it was given to): names are cheap (an
+//!   address gets a burst of free sign-ups), so without it one address
+//!   with a handful of throwaway names could hold every clip for the
+//!   lease's length and leave honest raters nothing. Past the cap the
+//!   address is given nothing new (as if there were nothing to rate) until
+//!   its leases are rated, skipped or expire; a rater's own lease renewed
+//!   does not count twice. Behind a proxy every person shares one address,
+//!   so there the cap is the proxy's in all.
 //! - `exclude` may name only clips this rater was shown (by any of their
 //!   sessions, so a rating held on the page survives signing out and in).
 //! - [`Store::rate_leased`] accepts a rating only of a clip the rater holds
@@ -33,6 +43,10 @@ use std::time::Duration;
 /// one in the page's undo window, one being sent, one spare.
 pub const MAX_LEASES: usize = 4;
 
+/// The most live leases the raters asking from one address hold together
+/// (see the module doc): two people's worth.
+pub const MAX_LEASES_PER_ADDRESS: usize = 2 * MAX_LEASES;
+
 impl Store {
     /// The next segment for `rater` (the oldest still needing ratings that
     /// they have neither rated nor skipped, passing over those in
@@ -47,6 +61,31 @@ impl Store {
         rater: i64,
         exclude: &[String],
         lease: Duration,
+    ) -> Result<Option<SegmentMeta>, StoreError> {
+        self.lease_in(rater, exclude, lease, None)
+    }
+
+    /// [`lease_next`](Self::lease_next) for a rater asking from `address`
+    /// (the web: the request's client address): nothing new is given while
+    /// the raters asking from `address` hold `max_per_address` live leases
+    /// together (its own lease renewed aside; see the module doc).
+    pub fn lease_next_from(
+        &self,
+        rater: i64,
+        exclude: &[String],
+        lease: Duration,
+        address: &str,
+        max_per_address: usize,
+    ) -> Result<Option<SegmentMeta>, StoreError> {
+        self.lease_in(rater, exclude, lease, Some((address, max_per_address)))
+    }
+
+    fn lease_in(
+        &self,
+        rater: i64,
+        exclude: &[String],
+        lease: Duration,
+        from: Option<(&str, usize)>,
     ) -> Result<Option<SegmentMeta>, StoreError> {
         let mut conn = self.writer();
         let tx = conn.transaction_with_behavior(TransactionBehavior::Immediate)?;
@@ -93,11 +132,31 @@ impl Store {
                                     ORDER BY expires_unix DESC, rowid DESC LIMIT ?3)",
             params![rater, given, kept as i64],
         )?;
+        // The address's share (its leases but the one renewed).
+        let seg = match (seg, from) {
+            (Some(seg), Some((address, max))) => {
+                let held: i64 = tx.query_row(
+                    "SELECT COUNT(*) FROM leases WHERE address = ?1 AND expires_unix > ?2
+                     AND NOT (rater_id = ?3 AND segment_id = ?4)",
+                    params![address, now, rater, seg.id],
+                    |r| r.get(0),
+                )?;
+                (usize::try_from(held).unwrap_or(usize::MAX) < max).then_some(seg)
+            }
+            (seg, _) => seg,
+        };
         if let Some(seg) = &seg {
             tx.execute(
-                "INSERT INTO leases (segment_id, rater_id, expires_unix) VALUES (?1, ?2, ?3)
-                 ON CONFLICT (segment_id, rater_id) DO UPDATE SET expires_unix = excluded.expires_unix",
-                params![seg.id, rater, now.saturating_add(to_i64(lease.as_secs().max(1)))],
+                "INSERT INTO leases (segment_id, rater_id, expires_unix, address)
+                 VALUES (?1, ?2, ?3, ?4)
+                 ON CONFLICT (segment_id, rater_id) DO UPDATE
+                 SET expires_unix = excluded.expires_unix, address = excluded.address",
+                params![
+                    seg.id,
+                    rater,
+                    now.saturating_add(to_i64(lease.as_secs().max(1))),
+                    from.map(|f| f.0)
+                ],
             )?;
             tx.execute(
                 "INSERT OR IGNORE INTO shown (segment_id, rater_id, shown_unix) VALUES (?1, ?2, ?3)",

@@ -108,6 +108,13 @@ const MIGRATIONS: &[&str] = &[
     ALTER TABLE raters ADD COLUMN name_key TEXT;
     CREATE INDEX raters_by_key ON raters(name_key);
     ",
+    // Version 4: the client address a lease was given to (NULL: given
+    // locally), so the raters of one address share a cap
+    // (`store/leases.rs`).
+    "
+    ALTER TABLE leases ADD COLUMN address TEXT;
+    CREATE INDEX leases_by_address ON leases(address);
+    ",
 ];
 
 /// The version this program writes.

@@ -28,7 +28,9 @@
 //!   header-read timer (axum's `serve` does not). Bodies are limited and
 //!   timed, declared lengths above the limit are refused unread,
 //!   connections are counted (in all and per client address) and aged out,
-//!   a connection idle for 5 s is closed, a handler panic answers 500, and
+//!   a connection idle for 5 s is closed (and the one idle longest at once
+//!   when the server is full, so idle connections of many addresses cannot
+//!   make others wait), a handler panic answers 500, and
 //!   4xx answers reach the log at a bounded rate. On loopback, debug build,
 //!   2 shared cores: about 1,500 `GET /api/next` per second from 20
 //!   concurrent clients (a new connection each, every request a lease
@@ -44,8 +46,10 @@
 //!   names refused.
 //! - Work: `/api/next` leases the clip to the person for `--lease-seconds`,
 //!   so a clip that asks for k ratings is shown to at most k people at
-//!   once; a person holds at most [`crate::store::MAX_LEASES`] clips, and
-//!   a rating is taken only of a clip leased to its rater (or shown to them
+//!   once; a person holds at most [`crate::store::MAX_LEASES`] clips, all
+//!   the names signed in from one address together at most
+//!   [`crate::store::MAX_LEASES_PER_ADDRESS`] (names are cheap: without it
+//!   one address with a few throwaway names held every clip), and a rating is taken only of a clip leased to its rater (or shown to them
 //!   and not taken by others since).
 //! - Videos are served only for segments in the store, only as plain files
 //!   (no links); a failed render's reason goes to the log, not the client.

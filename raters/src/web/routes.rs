@@ -9,7 +9,7 @@
 //! | `GET /api/session` | `{signed_in, name?, csrf?, invite_required}` |
 //! | `POST /api/signin` | `{name, invite?, code?}` → sets the sign-in cookie; `{name, csrf, code?}` (`code`: the new name's personal code, shown once); a taken name needs its `code`, a new one the `invite` |
 //! | `POST /api/signout` | ends the session on the server and clears the cookie |
-//! | `GET /api/next?exclude=a,b` | the next clip for this person, leased to them for a while, or `{"state": "empty"}`; `exclude` names clips they were shown whose ratings the page holds |
+//! | `GET /api/next?exclude=a,b` | the next clip for this person, leased to them for a while, or `{"state": "empty"}` (also while the raters of this client address hold `MAX_LEASES_PER_ADDRESS` clips together); `exclude` names clips they were shown whose ratings the page holds |
 //! | `GET /video/<id>.webm` | the clip's video (ranges supported); 202 while it is being made |
 //! | `POST /api/rate` | `{segment, class}`: only of a clip leased to them (or shown, and not taken by others since) |
 //! | `POST /api/skip` | `{segment}` |
@@ -19,7 +19,7 @@ use super::access::{cookie_header, COOKIE};
 use super::app::App;
 use super::http::{byte_range, percent_decode, ApiError, ByteRange, Incoming, Reply};
 use super::{stats, tasks};
-use crate::store::{names, Counts, Rater, SegmentMeta, StoreError};
+use crate::store::{names, Counts, Rater, SegmentMeta, StoreError, MAX_LEASES_PER_ADDRESS};
 use crate::video::VideoStatus;
 use mlrl_shared::config::default_labels;
 use mlrl_shared::segments_file::valid_id;
@@ -367,7 +367,13 @@ fn next(app: &App, req: &Incoming) -> Result<Reply, ApiError> {
     let waiting = store.waiting_for(rater.id).map_err(store_err)?;
     let waiting = waiting.saturating_sub(exclude.len());
     let Some(seg) = store
-        .lease_next(rater.id, &exclude, app.settings.lease)
+        .lease_next_from(
+            rater.id,
+            &exclude,
+            app.settings.lease,
+            &req.peer.map_or_else(|| "-".to_string(), |p| p.to_string()),
+            MAX_LEASES_PER_ADDRESS,
+        )
         .map_err(store_err)?
     else {
         if exclude.is_empty() {

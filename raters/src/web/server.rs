@@ -8,18 +8,28 @@
 //! most [`MAX_BODY`] bytes, and a declared `Content-Length` above that is
 //! refused (413, connection closed) before any of it is read, so no length
 //! a client declares is ever allocated; at most `max_connections`
-//! connections are served at once (more wait in the kernel's backlog), at
-//! most `max_per_client` from one address (more are closed at once,
-//! unread, so one client cannot fill the server), and each lives at most
-//! `connection_lifetime`. A waiting connection costs a small task, not a
-//! thread, so idle or half-sent requests hold nothing that others need.
+//! connections are served at once, at most `max_per_client` from one
+//! address (more are closed at once, unread, so one client cannot fill the
+//! server), and each lives at most `connection_lifetime`. When all
+//! `max_connections` are open, a new connection makes room: the one idle
+//! longest (no request in flight: most often a keep-alive connection that
+//! only waits) is shut down as the idle timeout would shut it, only
+//! sooner, so many addresses, each within its share, cannot together fill
+//! the server with idle connections and make honest requests wait out the
+//! idle timeout (issue 29). Only while every connection has a request in
+//! flight does a new one wait (the rest in the kernel's backlog); it looks
+//! for an idle one again every 100 ms. A waiting connection costs a small
+//! task, not a thread, so idle or half-sent requests hold nothing that
+//! others need.
 //! The handler runs on tokio's blocking pool (it uses SQLite), at most
 //! `max_handlers` at once; a handler that panics answers 500 and the server
 //! goes on. Answers of 4xx are logged at most [`LOG_4XX_PER_MINUTE`] a
 //! minute (a count of the rest follows); 5xx always.
 //!
 //! A client is an address: behind a proxy every person is one client, and
-//! `max_per_client` should be raised to the proxy's share.
+//! `max_per_client` should be raised to the proxy's share (and the clips
+//! one address may hold at once, `crate::store::MAX_LEASES_PER_ADDRESS`,
+//! are shared by everyone behind it).
 
 use super::http::{split_url, too_large, ApiError, Incoming, Reply, MAX_BODY};
 use super::limit::LogLimit;
@@ -163,11 +173,8 @@ async fn accept_loop(
     let handlers = Arc::new(Semaphore::new(limits.max_handlers.max(1)));
     let clients = Clients::default();
     let log = Arc::new(LogLimit::new(LOG_4XX_PER_MINUTE, Duration::from_secs(60)));
+    let open = Open::default();
     loop {
-        let permit = tokio::select! {
-            p = Arc::clone(&connections).acquire_owned() => p.expect("never closed"),
-            _ = &mut stopped => return Ok(()),
-        };
         let (stream, peer) = tokio::select! {
             r = listener.accept() => match r {
                 Ok(c) => c,
@@ -185,15 +192,29 @@ async fn accept_loop(
         let Some(client) = clients.enter(peer.ip(), limits.max_per_client) else {
             continue;
         };
+        // At the cap, room is made by closing the connection idle longest
+        // (a keep-alive one that only waits); while every one has a
+        // request in flight, this one waits (and the rest in the backlog).
+        let permit = loop {
+            if let Ok(p) = Arc::clone(&connections).try_acquire_owned() {
+                break p;
+            }
+            open.close_oldest_idle();
+            tokio::select! {
+                p = Arc::clone(&connections).acquire_owned() => break p.expect("never closed"),
+                _ = tokio::time::sleep(Duration::from_millis(100)) => {}
+                _ = &mut stopped => return Ok(()),
+            }
+        };
         let _ = stream.set_nodelay(true);
         let (handler, handlers, log) = (
             Arc::clone(&handler),
             Arc::clone(&handlers),
             Arc::clone(&log),
         );
+        let (activity, opened) = open.enter();
         tokio::spawn(async move {
-            let (_permit, _client) = (permit, client);
-            let activity = Arc::new(Activity::new());
+            let (_permit, _client, _opened) = (permit, client, opened);
             let service = {
                 let activity = Arc::clone(&activity);
                 hyper::service::service_fn(move |req| {
@@ -236,6 +257,11 @@ async fn accept_loop(
                                 shut = true;
                             }
                         }
+                        // Asked to make room (the server is full).
+                        _ = activity.close.notified(), if !shut => {
+                            conn.as_mut().graceful_shutdown();
+                            shut = true;
+                        }
                     }
                 }
             };
@@ -246,7 +272,18 @@ async fn accept_loop(
 
 /// Whether a connection has a request in flight, and since when it has not.
 struct Activity {
-    state: std::sync::Mutex<(usize, Instant)>,
+    state: std::sync::Mutex<ActivityState>,
+    /// Wakes the connection to close as soon as it is idle.
+    close: tokio::sync::Notify,
+}
+
+struct ActivityState {
+    /// Requests in flight.
+    busy: usize,
+    /// The last request's start or end (or the connection's opening).
+    last: Instant,
+    /// Asked to close to make room.
+    closing: bool,
 }
 
 /// A request in flight on a connection; ends when dropped.
@@ -254,38 +291,100 @@ struct Busy(Arc<Activity>);
 
 impl Drop for Busy {
     fn drop(&mut self) {
-        let mut s = self.0.state.lock().unwrap_or_else(|e| e.into_inner());
-        *s = (s.0.saturating_sub(1), Instant::now());
+        let mut s = self.0.lock();
+        s.busy = s.busy.saturating_sub(1);
+        s.last = Instant::now();
     }
 }
 
 impl Activity {
     fn new() -> Activity {
         Activity {
-            state: std::sync::Mutex::new((0, Instant::now())),
+            state: std::sync::Mutex::new(ActivityState {
+                busy: 0,
+                last: Instant::now(),
+                closing: false,
+            }),
+            close: tokio::sync::Notify::new(),
         }
     }
 
+    fn lock(&self) -> std::sync::MutexGuard<'_, ActivityState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     fn begin(self: &Arc<Self>) -> Busy {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        *s = (s.0 + 1, Instant::now());
+        let mut s = self.lock();
+        s.busy += 1;
+        s.last = Instant::now();
         Busy(Arc::clone(self))
     }
 
     fn is_idle_for(&self, idle: Duration) -> bool {
-        let s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        s.0 == 0 && s.1.elapsed() >= idle
+        let s = self.lock();
+        s.busy == 0 && s.last.elapsed() >= idle
     }
 
     /// When the connection will have been idle for `idle`, if nothing
     /// happens before (a second from now while a request is in flight).
     fn idle_deadline(&self, idle: Duration) -> Instant {
-        let s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        if s.0 > 0 {
+        let s = self.lock();
+        if s.busy > 0 {
             Instant::now() + Duration::from_secs(1).min(idle)
         } else {
-            s.1 + idle
+            s.last + idle
         }
+    }
+}
+
+/// The open connections, to find the one idle longest when the server is
+/// full.
+#[derive(Clone, Default)]
+struct Open(Arc<std::sync::Mutex<OpenState>>);
+
+/// The last id given, and each open connection's activity by id.
+#[derive(Default)]
+struct OpenState(u64, HashMap<u64, Arc<Activity>>);
+
+/// One open connection; leaves [`Open`] when dropped.
+struct Opened(Open, u64);
+
+impl Open {
+    fn enter(&self) -> (Arc<Activity>, Opened) {
+        let activity = Arc::new(Activity::new());
+        let mut open = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        open.0 += 1;
+        let id = open.0;
+        open.1.insert(id, Arc::clone(&activity));
+        (activity, Opened(self.clone(), id))
+    }
+
+    /// Asks the connection idle longest (no request in flight, not asked
+    /// already) to close; false if there is none.
+    fn close_oldest_idle(&self) -> bool {
+        let open = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let oldest = open
+            .1
+            .values()
+            .filter_map(|a| {
+                let s = a.lock();
+                (s.busy == 0 && !s.closing).then_some((s.last, a))
+            })
+            .min_by_key(|(last, _)| *last)
+            .map(|(_, a)| a);
+        let Some(a) = oldest else {
+            return false;
+        };
+        a.lock().closing = true;
+        a.close.notify_one();
+        true
+    }
+}
+
+impl Drop for Opened {
+    fn drop(&mut self) {
+        let mut open = (self.0).0.lock().unwrap_or_else(|e| e.into_inner());
+        open.1.remove(&self.1);
     }
 }
 
