@@ -360,8 +360,8 @@ impl Open {
     }
 
     /// Asks the connection idle longest (no request in flight, not asked
-    /// already) to close; false if there is none.
-    fn close_oldest_idle(&self) -> bool {
+    /// already) to close, if there is one.
+    fn close_oldest_idle(&self) {
         let open = self.0.lock().unwrap_or_else(|e| e.into_inner());
         let oldest = open
             .1
@@ -372,12 +372,10 @@ impl Open {
             })
             .min_by_key(|(last, _)| *last)
             .map(|(_, a)| a);
-        let Some(a) = oldest else {
-            return false;
-        };
-        a.lock().closing = true;
-        a.close.notify_one();
-        true
+        if let Some(a) = oldest {
+            a.lock().closing = true;
+            a.close.notify_one();
+        }
     }
 }
 
