@@ -64,5 +64,5 @@ mod gaussian;
 mod kernel;
 mod mlp;
 
-pub use gaussian::{log_prob, GaussianPolicy, GSDE_EPS, OBS_CLIP, OBS_EPS};
+pub use gaussian::{log_prob, GaussianPolicy, GSDE_EPS};
 pub use mlp::{Activation, Mlp, Scratch};

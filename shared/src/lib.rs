@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod name;
+pub mod obs_norm;
 pub mod policy_file;
 pub mod rating_wire;
 pub mod run_dir;

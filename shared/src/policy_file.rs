@@ -1,8 +1,9 @@
 //! `policy.json` in a run directory: the trained policy as the actors run it
 //! (the flat parameter layout of `mlrl_actors::policy`: mean MLP, log-std,
 //! observation mean and variance), with the value MLP and what built them.
-//! The learner writes it at every evaluation and at the end; `mlrl rollout
-//! --policy RUN_DIR` reads it. JSON, so that any language can load it; f32
+//! The learner writes it at every evaluation and at the end, and
+//! `policy_best.json` at each new best evaluation; `mlrl rollout --policy
+//! RUN_DIR` reads either. JSON, so that any language can load it; f32
 //! values round-trip exactly.
 
 use crate::config::Activation;
@@ -10,8 +11,11 @@ use crate::{input_error, InputError};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// The file name in a run directory.
+/// The file name in a run directory: the policy of the last evaluation.
 pub const POLICY_FILE: &str = "policy.json";
+/// The policy of the evaluation with the highest mean return (after step
+/// 0), as SB3's `EvalCallback` keeps its `best_model`.
+pub const BEST_POLICY_FILE: &str = "policy_best.json";
 
 /// A saved policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -10,14 +10,10 @@
 
 use super::mlp::{Activation, Mlp, Scratch};
 use crate::tasks::Env;
+use mlrl_shared::obs_norm::{self, normalise};
 use mlrl_shared::seeding::Rng;
 use rand::Rng as _;
 use rand_distr::StandardNormal;
-
-/// `VecNormalize`'s epsilon under the square root.
-pub const OBS_EPS: f64 = 1e-8;
-/// `VecNormalize`'s `clip_obs`: normalised observations are clipped to ±this.
-pub const OBS_CLIP: f64 = 10.0;
 
 /// ln √(2π).
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
@@ -46,7 +42,7 @@ pub struct GaussianPolicy {
     log_std: Vec<f32>,
     obs_mean: Vec<f32>,
     obs_var: Vec<f32>,
-    /// exp(log_std) and √(obs_var + OBS_EPS), kept current by `load_flat`.
+    /// exp(log_std) and √(obs_var + 1e-8), kept current by `load_flat`.
     std: Vec<f64>,
     /// gSDE: the width of the latent features (the last hidden layer); then
     /// `log_std` and `std` are `[latent, A]` row-major.
@@ -97,7 +93,7 @@ impl GaussianPolicy {
             std: vec![1.0; a],
             gsde_latent: None,
             noise: Vec::new(),
-            obs_std: vec![(1.0 + OBS_EPS).sqrt(); obs_dim],
+            obs_std: vec![obs_norm::std(1.0); obs_dim],
             low: action_low.to_vec(),
             high: action_high.to_vec(),
             norm: vec![0.0; max_batch * obs_dim],
@@ -198,7 +194,7 @@ impl GaussianPolicy {
             *s = (l as f64).exp();
         }
         for (s, &v) in self.obs_std.iter_mut().zip(obs_var) {
-            *s = (v as f64 + OBS_EPS).sqrt();
+            *s = obs_norm::std(v as f64);
         }
         Ok(())
     }
@@ -212,7 +208,7 @@ impl GaussianPolicy {
             0,
             "observations are not a multiple of obs_dim"
         );
-        normalize(&self.obs_mean, &self.obs_std, obs, out);
+        normalise(&self.obs_mean, &self.obs_std, obs, out);
     }
 
     /// gSDE: draws a fresh exploration matrix `M ~ N(0, exp(log_std)²)`
@@ -272,7 +268,7 @@ impl GaussianPolicy {
         for start in (0..e).step_by(max_batch) {
             let n = max_batch.min(e - start);
             let (norm, mean) = (&mut self.norm[..n * d], &mut self.mean[..n * a]);
-            normalize(
+            normalise(
                 &self.obs_mean,
                 &self.obs_std,
                 &obs[start * d..(start + n) * d],
@@ -320,17 +316,6 @@ impl GaussianPolicy {
                 }
                 log_probs_out[env] = log_prob(m, &self.log_std, raw) as f32;
             }
-        }
-    }
-}
-
-/// `clip((obs - mean) / std, ±OBS_CLIP)`, row by row.
-fn normalize(mean: &[f32], std: &[f64], obs: &[f64], out: &mut [f32]) {
-    let d = mean.len();
-    for (o, y) in obs.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-        for j in 0..d {
-            let z = (o[j] - mean[j] as f64) / std[j];
-            y[j] = z.clamp(-OBS_CLIP, OBS_CLIP) as f32;
         }
     }
 }

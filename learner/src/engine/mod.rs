@@ -13,11 +13,16 @@
 //! evaluate, log a row of metrics.csv
 //! ```
 //!
+//! [`train`] is that loop, one method of `Learner` a step; `Learner` holds
+//! everything the loop changes (models, normaliser, generators, the rating
+//! side, the KL term, counters), and a checkpoint is its `Learner::state`.
+//!
 //! Synchronous: every update uses only chunks of the current policy version,
 //! so a run is deterministic for its config and seed (with one libtorch thread
-//! on the CPU). The observation normaliser follows SB3's `VecNormalize` except
-//! that its statistics are updated once per rollout, after it, rather than per
-//! step: the actors and the update see the same fixed statistics.
+//! on the CPU). The observation normaliser (`normaliser.rs`) follows SB3's
+//! `VecNormalize` except that its statistics are updated once per rollout,
+//! after it, rather than per step: the actors and the update see the same
+//! fixed statistics.
 //!
 //! Checkpoints (`checkpoint.rs`) are taken at the top of the iteration after
 //! each evaluation, and on SIGINT/SIGTERM while the actors collect; a run
@@ -28,28 +33,28 @@ pub mod checkpoint;
 pub mod episodes;
 pub mod eval;
 pub mod metrics;
+pub mod normaliser;
 pub mod pool;
 pub mod ratings;
 pub mod tensorboard;
 
-use crate::batch::{advantages, gather, Batch, Rollout};
+use crate::batch::{advantages, Batch, Rollout};
 use crate::gae::Discount;
 use crate::kl::{KlPush, PolicyBatch};
 use crate::ppo::MinibatchCtx;
 use crate::ppo::{Ppo, PpoStats};
 use crate::reward::StateEntropy;
-use crate::stats::running::RunningMeanVar;
 use anyhow::Context;
 use episodes::EpisodeReturns;
 use eval::{mean_se, Evaluator};
 use metrics::MetricsWriter;
-use mlrl_actors::policy::{OBS_CLIP, OBS_EPS};
 use mlrl_shared::config::{Algorithm, Config, CpuKernels, Device, RaterChoice};
-use mlrl_shared::policy_file::{PolicyFile, POLICY_FILE};
+use mlrl_shared::policy_file::{PolicyFile, BEST_POLICY_FILE, POLICY_FILE};
 use mlrl_shared::run_dir::{self, EvalRow, RunDir};
-use mlrl_shared::seeding::{rng, Purpose};
+use mlrl_shared::seeding::{rng, Purpose, Rng};
 use mlrl_shared::wire::{ChunkLayout, WeightsHeader};
 use mlrl_transport::{ChunkSource, LearnerEnd, ServiceNames, TransportError, WeightsSink};
+use normaliser::ObsNormaliser;
 use pool::ActorPool;
 use rand::Rng as _;
 use ratings::{Ratings, RoundReport};
@@ -101,484 +106,759 @@ fn cpu_kernels(kernels: CpuKernels) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Trains the run in `run` until `run.total_steps` or until `stop` is set.
+/// Trains the run in `run` until `run.total_steps` or until `stop` is set:
+/// the loop of the module doc, one named step of `Learner` a line.
 pub fn train(run: &RunDir, config: &Config, stop: &AtomicBool) -> anyhow::Result<Outcome> {
-    let started = Instant::now();
-    let seed = config.run.seed;
-    let config_text = std::fs::read_to_string(run.file(run_dir::CONFIG))
-        .with_context(|| format!("reading {}", run.file(run_dir::CONFIG).display()))?;
-    let resume = checkpoint::latest(run, &config_text)?;
-    if resume.is_none() {
-        checkpoint::clear(run)?; // actor snapshots of an attempt that never checkpointed
-    }
-    let dev = device(config.learner.device)?;
-    cpu_kernels(config.learner.cpu_kernels)?;
-    if config.learner.threads > 0 {
-        tch::set_num_threads(config.learner.threads as i32);
-    }
-    tch::manual_seed(rng(seed, Purpose::Torch).gen::<i64>());
-    let mut minibatch_rng = rng(seed, Purpose::Minibatches);
-
-    let probe = mlrl_actors::Env::new(&config.run.task)?;
-    let (obs_dim, action_dim) = (probe.obs_dim(), probe.action_dim());
-    let layout = ChunkLayout {
-        envs: config.actors.envs_per_process,
-        steps: config.ppo.steps_per_env,
-        obs_dim,
-        action_dim,
-        state_dim: probe.physics().state_size(),
-    };
-    drop(probe);
-    let k = config.actors.processes;
-    let mut ppo = Ppo::new(obs_dim, action_dim, &config.ppo, dev);
-    ppo.set_threads(match config.learner.threads {
-        0 => tch::get_num_threads().max(1) as usize,
-        n => n,
-    });
-    let mut normaliser = RunningMeanVar::new(obs_dim);
-    let mut evaluator = Evaluator::new(config)?;
-    if let Some(found) = &resume {
-        ppo.load(found.ppo_file())?;
-        normaliser = found.state.normaliser.clone();
-        minibatch_rng = found.state.minibatch_rng.clone();
-        evaluator.set_rngs(found.state.eval_rngs.clone());
-    }
-    let discount = Discount {
-        gamma: config.ppo.gamma as f32,
-        lambda: config.ppo.gae_lambda as f32,
-    };
-
-    let names = ServiceNames::for_run(&run.path)?;
-    let (policy_len, value_len) = {
-        let (m, v) = obs_stats(&normaliser, config);
-        (ppo.policy_flat(&m, &v).len(), ppo.value_flat().len())
-    };
-    let mut transport = LearnerEnd::create(&names, k, layout.len(), policy_len + value_len)
-        .context("creating the run's shared-memory services")?;
-    let algorithm = config.run.algorithm;
-    let resumed_ratings = resume.as_ref().and_then(|f| {
-        f.state
-            .ratings
-            .as_ref()
-            .map(|_| (f.reward_file(), bincode::serialize(&f.state.ratings)))
-    });
-    let mut ratings = match (algorithm.uses_ratings(), resume.as_ref()) {
-        (false, _) => None,
-        (true, None) => Some(Ratings::new(
-            config,
-            &names,
-            &run.path,
-            (obs_dim, action_dim, layout.state_dim),
-        )?),
-        (true, Some(found)) => {
-            let (reward_file, bytes) =
-                resumed_ratings.context("a rating run's checkpoint without its rating state")?;
-            let state: Option<ratings::RatingsState> = bincode::deserialize(&bytes?)?;
-            let mut r = Ratings::resume(
-                config,
-                &names,
-                &run.path,
-                (obs_dim, action_dim, layout.state_dim),
-                state.context("a rating run's checkpoint without its rating state")?,
-            )?;
-            r.model.load(&reward_file).map_err(anyhow::Error::msg)?;
-            eprintln!(
-                "mlrl-learner: resuming from {} ({} ratings stored after it to take again)",
-                found.dir.display(),
-                r.link.replay_left()
-            );
-            Some(r)
+    let (mut learner, mut procs, mut logs) = Learner::start(run, config)?;
+    match iterate(&mut learner, &mut procs, &mut logs, stop) {
+        Ok(outcome) => {
+            learner.finish(procs, outcome)?;
+            Ok(outcome)
         }
-    };
-    let kl = (algorithm == Algorithm::RbrlKl)
-        .then(|| KlPush::new(&config.kl, config.rating.classes, obs_dim + action_dim));
-    let mut pretrain = (ratings.is_some() && config.reward.pretrain_entropy)
-        .then(|| StateEntropy::new(config.reward.pretrain_knn));
-    if let Some(found) = &resume {
-        if let (Some(p), Some(saved)) = (pretrain.as_mut(), &found.state.pretrain) {
-            *p = saved.clone();
+        Err(e) => {
+            // Down in the order they came up: the rater and the actors, the
+            // rating side's services, then the run's shared memory.
+            let Processes {
+                actors,
+                rater,
+                transport,
+                ..
+            } = procs;
+            drop(logs);
+            drop(rater);
+            drop(actors);
+            drop(learner);
+            drop(transport);
+            Err(e)
         }
     }
-    let mut actors = ActorPool::spawn_from(&pool::actor_binary()?, &run.path, k, |i| {
-        resume.as_ref().map(|f| f.actor_file(i))
-    })?;
-    let mut rater = match (&ratings, config.rating.rater) {
-        (Some(_), RaterChoice::Simulated) => Some(pool::spawn_rater(&run.path)?),
-        _ => None,
-    };
+}
 
-    let mut extra_columns: Vec<String> = Vec::new();
-    if ratings.is_some() {
-        extra_columns.extend(
-            [
-                "ratings",
-                "rounds",
-                "reward_mean",
-                "reward_std",
-                "reward_corr",
-                "reward_learned",
-                "reward_action_std",
-            ]
-            .map(String::from),
-        );
-    }
-    if let Some(push) = &kl {
-        extra_columns.extend((0..push.weights.len()).map(|i| format!("kl_class_{i}")));
-        extra_columns.extend(["kl_term", "kl_active"].map(String::from));
-    }
-    let classes = config.rating.classes as usize;
-    let (mut metrics, mut round_log) = match &resume {
-        None => (
-            MetricsWriter::create(&run.file(run_dir::METRICS), &extra_columns)?,
-            match &ratings {
-                Some(_) => Some(ratings::RoundLog::create(
-                    &run.file(ratings::ROUND_METRICS),
-                    classes,
-                )?),
-                None => None,
-            },
-        ),
-        Some(found) => {
-            let s = &found.state;
-            run_dir::keep_rows_upto(&run.file(run_dir::EVAL), "env_steps", s.env_steps as f64)?;
-            (
-                MetricsWriter::resume(&run.file(run_dir::METRICS), &extra_columns, s.version)?,
-                match &ratings {
-                    Some(_) => Some(ratings::RoundLog::resume(
-                        &run.file(ratings::ROUND_METRICS),
-                        classes,
-                        s.env_steps,
-                    )?),
-                    None => None,
-                },
-            )
+/// The iterations until the run is done or stopped.
+fn iterate(
+    learner: &mut Learner,
+    procs: &mut Processes,
+    logs: &mut Logs,
+    stop: &AtomicBool,
+) -> anyhow::Result<Outcome> {
+    loop {
+        learner.publish(procs)?;
+        if learner.env_steps >= learner.config.run.total_steps {
+            return Ok(Outcome::Done);
         }
-    };
-    let total = config.run.total_steps;
-    let rollout = config.rollout_steps() as u64;
-    let every = config.eval.every_steps;
-    let mut env_steps = 0u64;
-    let mut version = 0u64;
-    let mut returns = EpisodeReturns::default();
-    let mut last_train_return = f64::NAN;
-    let mut wall_before = 0.0;
-    if let Some(found) = &resume {
-        let s = &found.state;
-        (env_steps, version, wall_before) = (s.env_steps, s.version, s.wall_s);
-        returns = s.returns.clone();
-        last_train_return = s.last_train_return;
-        eprintln!(
-            "mlrl-learner: resuming at {env_steps} steps (iteration {version}) from {}",
-            found.dir.display()
-        );
-    } else {
-        // Evaluation at 0 steps, as every baseline has one.
-        let (m, v) = obs_stats(&normaliser, config);
-        let flat = ppo.policy_flat(&m, &v);
-        let eval0 = evaluate(&mut evaluator, &flat, run, 0)?;
-        eprintln!("mlrl-learner: 0 steps: eval return {eval0:.1}");
-    }
-    drop(resume);
-    let mut checkpoint_due = false;
-    let mut checkpoint_s = f64::NAN;
-    // The learner's state as a checkpoint holds it (consistent at the top of
-    // an iteration, before the weights of `version` go out).
-    macro_rules! learner_state {
-        () => {
-            checkpoint::LearnerState {
-                format: checkpoint::FORMAT,
-                config: config_text.clone(),
-                version,
-                env_steps,
-                wall_s: wall_before + started.elapsed().as_secs_f64(),
-                last_train_return,
-                normaliser: normaliser.clone(),
-                minibatch_rng: minibatch_rng.clone(),
-                eval_rngs: evaluator.rngs(),
-                returns: returns.clone(),
-                pretrain: pretrain.clone(),
-                ratings: ratings.as_ref().map(|r| r.snapshot()).transpose()?,
-            }
+        let Some(collected) = learner.collect(procs, stop)? else {
+            return Ok(Outcome::Interrupted);
         };
+        let Some(mut rating_row) = learner.rate(procs, logs, stop)? else {
+            return Ok(Outcome::Interrupted);
+        };
+        let Collected {
+            mut batch,
+            raw_obs,
+            collect_s,
+        } = collected;
+        let rewards = learner.relabel(&batch, &raw_obs, &mut rating_row);
+        advantages(&mut batch, &rewards, learner.discount);
+        let (stats, update_s) = learner.update(&batch)?;
+        let (eval_return, eval_s) = learner.evaluate_if_due()?;
+        let mut row = stats_row(&stats);
+        row.extend(rating_row);
+        learner.log(logs, row, [collect_s, update_s, eval_s], eval_return)?;
+    }
+}
+
+/// Everything the loop changes from one iteration to the next: the models,
+/// the observation normaliser, every generator, the rating side and the KL
+/// term, and the counters. A checkpoint is [`Learner::state`] (with the
+/// PPO and reward models' tensors beside it), and a resumed run is this
+/// struct rebuilt from it in [`Learner::start`].
+struct Learner<'a> {
+    run: &'a RunDir,
+    config: &'a Config,
+    /// The run's `config.toml` as read at the start (a checkpoint holds it).
+    config_text: String,
+    ppo: Ppo,
+    obs: ObsNormaliser,
+    minibatch_rng: Rng,
+    evaluator: Evaluator,
+    discount: Discount,
+    /// RbRL and RbRL-KL: the link to the rater, the rounds, the feedback and
+    /// the reward model.
+    ratings: Option<Ratings>,
+    /// RbRL-KL: the push-away term.
+    kl: Option<KlPush>,
+    /// PEBBLE's pre-training reward, until the reward model has learned.
+    pretrain: Option<StateEntropy>,
+    returns: EpisodeReturns,
+    /// The policy version about to be published (the iteration).
+    version: u64,
+    env_steps: u64,
+    last_train_return: f64,
+    /// The best mean evaluation return after step 0 so far (`policy_best.json`'s).
+    best_eval: f64,
+    /// The run's wall time before this attempt (resumed runs), and its start.
+    wall_before: f64,
+    started: Instant,
+    /// A checkpoint is due at the top of the next iteration.
+    checkpoint_due: bool,
+    /// The last checkpoint's write time, for the next row of metrics.csv.
+    checkpoint_s: f64,
+    /// The checkpoint of this iteration's top, written once the actors'
+    /// snapshots of it are in.
+    pending_checkpoint: Option<checkpoint::Pending>,
+}
+
+/// The processes and shared memory of a run.
+struct Processes {
+    actors: ActorPool,
+    /// The simulated rater (`rating.rater = "simulated"`).
+    rater: Option<std::process::Child>,
+    transport: LearnerEnd,
+    k: usize,
+    policy_len: usize,
+    value_len: usize,
+}
+
+/// `metrics.csv` (with TensorBoard) and `rating_metrics.csv`.
+struct Logs {
+    metrics: MetricsWriter,
+    rounds: Option<ratings::RoundLog>,
+}
+
+/// One iteration's rollout, taken.
+struct Collected {
+    batch: Batch,
+    /// The raw observations (the reward model's input).
+    raw_obs: Vec<f32>,
+    collect_s: f64,
+}
+
+impl<'a> Learner<'a> {
+    /// Sets the run up, from its newest checkpoint if it has one: the
+    /// learner's state, the shared-memory services, the actor (and simulated
+    /// rater) processes and the logs; a fresh run is evaluated at 0 steps.
+    fn start(run: &'a RunDir, config: &'a Config) -> anyhow::Result<(Self, Processes, Logs)> {
+        let started = Instant::now();
+        let seed = config.run.seed;
+        let config_text = std::fs::read_to_string(run.file(run_dir::CONFIG))
+            .with_context(|| format!("reading {}", run.file(run_dir::CONFIG).display()))?;
+        let resume = checkpoint::latest(run, &config_text)?;
+        if resume.is_none() {
+            checkpoint::clear(run)?; // actor snapshots of an attempt that never checkpointed
+        }
+        let dev = device(config.learner.device)?;
+        cpu_kernels(config.learner.cpu_kernels)?;
+        if config.learner.threads > 0 {
+            tch::set_num_threads(config.learner.threads as i32);
+        }
+        tch::manual_seed(rng(seed, Purpose::Torch).gen::<i64>());
+        let mut minibatch_rng = rng(seed, Purpose::Minibatches);
+
+        let probe = mlrl_actors::Env::new(&config.run.task)?;
+        let (obs_dim, action_dim) = (probe.obs_dim(), probe.action_dim());
+        let layout = ChunkLayout {
+            envs: config.actors.envs_per_process,
+            steps: config.ppo.steps_per_env,
+            obs_dim,
+            action_dim,
+            state_dim: probe.physics().state_size(),
+        };
+        drop(probe);
+        let dims = (obs_dim, action_dim, layout.state_dim);
+        let k = config.actors.processes;
+        let mut ppo = Ppo::new(obs_dim, action_dim, &config.ppo, dev);
+        ppo.set_threads(match config.learner.threads {
+            0 => tch::get_num_threads().max(1) as usize,
+            n => n,
+        });
+        let mut obs = ObsNormaliser::new(obs_dim, config.ppo.normalize_obs);
+        let mut evaluator = Evaluator::new(config)?;
+        let actor_files: Option<Vec<_>> = resume
+            .as_ref()
+            .map(|f| (0..k).map(|i| f.actor_file(i)).collect());
+        let (resumed, mut state) = match resume {
+            Some(found) => {
+                ppo.load(found.ppo_file())?;
+                obs.restore(found.state.normaliser.clone());
+                minibatch_rng = found.state.minibatch_rng.clone();
+                evaluator.set_rngs(found.state.eval_rngs.clone());
+                (
+                    Some((found.dir.clone(), found.reward_file())),
+                    Some(found.state),
+                )
+            }
+            None => (None, None),
+        };
+        let discount = Discount {
+            gamma: config.ppo.gamma as f32,
+            lambda: config.ppo.gae_lambda as f32,
+        };
+
+        let names = ServiceNames::for_run(&run.path)?;
+        let (policy_len, value_len) = {
+            let (m, v) = obs.published();
+            (ppo.policy_flat(&m, &v).len(), ppo.value_flat().len())
+        };
+        let transport = LearnerEnd::create(&names, k, layout.len(), policy_len + value_len)
+            .context("creating the run's shared-memory services")?;
+        let algorithm = config.run.algorithm;
+        let ratings = match (algorithm.uses_ratings(), &resumed, state.as_mut()) {
+            (false, _, _) => None,
+            (true, Some((dir, reward_file)), Some(s)) => {
+                let saved = s
+                    .ratings
+                    .take()
+                    .context("a rating run's checkpoint without its rating state")?;
+                let mut r = Ratings::resume(config, &names, &run.path, dims, saved)?;
+                r.model.load(reward_file).map_err(anyhow::Error::msg)?;
+                eprintln!(
+                    "mlrl-learner: resuming from {} ({} ratings stored after it to take again)",
+                    dir.display(),
+                    r.link.replay_left()
+                );
+                Some(r)
+            }
+            (true, _, _) => Some(Ratings::new(config, &names, &run.path, dims)?),
+        };
+        let kl = (algorithm == Algorithm::RbrlKl)
+            .then(|| KlPush::new(&config.kl, config.rating.classes, obs_dim + action_dim));
+        let mut pretrain = (ratings.is_some() && config.reward.pretrain_entropy)
+            .then(|| StateEntropy::new(config.reward.pretrain_knn));
+        if let (Some(p), Some(saved)) = (
+            pretrain.as_mut(),
+            state.as_mut().and_then(|s| s.pretrain.take()),
+        ) {
+            *p = saved;
+        }
+        let actors = ActorPool::spawn_from(&pool::actor_binary()?, &run.path, k, |i| {
+            actor_files.as_ref().map(|files| files[i].clone())
+        })?;
+        let rater = match (&ratings, config.rating.rater) {
+            (Some(_), RaterChoice::Simulated) => Some(pool::spawn_rater(&run.path)?),
+            _ => None,
+        };
+        let procs = Processes {
+            actors,
+            rater,
+            transport,
+            k,
+            policy_len,
+            value_len,
+        };
+        let logs = Logs::open(run, config, state.as_ref(), ratings.is_some(), kl.as_ref())?;
+
+        let mut learner = Learner {
+            run,
+            config,
+            config_text,
+            ppo,
+            obs,
+            minibatch_rng,
+            evaluator,
+            discount,
+            ratings,
+            kl,
+            pretrain,
+            returns: EpisodeReturns::default(),
+            version: 0,
+            env_steps: 0,
+            last_train_return: f64::NAN,
+            best_eval: f64::NEG_INFINITY,
+            wall_before: 0.0,
+            started,
+            checkpoint_due: false,
+            checkpoint_s: f64::NAN,
+            pending_checkpoint: None,
+        };
+        match (state, resumed) {
+            (Some(s), Some((dir, _))) => {
+                learner.env_steps = s.env_steps;
+                learner.version = s.version;
+                learner.wall_before = s.wall_s;
+                learner.returns = s.returns;
+                learner.last_train_return = s.last_train_return;
+                // eval.csv is cut back to the checkpoint (Logs::open).
+                learner.best_eval = run
+                    .eval_rows()?
+                    .iter()
+                    .filter(|r| r.env_steps > 0)
+                    .map(|r| r.return_mean)
+                    .fold(f64::NEG_INFINITY, f64::max);
+                eprintln!(
+                    "mlrl-learner: resuming at {} steps (iteration {}) from {}",
+                    s.env_steps,
+                    s.version,
+                    dir.display()
+                );
+            }
+            _ => {
+                // Evaluation at 0 steps, as every baseline has one.
+                let eval0 = learner.evaluate()?;
+                eprintln!("mlrl-learner: 0 steps: eval return {eval0:.1}");
+            }
+        }
+        Ok((learner, procs, logs))
     }
 
-    let outcome = loop {
-        // 1. Publish the policy of version `version`.
-        let (m, v) = obs_stats(&normaliser, config);
-        let weights = [ppo.policy_flat(&m, &v), ppo.value_flat()].concat();
-        transport.publish_weights(
+    /// The learner's state as a checkpoint holds it (consistent at the top
+    /// of an iteration, before the weights of `version` go out).
+    fn state(&self) -> anyhow::Result<checkpoint::LearnerState> {
+        Ok(checkpoint::LearnerState {
+            format: checkpoint::FORMAT,
+            config: self.config_text.clone(),
+            version: self.version,
+            env_steps: self.env_steps,
+            wall_s: self.wall_s(),
+            last_train_return: self.last_train_return,
+            normaliser: self.obs.stats().clone(),
+            minibatch_rng: self.minibatch_rng.clone(),
+            eval_rngs: self.evaluator.rngs(),
+            returns: self.returns.clone(),
+            pretrain: self.pretrain.clone(),
+            ratings: self.ratings.as_ref().map(|r| r.snapshot()).transpose()?,
+        })
+    }
+
+    fn wall_s(&self) -> f64 {
+        self.wall_before + self.started.elapsed().as_secs_f64()
+    }
+
+    /// 1. Publishes the policy of version `version` (weights and the
+    ///    normaliser's statistics); takes this iteration's checkpoint state
+    ///    when one is due.
+    fn publish(&mut self, procs: &mut Processes) -> anyhow::Result<()> {
+        let (m, v) = self.obs.published();
+        let weights = [self.ppo.policy_flat(&m, &v), self.ppo.value_flat()].concat();
+        procs.transport.publish_weights(
             WeightsHeader {
-                version,
-                policy_len: policy_len as u32,
-                value_len: value_len as u32,
+                version: self.version,
+                policy_len: procs.policy_len as u32,
+                value_len: procs.value_len as u32,
                 stop: 0,
                 _pad: 0,
             },
             &weights,
         )?;
-        if env_steps >= total {
-            break Outcome::Done;
+        if self.checkpoint_due && self.env_steps < self.config.run.total_steps {
+            self.checkpoint_due = false;
+            self.pending_checkpoint = Some(checkpoint::Pending::new(&self.state()?)?);
         }
-        let mut pending_checkpoint = if checkpoint_due {
-            checkpoint_due = false;
-            Some(checkpoint::Pending::new(&learner_state!())?)
-        } else {
-            None
-        };
+        Ok(())
+    }
 
-        // 2. Receive the K chunks of this version, read in place.
+    /// 2. Receives the K chunks of this version, read in place: the rating
+    ///    side cuts its segments from them, the normaliser takes the batch.
+    ///    `None`: stopped (SIGINT, SIGTERM), with a checkpoint of this
+    ///    iteration where the actors' snapshots allow.
+    fn collect(
+        &mut self,
+        procs: &mut Processes,
+        stop: &AtomicBool,
+    ) -> anyhow::Result<Option<Collected>> {
         let collect_start = Instant::now();
-        let received = loop {
+        let (k, version) = (procs.k, self.version);
+        let taken = loop {
             if stop.load(Ordering::Relaxed) {
                 // Nothing has changed since the weights went out: a
                 // checkpoint of this iteration, from the actors' snapshots.
-                let p = match pending_checkpoint.take() {
+                let p = match self.pending_checkpoint.take() {
                     Some(p) => p,
-                    None => checkpoint::Pending::new(&learner_state!())?,
+                    None => checkpoint::Pending::new(&self.state()?)?,
                 };
-                let reward = ratings.as_ref().map(|r| &r.model);
-                match checkpoint::write(run, &p, &ppo, reward, k, Duration::from_secs(10)) {
-                    Ok(_) => eprintln!("mlrl-learner: stopped; checkpoint at {env_steps} steps"),
+                let reward = self.ratings.as_ref().map(|r| &r.model);
+                let wait = Duration::from_secs(10);
+                match checkpoint::write(self.run, &p, &self.ppo, reward, k, wait) {
+                    Ok(_) => eprintln!(
+                        "mlrl-learner: stopped; checkpoint at {} steps",
+                        self.env_steps
+                    ),
                     Err(e) => eprintln!("mlrl-learner: stopped without a new checkpoint: {e:#}"),
                 }
-                break None;
+                return Ok(None);
             }
-            match transport.receive_chunks(k, version, Duration::from_millis(200), |chunks| {
-                let rollout = Rollout::new(chunks).map_err(anyhow::Error::msg)?;
-                if let Some(r) = ratings.as_mut() {
-                    r.observe(&rollout)?;
-                }
-                take_rollout(&rollout, &mut normaliser, config, &mut returns)
-            }) {
-                Ok(r) => break Some(r?),
+            let (ratings, obs, returns) = (&mut self.ratings, &mut self.obs, &mut self.returns);
+            let timeout = Duration::from_millis(200);
+            match procs
+                .transport
+                .receive_chunks(k, version, timeout, |chunks| {
+                    let rollout = Rollout::new(chunks).map_err(anyhow::Error::msg)?;
+                    if let Some(r) = ratings.as_mut() {
+                        r.observe(&rollout)?;
+                    }
+                    let taken = obs.take(&rollout)?;
+                    returns.add(&rollout);
+                    Ok::<_, anyhow::Error>(taken)
+                }) {
+                Ok(r) => break r?,
                 Err(TransportError::Timeout) => {
-                    actors.check()?;
-                    pool::check_rater(&mut rater)?;
+                    procs.actors.check()?;
+                    pool::check_rater(&mut procs.rater)?;
                 }
                 Err(e) => return Err(e.into()),
             }
         };
-        let Some((mut batch, raw_obs)) = received else {
-            break Outcome::Interrupted;
-        };
+        let (batch, raw_obs) = taken;
         let collect_s = collect_start.elapsed().as_secs_f64();
-        if let Some(p) = pending_checkpoint.take() {
+        if let Some(p) = self.pending_checkpoint.take() {
             let t = Instant::now();
-            let reward = ratings.as_ref().map(|r| &r.model);
-            let size = checkpoint::write(run, &p, &ppo, reward, k, Duration::from_secs(60))?;
-            checkpoint_s = t.elapsed().as_secs_f64();
+            let reward = self.ratings.as_ref().map(|r| &r.model);
+            let size =
+                checkpoint::write(self.run, &p, &self.ppo, reward, k, Duration::from_secs(60))?;
+            self.checkpoint_s = t.elapsed().as_secs_f64();
             eprintln!(
-                "mlrl-learner: checkpoint at {} steps: {:.1} MB in {checkpoint_s:.2} s",
+                "mlrl-learner: checkpoint at {} steps: {:.1} MB in {:.2} s",
                 p.env_steps,
-                size as f64 / 1e6
+                size as f64 / 1e6,
+                self.checkpoint_s
             );
         }
-        env_steps += rollout;
-        let finished = returns.take_finished();
+        self.env_steps += self.config.rollout_steps() as u64;
+        let finished = self.returns.take_finished();
         if !finished.is_empty() {
-            last_train_return = mean_se(&finished).0;
+            self.last_train_return = mean_se(&finished).0;
         }
+        Ok(Some(Collected {
+            batch,
+            raw_obs,
+            collect_s,
+        }))
+    }
 
-        // 3. Ratings: a round's queries when due; its ratings (waiting for
-        //    them with reward.wait_for_ratings); the reward model fitted.
-        let mut rating_row: BTreeMap<String, f64> = BTreeMap::new();
-        if let Some(r) = ratings.as_mut() {
-            if r.due(env_steps) {
-                r.ask(env_steps)?;
-                if config.reward.wait_for_ratings {
-                    let mut last_note = Instant::now();
-                    while !r.round_complete() && r.pending() > 0 {
-                        if stop.load(Ordering::Relaxed) {
-                            break;
-                        }
-                        r.poll()?;
-                        actors.check()?;
-                        pool::check_rater(&mut rater)?;
-                        if last_note.elapsed() > Duration::from_secs(30) {
-                            eprintln!(
-                                "mlrl-learner: waiting for {} ratings of round {} (mlrl rater ... --run-dir {})",
-                                r.pending(),
-                                r.rounds(),
-                                run.path.display()
-                            );
-                            last_note = Instant::now();
-                        }
-                        std::thread::sleep(Duration::from_millis(20));
-                    }
+    /// 3. Ratings: a round's queries when due; its ratings (waiting for them
+    ///    with `reward.wait_for_ratings`); the reward model fitted when the
+    ///    round is complete. Returns the iteration's rating columns (empty
+    ///    for PPO), `None` when stopped while waiting.
+    fn rate(
+        &mut self,
+        procs: &mut Processes,
+        logs: &mut Logs,
+        stop: &AtomicBool,
+    ) -> anyhow::Result<Option<BTreeMap<String, f64>>> {
+        let mut row = BTreeMap::new();
+        let (run, config, env_steps) = (self.run, self.config, self.env_steps);
+        let Some(r) = self.ratings.as_mut() else {
+            return Ok(Some(row));
+        };
+        if r.due(env_steps) {
+            r.ask(env_steps)?;
+            if config.reward.wait_for_ratings {
+                let mut last_note = Instant::now();
+                while !r.round_complete() && r.pending() > 0 {
                     if stop.load(Ordering::Relaxed) {
-                        eprintln!(
-                            "mlrl-learner: stopped during rating round {}: a resume starts from the last checkpoint",
-                            r.rounds()
-                        );
-                        break Outcome::Interrupted;
+                        break;
                     }
+                    r.poll()?;
+                    procs.actors.check()?;
+                    pool::check_rater(&mut procs.rater)?;
+                    if last_note.elapsed() > Duration::from_secs(30) {
+                        eprintln!(
+                            "mlrl-learner: waiting for {} ratings of round {} (mlrl rater ... --run-dir {})",
+                            r.pending(),
+                            r.rounds(),
+                            run.path.display()
+                        );
+                        last_note = Instant::now();
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
                 }
-            }
-            r.poll()?;
-            if r.round_complete() {
-                let report: RoundReport = r.finish_round(normaliser.mean(), normaliser.var())?;
-                eprintln!(
-                    "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
-                    report.round, r.feedback.len(), report.class_counts, report.fit_s, report.pearson
-                );
-                if let Some(only) = one_class(&report.class_counts) {
+                if stop.load(Ordering::Relaxed) {
                     eprintln!(
-                        "mlrl-learner: warning: every rating so far is class {only}: the reward model \
-                         has nothing to tell apart and is not fitted; PPO {} (with the simulated \
-                         rater, [simulated_rater] range or calibration bins the returns this policy \
-                         reaches)",
-                        if pretrain.is_some() {
-                            "keeps the pre-training reward"
-                        } else {
-                            "trains on the untrained model's r̂"
-                        }
+                        "mlrl-learner: stopped during rating round {}: a resume starts from the last checkpoint",
+                        r.rounds()
                     );
-                }
-                if let Some(log) = round_log.as_mut() {
-                    log.write(env_steps, &report).with_context(|| {
-                        format!("writing {}", run.file(ratings::ROUND_METRICS).display())
-                    })?;
+                    return Ok(None);
                 }
             }
-            rating_row.insert("ratings".into(), r.feedback.len() as f64);
-            rating_row.insert("rounds".into(), r.rounds() as f64);
         }
+        r.poll()?;
+        if r.round_complete() {
+            let stats = self.obs.stats();
+            let report: RoundReport = r.finish_round(stats.mean(), stats.var())?;
+            eprintln!(
+                "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
+                report.round, r.feedback.len(), report.class_counts, report.fit_s, report.pearson
+            );
+            if let Some(only) = one_class(&report.class_counts) {
+                eprintln!(
+                    "mlrl-learner: warning: every rating so far is class {only}: the reward model \
+                     has nothing to tell apart and is not fitted; PPO {} (with the simulated \
+                     rater, [simulated_rater] range or calibration bins the returns this policy \
+                     reaches)",
+                    if self.pretrain.is_some() {
+                        "keeps the pre-training reward"
+                    } else {
+                        "trains on the untrained model's r̂"
+                    }
+                );
+            }
+            if let Some(log) = logs.rounds.as_mut() {
+                log.write(env_steps, &report).with_context(|| {
+                    format!("writing {}", run.file(ratings::ROUND_METRICS).display())
+                })?;
+            }
+        }
+        row.insert("ratings".into(), r.feedback.len() as f64);
+        row.insert("rounds".into(), r.rounds() as f64);
+        Ok(Some(row))
+    }
 
-        // 4. Relabel: the reward PPO trains on, then GAE on it.
-        //    Until the reward model has learned from two classes of ratings,
-        //    PPO keeps the pre-training reward (where there is one).
-        let rewards: Vec<f32> = match (&ratings, pretrain.as_mut()) {
+    /// 4. Relabels: the reward PPO trains on — the true one (PPO), the
+    ///    reward model's r̂, or, until the model has learned from two classes
+    ///    of ratings, PEBBLE's pre-training reward where there is one. Adds
+    ///    the reward's diagnostics to the rating columns.
+    fn relabel(
+        &mut self,
+        batch: &Batch,
+        raw_obs: &[f32],
+        row: &mut BTreeMap<String, f64>,
+    ) -> Vec<f32> {
+        let rewards: Vec<f32> = match (&self.ratings, self.pretrain.as_mut()) {
             (None, _) => batch.rewards.clone(),
             (Some(r), Some(entropy)) if !r.learned() => {
-                entropy.reward(&raw_obs, batch.rows, batch.obs_dim)
+                entropy.reward(raw_obs, batch.rows, batch.obs_dim)
             }
-            (Some(r), _) => r.reward(&raw_obs, &batch.actions, batch.rows),
+            (Some(r), _) => r.reward(raw_obs, &batch.actions, batch.rows),
         };
-        if let Some(r) = &ratings {
+        if let Some(r) = &self.ratings {
             let learned: Vec<f64> = rewards.iter().map(|&x| x as f64).collect();
             let truth: Vec<f64> = batch.rewards.iter().map(|&x| x as f64).collect();
             let (mean, std) = ratings::mean_std(&learned);
-            rating_row.insert("reward_mean".into(), mean);
-            rating_row.insert("reward_std".into(), std);
+            row.insert("reward_mean".into(), mean);
+            row.insert("reward_std".into(), std);
             // Diagnostics only: the true reward never reaches the update.
-            rating_row.insert("reward_corr".into(), ratings::pearson(&learned, &truth));
-            rating_row.insert("reward_learned".into(), r.learned() as u8 as f64);
-            rating_row.insert(
+            row.insert("reward_corr".into(), ratings::pearson(&learned, &truth));
+            row.insert("reward_learned".into(), r.learned() as u8 as f64);
+            row.insert(
                 "reward_action_std".into(),
-                r.action_std(&raw_obs, &batch.actions, batch.rows),
+                r.action_std(raw_obs, &batch.actions, batch.rows),
             );
         }
-        advantages(&mut batch, &rewards, discount);
+        rewards
+    }
 
-        // 5. PPO update (SB3's progress: after the rollout is counted), with
-        //    RbRL-KL's push-away from the non-top classes' Gaussians.
+    /// 5. The PPO update (SB3's progress: after the rollout is counted),
+    ///    with RbRL-KL's push-away from the non-top classes' Gaussians.
+    ///    Returns its statistics and its time.
+    fn update(&mut self, batch: &Batch) -> anyhow::Result<(PpoStats, f64)> {
         let update_start = Instant::now();
-        tch::manual_seed(rng(seed, Purpose::TorchUpdate(version as u32)).gen::<i64>());
-        let progress = (1.0 - env_steps as f64 / total as f64).max(0.0);
-        let stats = match (&kl, ratings.as_mut()) {
+        let (seed, total) = (self.config.run.seed, self.config.run.total_steps);
+        tch::manual_seed(rng(seed, Purpose::TorchUpdate(self.version as u32)).gen::<i64>());
+        let progress = (1.0 - self.env_steps as f64 / total as f64).max(0.0);
+        let stats = match (&self.kl, self.ratings.as_mut()) {
             (Some(push), Some(r)) => {
-                let m: Vec<f64> = normaliser.mean().to_vec();
-                let v: Vec<f64> = normaliser.var().to_vec();
-                let (m, v) = if config.ppo.normalize_obs {
-                    (m, v)
-                } else {
-                    (vec![0.0; m.len()], vec![1.0 - OBS_EPS; v.len()])
-                };
+                let (m, v) = self.obs.published_f64();
                 let gaussians = r
                     .feedback
                     .gaussians(&m, &v, push.ridge, push.weights.len())?;
                 let mut term = |ctx: &MinibatchCtx| {
-                    let t = push
-                        .terms(
-                            &gaussians,
-                            &PolicyBatch {
-                                obs: ctx.obs,
-                                mean: ctx.mean,
-                                log_std: ctx.log_std,
-                            },
-                        )
-                        .ok()?;
+                    let policy = PolicyBatch {
+                        obs: ctx.obs,
+                        mean: ctx.mean,
+                        log_std: ctx.log_std,
+                    };
+                    let t = push.terms(&gaussians, &policy).ok()?;
                     let scalars = t.scalars();
                     Some((t.loss, scalars))
                 };
-                ppo.update_with(&batch, progress, &mut minibatch_rng, &mut term)
+                self.ppo
+                    .update_with(batch, progress, &mut self.minibatch_rng, &mut term)
             }
-            _ => ppo.update(&batch, progress, &mut minibatch_rng),
+            _ => self.ppo.update(batch, progress, &mut self.minibatch_rng),
         };
-        let update_s = update_start.elapsed().as_secs_f64();
-        version += 1;
+        self.version += 1;
+        Ok((stats, update_start.elapsed().as_secs_f64()))
+    }
 
-        // 6. Evaluate at every multiple of eval.every_steps crossed, and at the end.
+    /// Evaluates the current policy (`eval.episodes` deterministic
+    /// episodes) and appends the row to `eval.csv`.
+    fn evaluate(&mut self) -> anyhow::Result<f64> {
+        let (m, v) = self.obs.published();
+        let flat = self.ppo.policy_flat(&m, &v);
+        let returns = self.evaluator.run(&flat)?;
+        let (mean, se) = mean_se(&returns);
+        self.run
+            .append_eval(&EvalRow {
+                env_steps: self.env_steps,
+                episodes: returns.len(),
+                return_mean: mean,
+                return_se: se,
+            })
+            .with_context(|| format!("writing {}", self.run.file(run_dir::EVAL).display()))?;
+        Ok(mean)
+    }
+
+    /// 6. Evaluates at every multiple of `eval.every_steps` crossed, and at
+    ///    the end; saves `policy.json` then (and `policy_best.json` at a new
+    ///    best), and a checkpoint is due.
+    ///    Returns the evaluation's mean return (NaN where none) and its time.
+    fn evaluate_if_due(&mut self) -> anyhow::Result<(f64, f64)> {
         let eval_start = Instant::now();
-        let crossed = env_steps / every > (env_steps - rollout) / every;
+        let (every, total) = (self.config.eval.every_steps, self.config.run.total_steps);
+        let rollout = self.config.rollout_steps() as u64;
+        let crossed = self.env_steps / every > (self.env_steps - rollout) / every;
         let mut eval_return = f64::NAN;
-        if crossed || env_steps >= total {
-            let (m, v) = obs_stats(&normaliser, config);
-            let flat = ppo.policy_flat(&m, &v);
-            eval_return = evaluate(&mut evaluator, &flat, run, env_steps)?;
-            save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
-            checkpoint_due = env_steps < total;
+        if crossed || self.env_steps >= total {
+            eval_return = self.evaluate()?;
+            self.save_policy(POLICY_FILE)?;
+            if eval_return > self.best_eval {
+                self.best_eval = eval_return;
+                self.save_policy(BEST_POLICY_FILE)?;
+            }
+            self.checkpoint_due = self.env_steps < total;
         }
-        let eval_s = eval_start.elapsed().as_secs_f64();
+        Ok((eval_return, eval_start.elapsed().as_secs_f64()))
+    }
 
-        // 7. Log.
-        let wall_s = wall_before + started.elapsed().as_secs_f64();
-        let sps = env_steps as f64 / wall_s;
-        let mut row = stats_row(&stats);
-        row.extend(rating_row);
+    /// 7. Logs a row of `metrics.csv` (and TensorBoard): the update's and
+    ///    the rating columns in `row`, the counters and the step timings.
+    fn log(
+        &mut self,
+        logs: &mut Logs,
+        mut row: BTreeMap<String, f64>,
+        [collect_s, update_s, eval_s]: [f64; 3],
+        eval_return: f64,
+    ) -> anyhow::Result<()> {
+        let wall_s = self.wall_s();
         for (name, value) in [
-            ("iteration", version as f64),
-            ("env_steps", env_steps as f64),
+            ("iteration", self.version as f64),
+            ("env_steps", self.env_steps as f64),
             ("wall_s", wall_s),
-            ("sps", sps),
+            ("sps", self.env_steps as f64 / wall_s),
             ("collect_s", collect_s),
             ("update_s", update_s),
             ("eval_s", eval_s),
             (
                 "checkpoint_s",
-                std::mem::replace(&mut checkpoint_s, f64::NAN),
+                std::mem::replace(&mut self.checkpoint_s, f64::NAN),
             ),
-            ("train_return", last_train_return),
+            ("train_return", self.last_train_return),
             ("eval_return", eval_return),
         ] {
             row.insert(name.to_string(), value);
         }
-        metrics
+        logs.metrics
             .write(&row)
-            .with_context(|| format!("writing {}", run.file(run_dir::METRICS).display()))?;
-        metrics.progress(total, &row);
-    };
+            .with_context(|| format!("writing {}", self.run.file(run_dir::METRICS).display()))?;
+        logs.metrics.progress(self.config.run.total_steps, &row);
+        Ok(())
+    }
 
-    // Stop the actors: the stop flag first, then a grace period.
-    let _ = transport.publish_weights(
-        WeightsHeader {
-            version: version + 1,
-            policy_len: 0,
-            value_len: 0,
-            stop: 1,
-            _pad: 0,
-        },
-        &[],
-    );
-    actors.stop(Duration::from_secs(10));
-    pool::stop_rater(&mut rater);
-    if outcome == Outcome::Done {
-        save_policy(run, config, &ppo, &normaliser, version, env_steps)?;
-        if let Some(r) = &ratings {
-            // The reward model stays with the finished run (its checkpoints go).
-            let path = run.file(REWARD_FILE);
-            r.model
-                .save(&path)
-                .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+    /// Stops the actors and the simulated rater; a finished run keeps its
+    /// policy and reward model, and drops its checkpoints.
+    fn finish(self, mut procs: Processes, outcome: Outcome) -> anyhow::Result<()> {
+        // The stop flag first, then a grace period.
+        let _ = procs.transport.publish_weights(
+            WeightsHeader {
+                version: self.version + 1,
+                policy_len: 0,
+                value_len: 0,
+                stop: 1,
+                _pad: 0,
+            },
+            &[],
+        );
+        procs.actors.stop(Duration::from_secs(10));
+        pool::stop_rater(&mut procs.rater);
+        if outcome == Outcome::Done {
+            self.save_policy(POLICY_FILE)?;
+            if let Some(r) = &self.ratings {
+                // The reward model stays with the finished run (its checkpoints go).
+                let path = self.run.file(REWARD_FILE);
+                r.model
+                    .save(&path)
+                    .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+            }
         }
+        let run = self.run;
+        drop(self);
+        drop(procs);
+        if outcome == Outcome::Done {
+            // A finished run needs no checkpoint (a grid's would fill a disk).
+            checkpoint::clear(run)?;
+        }
+        Ok(())
     }
-    drop(ratings);
-    drop(transport);
-    if outcome == Outcome::Done {
-        // A finished run needs no checkpoint (a grid's would fill a disk).
-        checkpoint::clear(run)?;
+
+    /// Writes the current policy with the normaliser's statistics into the
+    /// run directory's `name` (`policy.json`, `policy_best.json`).
+    fn save_policy(&self, name: &str) -> anyhow::Result<()> {
+        let config = self.config;
+        let (m, v) = self.obs.published();
+        let file = PolicyFile {
+            task: config.run.task.clone(),
+            obs_dim: m.len(),
+            action_dim: self.ppo.action_dim(),
+            policy_hidden: config.ppo.policy_hidden.clone(),
+            value_hidden: config.ppo.value_hidden.clone(),
+            activation: config.ppo.activation,
+            version: self.version,
+            env_steps: self.env_steps,
+            gsde_sample_freq: config.ppo.gsde.then_some(config.ppo.gsde_sample_freq),
+            policy: self.ppo.policy_flat(&m, &v),
+            value: self.ppo.value_flat(),
+        };
+        let path = self.run.file(name);
+        file.write(&path)
+            .with_context(|| format!("writing {}", path.display()))
     }
-    Ok(outcome)
+}
+
+impl Logs {
+    /// `metrics.csv` with its columns (the rating and KL ones for the
+    /// algorithms that have them), and `rating_metrics.csv`: new, or cut back
+    /// to the checkpoint `resumed` was taken at.
+    fn open(
+        run: &RunDir,
+        config: &Config,
+        resumed: Option<&checkpoint::LearnerState>,
+        rates: bool,
+        kl: Option<&KlPush>,
+    ) -> anyhow::Result<Logs> {
+        let mut extra: Vec<String> = Vec::new();
+        if rates {
+            extra.extend(
+                [
+                    "ratings",
+                    "rounds",
+                    "reward_mean",
+                    "reward_std",
+                    "reward_corr",
+                    "reward_learned",
+                    "reward_action_std",
+                ]
+                .map(String::from),
+            );
+        }
+        if let Some(push) = kl {
+            extra.extend((0..push.weights.len()).map(|i| format!("kl_class_{i}")));
+            extra.extend(["kl_term", "kl_active"].map(String::from));
+        }
+        let classes = config.rating.classes as usize;
+        let round_file = run.file(ratings::ROUND_METRICS);
+        Ok(match resumed {
+            None => Logs {
+                metrics: MetricsWriter::create(&run.file(run_dir::METRICS), &extra)?,
+                rounds: match rates {
+                    true => Some(ratings::RoundLog::create(&round_file, classes)?),
+                    false => None,
+                },
+            },
+            Some(s) => {
+                run_dir::keep_rows_upto(&run.file(run_dir::EVAL), "env_steps", s.env_steps as f64)?;
+                Logs {
+                    metrics: MetricsWriter::resume(&run.file(run_dir::METRICS), &extra, s.version)?,
+                    rounds: match rates {
+                        true => Some(ratings::RoundLog::resume(
+                            &round_file,
+                            classes,
+                            s.env_steps,
+                        )?),
+                        false => None,
+                    },
+                }
+            }
+        })
+    }
 }
 
 /// The update's figures under their metrics.csv names.
@@ -601,76 +881,6 @@ fn stats_row(s: &PpoStats) -> BTreeMap<String, f64> {
     row
 }
 
-/// The normaliser's mean and variance as the actors receive them (f32), or
-/// mean 0 and variance 1 − 1e-8 (the identity) when `ppo.normalize_obs` is off.
-fn obs_stats(normaliser: &RunningMeanVar, config: &Config) -> (Vec<f32>, Vec<f32>) {
-    if config.ppo.normalize_obs {
-        (
-            normaliser.mean().iter().map(|&x| x as f32).collect(),
-            normaliser.var().iter().map(|&x| x as f32).collect(),
-        )
-    } else {
-        let d = normaliser.dim();
-        (vec![0.0; d], vec![(1.0 - OBS_EPS) as f32; d])
-    }
-}
-
-/// One iteration's batch from the rollout (borrowed in place), and its raw
-/// observations (f32, for the reward model): gathered in actor → env → step
-/// order (advantages still to compute), observations
-/// normalised with the statistics the actors used (as they computed it, in
-/// f64 from the raw observation), then the normaliser updated with the raw
-/// observations and the episode returns followed.
-fn take_rollout(
-    rollout: &Rollout,
-    normaliser: &mut RunningMeanVar,
-    config: &Config,
-    returns: &mut EpisodeReturns,
-) -> anyhow::Result<(Batch, Vec<f32>)> {
-    let mut batch = gather(rollout).map_err(anyhow::Error::msg)?;
-    let raw_obs = batch.obs.clone();
-    let (mean, var) = obs_stats(normaliser, config);
-    let std: Vec<f64> = var.iter().map(|&v| (v as f64 + OBS_EPS).sqrt()).collect();
-    let o = batch.obs_dim;
-    let mut row = 0;
-    for (h, payload) in rollout.chunks() {
-        let l = ChunkLayout::from_header(h);
-        // The obs region is [env][step][obs]: the batch's row order.
-        let raw = &payload[l.obs()];
-        for (i, &x) in raw.iter().enumerate() {
-            let j = i % o;
-            batch.obs[row * o + i] =
-                ((x - mean[j] as f64) / std[j]).clamp(-OBS_CLIP, OBS_CLIP) as f32;
-        }
-        row += l.envs * l.steps;
-        if config.ppo.normalize_obs {
-            normaliser
-                .update(raw)
-                .map_err(|e| anyhow::anyhow!("observation statistics: {e:?}"))?;
-        }
-    }
-    returns.add(rollout);
-    Ok((batch, raw_obs))
-}
-
-fn evaluate(
-    evaluator: &mut Evaluator,
-    flat: &[f32],
-    run: &RunDir,
-    env_steps: u64,
-) -> anyhow::Result<f64> {
-    let returns = evaluator.run(flat)?;
-    let (mean, se) = mean_se(&returns);
-    run.append_eval(&EvalRow {
-        env_steps,
-        episodes: returns.len(),
-        return_mean: mean,
-        return_se: se,
-    })
-    .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
-    Ok(mean)
-}
-
 /// The one class every rating so far fell in, if they all did.
 fn one_class(counts: &[usize]) -> Option<usize> {
     let mut present = counts.iter().enumerate().filter(|(_, &c)| c > 0);
@@ -678,33 +888,6 @@ fn one_class(counts: &[usize]) -> Option<usize> {
         (Some((class, _)), None) => Some(class),
         _ => None,
     }
-}
-
-fn save_policy(
-    run: &RunDir,
-    config: &Config,
-    ppo: &Ppo,
-    normaliser: &RunningMeanVar,
-    version: u64,
-    env_steps: u64,
-) -> anyhow::Result<()> {
-    let (m, v) = obs_stats(normaliser, config);
-    let file = PolicyFile {
-        task: config.run.task.clone(),
-        obs_dim: normaliser.dim(),
-        action_dim: ppo.action_dim(),
-        policy_hidden: config.ppo.policy_hidden.clone(),
-        value_hidden: config.ppo.value_hidden.clone(),
-        activation: config.ppo.activation,
-        version,
-        env_steps,
-        gsde_sample_freq: config.ppo.gsde.then_some(config.ppo.gsde_sample_freq),
-        policy: ppo.policy_flat(&m, &v),
-        value: ppo.value_flat(),
-    };
-    let path = run.file(POLICY_FILE);
-    file.write(&path)
-        .with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]

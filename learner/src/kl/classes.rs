@@ -34,9 +34,6 @@ use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-/// The observation normaliser's variance floor (`√(var + 1e-8)`), as the actors use it.
-pub const OBS_EPS: f64 = 1e-8;
-
 /// Per rating class, the moments of concat(obs, action) rows; checkpointable.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -210,7 +207,7 @@ impl ClassStats {
         self.cache.per_class.resize(self.classes.len(), None);
         let scale: Vec<f64> = obs_var
             .iter()
-            .map(|v| (v + OBS_EPS).sqrt())
+            .map(|&v| mlrl_shared::obs_norm::std(v))
             .chain(std::iter::repeat_n(1.0, self.act_dim))
             .collect();
         let shift: Vec<f64> = obs_mean

@@ -32,8 +32,8 @@
 use super::data::{RatedSet, SegmentRows};
 use super::loss::{rating_terms, to_f64};
 use crate::adam::{owned_cpu, Adam};
-use mlrl_actors::policy::{OBS_CLIP, OBS_EPS};
 use mlrl_shared::config::{RewardConfig, RewardInputs, StopMetric};
+use mlrl_shared::obs_norm;
 use mlrl_shared::seeding::Rng;
 use rand::seq::SliceRandom;
 use rand::{Rng as _, SeedableRng};
@@ -221,7 +221,7 @@ impl RewardModel {
         assert_eq!((mean.len(), var.len()), (self.obs_dim, self.obs_dim));
         if self.standardize_obs {
             self.obs_mean = mean.iter().map(|&m| m as f32).collect();
-            self.obs_std = var.iter().map(|&v| (v + OBS_EPS).sqrt() as f32).collect();
+            self.obs_std = var.iter().map(|&v| obs_norm::std(v) as f32).collect();
         }
     }
 
@@ -511,12 +511,7 @@ impl RewardModel {
         for r in 0..rows {
             let ob = &obs[r * o..(r + 1) * o];
             if self.standardize_obs {
-                let clip = OBS_CLIP as f32;
-                x.extend(
-                    ob.iter()
-                        .zip(self.obs_mean.iter().zip(&self.obs_std))
-                        .map(|(&v, (&m, &s))| ((v - m) / s).clamp(-clip, clip)),
-                );
+                obs_norm::normalise_f32(&self.obs_mean, &self.obs_std, ob, &mut x);
             } else {
                 x.extend_from_slice(ob);
             }
