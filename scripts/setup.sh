@@ -1,22 +1,26 @@
 #!/usr/bin/env bash
 # Provisions everything mlrl needs to build and run, into the checkout (git-ignored
-# .deps/) and, for the Rust crates, from Debian's packages. Idempotent: a second run
-# checks stamps and exits without installing anything.
+# .deps/) and from the machine's packages (apt). Idempotent: a second run checks
+# stamps and installed packages and exits without installing anything. Needs
+# sudo (or root) the first time, for apt.
 #
-#   scripts/setup.sh          # called by ./dev run and ./dev test; safe to call by hand
+#   scripts/setup.sh run      # what ./dev run needs: build, train, rate (simulated), report
+#   scripts/setup.sh [test]   # that and what only the tests use (./dev test)
 #
 # What it sets up:
-#   1. apt: Debian's packaged Rust crates (librust-*-dev), which .cargo/config.toml
-#      uses as the crates.io source, the C compiler for MuJoCo's shim, EGL
-#      with Mesa's software OpenGL for headless rendering of segments, SQLite
-#      (the web rater's store), ffmpeg (segment videos), rsvg-convert and a font
-#      (the report's PNG plots), SLURM with munge (the sweep's cluster executor
-#      and its one-node test cluster), Chromium (the web rater's browser test).
+#   1. apt, for both: the C compiler for MuJoCo's shim, EGL with Mesa's
+#      software OpenGL (the actors crate links it; segments render headless),
+#      SQLite (the raters' store), rsvg-convert and a font (the report's PNG
+#      plots). For the tests also: ffmpeg (segment videos, `mlrl rollout
+#      --video`), SLURM with munge (the sweep's cluster executor and its
+#      one-node test cluster), Chromium and Node.js (the web rater's browser test).
 #   2. .deps/venv: python venv with scripts/requirements.txt (mujoco 3.17.0,
-#      dm_control 1.0.50, torch 2.13.0, all pinned).
+#      dm_control 1.0.50, torch 2.13.0, all pinned; torch is the learner's
+#      libtorch and, from PyPI, its CUDA build: several GB once, pip's cache after).
 #   3. .deps/mujoco/{lib,include}: links to the wheel's libmujoco.so.3.17.0 and headers.
-#   4. .deps/node: playwright-core (pinned) from npm, which drives Debian's Chromium
-#      in the browser test.
+#   4. for the tests: .deps/node: playwright-core (pinned) from npm, which drives
+#      Debian's Chromium in the browser test.
+# The Rust crates come from crates.io through cargo (Cargo.lock pins them).
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 deps="$root/.deps"
@@ -24,10 +28,18 @@ mkdir -p "$deps"
 say() { printf 'setup: %s\n' "$*" >&2; }
 
 # --- 1. Debian packages ---------------------------------------------------------
+mode=${1:-test}
+case $mode in
+  run | test) ;;
+  *) echo "usage: scripts/setup.sh [run|test]" >&2; exit 2 ;;
+esac
 apt_pkgs=(gcc g++ libc6-dev libegl1 libgl1-mesa-dri libegl-dev libsqlite3-dev
-  ffmpeg librsvg2-bin fonts-dejavu-core slurm-wlm munge chromium)
-# Node.js and npm: the machine's own if it has them, else Debian's.
-command -v npm >/dev/null || apt_pkgs+=(nodejs npm)
+  librsvg2-bin fonts-dejavu-core)
+if [ "$mode" = test ]; then
+  apt_pkgs+=(ffmpeg slurm-wlm munge chromium)
+  # Node.js and npm: the machine's own if it has them, else Debian's.
+  command -v npm >/dev/null || apt_pkgs+=(nodejs npm)
+fi
 missing=()
 for p in "${apt_pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
@@ -76,7 +88,7 @@ ln -sfn "$torch_dir" "$deps/libtorch"
 
 # --- 4. playwright-core for the browser test ------------------------------------
 pw_version=1.66.0
-if [ "$(cat "$deps/node/.mlrl-playwright" 2>/dev/null)" != "$pw_version" ]; then
+if [ "$mode" = test ] && [ "$(cat "$deps/node/.mlrl-playwright" 2>/dev/null)" != "$pw_version" ]; then
   say "installing playwright-core $pw_version into .deps/node"
   mkdir -p "$deps/node"
   (cd "$deps/node" && npm install --no-audit --no-fund --silent "playwright-core@$pw_version" >/dev/null)

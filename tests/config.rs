@@ -87,7 +87,7 @@ fn base_holds_the_defaults_and_needs_a_task() {
     .unwrap();
     let mut defaults = Config::default();
     defaults.run.task = "walker-walk".into();
-    defaults.run.name = Some("walker-walk-seed0".into());
+    defaults.run.name = Some("walker-walk-rbrl-kl-seed0".into());
     assert_eq!(
         base, defaults,
         "configs/base.toml writes out the code's defaults"
@@ -129,7 +129,7 @@ fn task_files_carry_the_prior_implementations_values() {
         let c = load(task);
         let mut defaults = Config::default();
         defaults.run.task = task.into();
-        defaults.run.name = Some(format!("{task}-seed0"));
+        defaults.run.name = Some(format!("{task}-rbrl-kl-seed0"));
         assert_eq!(c, defaults, "{task} uses the base values");
     }
 }
@@ -150,7 +150,7 @@ fn overrides_reach_the_printed_config() {
     for needle in [
         "clip_range = 0.2",
         "policy_hidden = [64, 64]",
-        "name = \"walker-walk-seed3\"",
+        "name = \"walker-walk-rbrl-kl-seed3\"",
     ] {
         assert!(text.contains(needle), "{needle:?} in {text}");
     }

@@ -3,7 +3,8 @@
 //! `policy_best.json`) and the reward model's r̂ (`reward.pt`) that Python
 //! computes for 32 observations equal what mlrl's actors and learner compute
 //! for them. And a finished run keeps its best policy: `policy_best.json` is
-//! the policy of the evaluation with the highest mean return.
+//! the policy of the evaluation with the highest mean return, which `mlrl
+//! rollout --video` shows.
 
 mod common;
 
@@ -194,4 +195,28 @@ print(json.dumps({
         "the best and the last policy differ unless the last evaluation was the best"
     );
     assert_eq!(got["learned"], true);
+
+    // And a person can watch it: a video of the best policy's first 25 steps.
+    let video = dir.join("best.webm");
+    let out = mlrl(&[
+        "rollout",
+        "--policy",
+        run.join(BEST_POLICY_FILE).to_str().unwrap(),
+        "--max-steps",
+        "25",
+        "--video",
+        video.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let probe = Command::new("ffprobe")
+        .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+        .args(["-show_entries", "stream=nb_read_frames", "-of", "csv=p=0"])
+        .arg(&video)
+        .output()
+        .expect("ffprobe runs (scripts/setup.sh test installs ffmpeg)");
+    assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "25");
 }

@@ -181,7 +181,7 @@ fn python_raters_rate_a_live_training_exactly_once() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let run = RunDir::new(dir.join("cartpole-balance-rbrl-seed0"));
     wait_for("no run directory in 60 s", 60, || {
         run.file("status.json").exists()
     });

@@ -17,7 +17,7 @@
 
 mod common;
 
-use common::{metrics_without_time, mlrl, scratch};
+use common::{metrics_without_time, mlrl, run_name, scratch};
 use mlrl_shared::run_dir::{RunDir, State};
 use mlrl_transport::ServiceNames;
 use rand::{Rng, SeedableRng};
@@ -163,8 +163,8 @@ fn straight_and_killed(name: &str, sets: &[&str], kills: &[usize]) -> (RunDir, R
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
-    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    let run_a = RunDir::new(a.join(run_name(sets)));
+    let run_b = RunDir::new(b.join(run_name(sets)));
     let first = train_args(b.to_str().unwrap(), sets);
     let resume = ["train", "--run-dir", run_b.path.to_str().unwrap()];
     let mut pauses = rand::rngs::StdRng::seed_from_u64(7);
@@ -271,7 +271,7 @@ fn sigterm_checkpoints_the_iteration_in_flight_and_the_run_resumes() {
     sets.push("eval.every_steps=4000");
     let out = mlrl(&train_args(a.to_str().unwrap(), &sets));
     assert!(out.status.success());
-    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-ppo-seed0"));
     let mut child = spawn(&train_args(b.to_str().unwrap(), &sets));
     let started = Instant::now();
     while metrics_rows(&run_b) < 4 {
@@ -293,7 +293,7 @@ fn sigterm_checkpoints_the_iteration_in_flight_and_the_run_resumes() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_same_run(&RunDir::new(a.join("cartpole-balance-seed0")), &run_b);
+    assert_same_run(&RunDir::new(a.join("cartpole-balance-ppo-seed0")), &run_b);
 }
 
 /// Mounts a tmpfs of `size` at `at` for the guard's life (and unmounts
@@ -343,7 +343,7 @@ fn on_a_spoilt_file_system(name: &str, spoil: Spoil, cause: &str) {
     let fs_dir = dir.join("fs");
     let _fs = Tmpfs::mount(&fs_dir, "8m");
     let runs = fs_dir.join("runs");
-    let run = RunDir::new(runs.join("cartpole-balance-seed0"));
+    let run = RunDir::new(runs.join("cartpole-balance-ppo-seed0"));
     let mut child = spawn(&train_args(runs.to_str().unwrap(), PPO));
     // Once the first checkpoint is in, spoil the file system.
     let started = Instant::now();
@@ -395,7 +395,7 @@ fn on_a_spoilt_file_system(name: &str, spoil: Spoil, cause: &str) {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("resuming"), "{err}");
-    assert_same_run(&RunDir::new(a.join("cartpole-balance-seed0")), &run);
+    assert_same_run(&RunDir::new(a.join("cartpole-balance-ppo-seed0")), &run);
 }
 
 #[test]
@@ -414,7 +414,7 @@ fn a_killed_actor_fails_the_run_naming_it_and_the_run_resumes() {
     let (a, b) = (dir.join("a"), dir.join("b"));
     let out = mlrl(&train_args(a.to_str().unwrap(), PPO));
     assert!(out.status.success());
-    let run = RunDir::new(b.join("cartpole-balance-seed0"));
+    let run = RunDir::new(b.join("cartpole-balance-ppo-seed0"));
     let mut child = spawn(&train_args(b.to_str().unwrap(), PPO));
     let started = Instant::now();
     while !(run.has_checkpoint() && metrics_rows(&run) >= 3) {
@@ -445,7 +445,7 @@ fn a_killed_actor_fails_the_run_naming_it_and_the_run_resumes() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("resuming"), "{err}");
-    assert_same_run(&RunDir::new(a.join("cartpole-balance-seed0")), &run);
+    assert_same_run(&RunDir::new(a.join("cartpole-balance-ppo-seed0")), &run);
 }
 
 /// A sweep file of one PPO run (the settings of [`PPO`]).

@@ -44,8 +44,8 @@ fn same_seed_same_evaluations_and_done_runs_stay_done() {
         let out = train(runs.to_str().unwrap(), &[]);
         assert!(out.status.success(), "{}", stderr(&out));
     }
-    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
-    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    let run_a = RunDir::new(a.join("cartpole-balance-random-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-random-seed0"));
     let rows = run_a.eval_rows().unwrap();
     assert_eq!(
         rows.iter().map(|r| r.env_steps).collect::<Vec<_>>(),
@@ -57,7 +57,7 @@ fn same_seed_same_evaluations_and_done_runs_stay_done() {
     // Another seed, other episodes.
     let out = train(a.to_str().unwrap(), &["run.seed=1"]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let other = RunDir::new(a.join("cartpole-balance-seed1"))
+    let other = RunDir::new(a.join("cartpole-balance-random-seed1"))
         .eval_rows()
         .unwrap();
     assert_ne!(rows, other);
@@ -84,7 +84,7 @@ fn another_runs_directory_is_refused_and_nothing_changes() {
     let dir = scratch("train-refuse");
     let runs = dir.to_str().unwrap();
     assert!(train(runs, &[]).status.success());
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let run = RunDir::new(dir.join("cartpole-balance-random-seed0"));
     let (config, eval) = (
         std::fs::read(run.file("config.toml")).unwrap(),
         std::fs::read(run.file("eval.csv")).unwrap(),
@@ -131,7 +131,8 @@ fn task_algo_and_seed_are_shortcuts_for_their_sets() {
         "ppo.minibatch=64",
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let config = std::fs::read_to_string(dir.join("cartpole-balance-seed4/config.toml")).unwrap();
+    let config =
+        std::fs::read_to_string(dir.join("cartpole-balance-random-seed4/config.toml")).unwrap();
     assert!(config.contains("algorithm = \"random\""), "{config}");
     assert!(config.contains("seed = 4"), "{config}");
     // An unknown task names the config it looked for.

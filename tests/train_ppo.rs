@@ -60,8 +60,8 @@ fn same_seed_same_metrics_another_seed_differs_and_the_policy_rolls_out() {
         let out = mlrl(&args(runs.to_str().unwrap(), TINY_PPO, &[]));
         assert!(out.status.success(), "{}", stderr(&out));
     }
-    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
-    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    let run_a = RunDir::new(a.join("cartpole-balance-ppo-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-ppo-seed0"));
     assert_eq!(run_a.status().unwrap().unwrap().state, State::Done);
     let ma = metrics_without_time(&run_a.file("metrics.csv"));
     assert_eq!(ma.len(), 1 + 5, "a header and 5 iterations: {ma:?}");
@@ -103,7 +103,7 @@ fn same_seed_same_metrics_another_seed_differs_and_the_policy_rolls_out() {
 
     let out = mlrl(&args(a.to_str().unwrap(), TINY_PPO, &["run.seed=1"]));
     assert!(out.status.success(), "{}", stderr(&out));
-    let other = metrics_without_time(&a.join("cartpole-balance-seed1/metrics.csv"));
+    let other = metrics_without_time(&a.join("cartpole-balance-ppo-seed1/metrics.csv"));
     assert_ne!(ma, other, "another seed, other numbers");
 
     // The final policy runs outside the learner, in plain Rust.
@@ -136,7 +136,7 @@ fn interrupted_by(signal: libc::c_int, name: &str) {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let run = RunDir::new(dir.join("cartpole-balance-ppo-seed0"));
     let started = Instant::now();
     loop {
         let rows = std::fs::read_to_string(run.file("metrics.csv"))
@@ -247,7 +247,7 @@ fn cartpole_balance_learns_on_the_true_reward() {
     ];
     let out = mlrl(&args(runs, &sets, common::FAST_PPO));
     assert!(out.status.success(), "{}", stderr(&out));
-    let rows = RunDir::new(dir.join("cartpole-balance-seed0"))
+    let rows = RunDir::new(dir.join("cartpole-balance-ppo-seed0"))
         .eval_rows()
         .unwrap();
     let (first, last) = (rows[0], rows[rows.len() - 1]);
@@ -272,8 +272,9 @@ fn gsde_is_deterministic_learns_cartpole_balance_and_rolls_out() {
         let out = mlrl(&args(runs.to_str().unwrap(), TINY_PPO, &gsde));
         assert!(out.status.success(), "{}", stderr(&out));
     }
-    let metrics =
-        |d: &std::path::Path| metrics_without_time(&d.join("cartpole-balance-seed0/metrics.csv"));
+    let metrics = |d: &std::path::Path| {
+        metrics_without_time(&d.join("cartpole-balance-ppo-seed0/metrics.csv"))
+    };
     assert_eq!(metrics(&a), metrics(&b));
 
     let learn = dir.join("learn");
@@ -286,7 +287,7 @@ fn gsde_is_deterministic_learns_cartpole_balance_and_rolls_out() {
     sets.extend(common::FAST_PPO);
     let out = mlrl(&args(learn.to_str().unwrap(), &sets, &gsde));
     assert!(out.status.success(), "{}", stderr(&out));
-    let run = RunDir::new(learn.join("cartpole-balance-seed0"));
+    let run = RunDir::new(learn.join("cartpole-balance-ppo-seed0"));
     let rows = run.eval_rows().unwrap();
     let last = rows[rows.len() - 1];
     assert!(

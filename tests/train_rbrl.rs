@@ -85,8 +85,8 @@ fn a_rating_run_is_deterministic_for_its_seed() {
         let out = mlrl(&args(runs.to_str().unwrap(), TINY_RBRL));
         assert!(out.status.success(), "{}", stderr(&out));
     }
-    let run_a = RunDir::new(a.join("cartpole-balance-seed0"));
-    let run_b = RunDir::new(b.join("cartpole-balance-seed0"));
+    let run_a = RunDir::new(a.join("cartpole-balance-rbrl-seed0"));
+    let run_b = RunDir::new(b.join("cartpole-balance-rbrl-seed0"));
     assert_eq!(run_a.status().unwrap().unwrap().state, State::Done);
     let m = metrics_without_time(&run_a.file("metrics.csv"));
     assert_eq!(m, metrics_without_time(&run_b.file("metrics.csv")));
@@ -138,7 +138,7 @@ fn the_run_configs_rater_noise_reaches_the_simulated_rater() {
         sets.extend(noise);
         let out = mlrl(&args(runs.to_str().unwrap(), &sets));
         assert!(out.status.success(), "{}", stderr(&out));
-        let run = RunDir::new(runs.join("cartpole-balance-seed0"));
+        let run = RunDir::new(runs.join("cartpole-balance-rbrl-seed0"));
         let log = ratings_log(&run);
         assert_eq!(log.len(), 10, "{log:?}");
         let mut by_id: Vec<(String, u64)> = log.into_iter().map(|r| (r.2, r.3)).collect();
@@ -282,7 +282,7 @@ fn reward_normalize_changes_the_reward_ppo_trains_on_only_after_the_first_fit() 
         let sets: Vec<&str> = TINY_RBRL.iter().copied().chain([extra]).collect();
         let out = mlrl(&args(runs.to_str().unwrap(), &sets));
         assert!(out.status.success(), "{}", stderr(&out));
-        let m = metrics_without_time(&runs.join("cartpole-balance-seed0/metrics.csv"));
+        let m = metrics_without_time(&runs.join("cartpole-balance-rbrl-seed0/metrics.csv"));
         let col = |n: &str| m[0].iter().position(|c| c == n).unwrap();
         let (ratings, std) = (col("ratings"), col("reward_std"));
         cols.push(
@@ -335,7 +335,7 @@ fn a_run_whose_ratings_are_all_one_class_reports_it() {
         let sets: Vec<&str> = TINY_RBRL.iter().copied().chain([extra]).collect();
         let out = mlrl(&args(runs.to_str().unwrap(), &sets));
         assert!(out.status.success(), "{}", stderr(&out));
-        let run = runs.join("cartpole-balance-seed0");
+        let run = runs.join("cartpole-balance-rbrl-seed0");
         let rounds = run.join("rating_metrics.csv");
         let flags = column(&rounds, "learned");
         assert_eq!(flags.len(), 4, "{flags:?}");
@@ -362,7 +362,7 @@ fn rbrl_kl_logs_its_terms() {
     sets[0] = "run.algorithm=rbrl-kl";
     let out = mlrl(&args(runs, &sets));
     assert!(out.status.success(), "{}", stderr(&out));
-    let m = metrics_without_time(&dir.join("cartpole-balance-seed0/metrics.csv"));
+    let m = metrics_without_time(&dir.join("cartpole-balance-rbrl-kl-seed0/metrics.csv"));
     let header = &m[0];
     for name in [
         "kl_class_0",
@@ -397,7 +397,7 @@ fn rbrl_kl_is_rbrl_until_its_first_kl_update_and_with_coef_0_throughout() {
         all.extend_from_slice(sets);
         let out = mlrl(&args(runs.to_str().unwrap(), &all));
         assert!(out.status.success(), "{}", stderr(&out));
-        metrics_without_time(&runs.join("cartpole-balance-seed0/metrics.csv"))
+        metrics_without_time(&runs.join(common::run_name(&all)).join("metrics.csv"))
     };
     let rbrl = run("rbrl", &[]);
     let kl0 = run("kl0", &["run.algorithm=rbrl-kl", "kl.coef=0"]);
@@ -488,7 +488,7 @@ fn learns_from_ratings(algorithm: &str) {
         sets.extend(common::FAST_PPO);
         let out = mlrl(&args(runs, &sets));
         assert!(out.status.success(), "{}", stderr(&out));
-        let rows = RunDir::new(dir.join(format!("cartpole-balance-seed{seed}")))
+        let rows = RunDir::new(dir.join(format!("cartpole-balance-{algorithm}-seed{seed}")))
             .eval_rows()
             .unwrap();
         let last = rows[rows.len() - 1];
@@ -531,7 +531,7 @@ fn a_new_attempt_sets_the_previous_ratings_aside() {
     again.push("--force");
     let out = mlrl(&again);
     assert!(out.status.success(), "{}", stderr(&out));
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let run = RunDir::new(dir.join("cartpole-balance-rbrl-seed0"));
     let status = run.status().unwrap().unwrap();
     assert_eq!((status.state, status.attempt), (State::Done, 2));
     let log = ratings_log(&run);
@@ -555,7 +555,7 @@ fn start_external_run(name: &str) -> (Child, RunDir) {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let run = RunDir::new(dir.join("cartpole-balance-seed0"));
+    let run = RunDir::new(dir.join("cartpole-balance-rbrl-seed0"));
     let started = Instant::now();
     while !run.file("status.json").exists() {
         assert!(started.elapsed() < Duration::from_secs(60));

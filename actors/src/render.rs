@@ -22,7 +22,10 @@
 //! for a 50-step segment (quadruped slowest). Shadows are about half of a
 //! frame's cost; they stay on, as in dm_control's frames.
 //!
-//! Not here: video encoding, the rating web page, choosing which segments to show.
+//! [`encode_video`] pipes frames to `ffmpeg` (WebM for the rating page, MP4
+//! for `mlrl rollout --video`).
+//!
+//! Not here: the rating web page, choosing which segments to show.
 
 use crate::mujoco::Physics;
 use crate::tasks::Env;
@@ -31,6 +34,7 @@ use mujoco_rs::renderer::MjRenderer;
 use mujoco_rs::wrappers::MjvCamera;
 use std::io::Write;
 use std::path::Path;
+use std::process::{Command, Stdio};
 
 /// Larger frames than this are refused before any allocation: a rater sees
 /// 320x240, and an 8192^2 buffer with 4x multisampling is already ~2 GB.
@@ -379,4 +383,94 @@ mod tests {
         let (w, h, back) = decode_stored_png(&encode_png(&[1, 2, 3, 4, 5, 6], 1, 2));
         assert_eq!((w, h, back), (1, 2, vec![1, 2, 3, 4, 5, 6]));
     }
+}
+
+/// A video container and codec for [`encode_video`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VideoFormat {
+    /// VP9 in WebM, for browsers (the rating page), tuned for speed.
+    WebM,
+    /// H.264 in MP4, what video players and papers' supplements take.
+    Mp4,
+}
+
+/// Encodes RGB frames (`width * height * 3` bytes each) at `fps` into `out`
+/// with `ffmpeg` (which must be on PATH: `scripts/setup.sh test` installs
+/// it), through a temporary file renamed to `out`, so a file of that name is
+/// always complete.
+pub fn encode_video(
+    frames: &[Vec<u8>],
+    width: usize,
+    height: usize,
+    fps: f64,
+    out: &Path,
+    format: VideoFormat,
+) -> Result<(), String> {
+    let (codec, container, part): (&[&str], &str, &str) = match format {
+        VideoFormat::WebM => (
+            &[
+                "-c:v",
+                "libvpx-vp9",
+                "-b:v",
+                "0",
+                "-crf",
+                "33",
+                "-deadline",
+                "realtime",
+                "-cpu-used",
+                "8",
+                "-row-mt",
+                "1",
+            ],
+            "webm",
+            "webm.part",
+        ),
+        VideoFormat::Mp4 => (
+            &["-c:v", "libx264", "-preset", "veryfast", "-crf", "23"],
+            "mp4",
+            "mp4.part",
+        ),
+    };
+    let tmp = out.with_extension(part);
+    let mut child = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        .args(["-f", "rawvideo", "-pix_fmt", "rgb24"])
+        .args(["-s", &format!("{width}x{height}"), "-r", &format!("{fps}")])
+        .args(["-i", "-", "-an"])
+        .args(codec)
+        .args(["-pix_fmt", "yuv420p", "-f", container])
+        .arg(&tmp)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start ffmpeg (run scripts/setup.sh to install it): {e}"))?;
+    {
+        let mut stdin = child.stdin.take().expect("piped stdin");
+        for frame in frames {
+            if frame.len() != width * height * 3 {
+                let _ = child.kill();
+                return Err(format!(
+                    "a frame of {} bytes is not {width}x{height} RGB",
+                    frame.len()
+                ));
+            }
+            if let Err(e) = stdin.write_all(frame) {
+                let _ = child.kill();
+                return Err(format!("writing frames to ffmpeg: {e}"));
+            }
+        }
+    }
+    let output = child
+        .wait_with_output()
+        .map_err(|e| format!("waiting for ffmpeg: {e}"))?;
+    if !output.status.success() {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(format!(
+            "ffmpeg failed ({}): {}",
+            output.status,
+            String::from_utf8_lossy(&output.stderr).trim()
+        ));
+    }
+    std::fs::rename(&tmp, out).map_err(|e| format!("renaming {}: {e}", tmp.display()))
 }

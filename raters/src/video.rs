@@ -18,13 +18,11 @@
 //! (`mlrl-bench --bin render`), encoding well under that; see the test
 //! `raters/tests/video.rs` and `mlrl-bench --bin render` for measured figures.
 
-use mlrl_actors::render::{default_camera, Renderer, HEIGHT, WIDTH};
+use mlrl_actors::render::{default_camera, encode_video, Renderer, VideoFormat, HEIGHT, WIDTH};
 use mlrl_actors::Env;
 use mlrl_shared::segments_file::{valid_id, SegmentRecord};
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -197,7 +195,8 @@ fn render_frames_with(
 }
 
 /// Encodes RGB frames as VP9 WebM at `fps` with `ffmpeg` (which must be on
-/// PATH: scripts/setup.sh installs it), via a temporary file renamed to `out`.
+/// PATH: scripts/setup.sh installs it), via a temporary file renamed to `out`
+/// ([`mlrl_actors::render::encode_video`]).
 pub fn encode_webm(
     frames: &[Vec<u8>],
     width: usize,
@@ -205,46 +204,5 @@ pub fn encode_webm(
     fps: f64,
     out: &Path,
 ) -> Result<(), String> {
-    let tmp = out.with_extension("webm.part");
-    let mut child = Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y"])
-        .args(["-f", "rawvideo", "-pix_fmt", "rgb24"])
-        .args(["-s", &format!("{width}x{height}"), "-r", &format!("{fps}")])
-        .args(["-i", "-", "-an"])
-        .args(["-c:v", "libvpx-vp9", "-b:v", "0", "-crf", "33"])
-        .args(["-deadline", "realtime", "-cpu-used", "8", "-row-mt", "1"])
-        .args(["-pix_fmt", "yuv420p", "-f", "webm"])
-        .arg(&tmp)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| format!("cannot start ffmpeg (run scripts/setup.sh to install it): {e}"))?;
-    {
-        let mut stdin = child.stdin.take().expect("piped stdin");
-        for frame in frames {
-            if frame.len() != width * height * 3 {
-                return Err(format!(
-                    "a frame of {} bytes is not {width}x{height} RGB",
-                    frame.len()
-                ));
-            }
-            if let Err(e) = stdin.write_all(frame) {
-                let _ = child.kill();
-                return Err(format!("writing frames to ffmpeg: {e}"));
-            }
-        }
-    }
-    let output = child
-        .wait_with_output()
-        .map_err(|e| format!("waiting for ffmpeg: {e}"))?;
-    if !output.status.success() {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(format!(
-            "ffmpeg failed ({}): {}",
-            output.status,
-            String::from_utf8_lossy(&output.stderr).trim()
-        ));
-    }
-    std::fs::rename(&tmp, out).map_err(|e| format!("renaming {}: {e}", tmp.display()))
+    encode_video(frames, width, height, fps, out, VideoFormat::WebM)
 }

@@ -691,9 +691,10 @@ impl Default for EvalConfig {
 }
 
 impl RunConfig {
-    /// The name a run gets when the config gives none: `<task>-seed<seed>`.
+    /// The name a run gets when the config gives none:
+    /// `<task>-<algorithm>-seed<seed>`, e.g. `walker-walk-rbrl-kl-seed3`.
     pub fn default_name(&self) -> String {
-        format!("{}-seed{}", self.task, self.seed)
+        format!("{}-{}-seed{}", self.task, self.algorithm.name(), self.seed)
     }
 }
 

@@ -4,7 +4,7 @@
 //! ```text
 //! mlrl train --config configs/cartpole-balance.toml [--set K=V ...] [--runs runs]
 //! mlrl train --task walker-walk --algo rbrl-kl --seed 3  # configs/walker-walk.toml
-//! mlrl train --run-dir runs/cartpole-balance-seed0      # the run's own config.toml
+//! mlrl train --run-dir runs/cartpole-balance-rbrl-kl-seed0  # the run's own config.toml
 //! ```
 //!
 //! `--task`, `--algo` and `--seed` are `--set run.task=...`, `run.algorithm`

@@ -43,6 +43,18 @@ pub fn mlrl(args: &[&str]) -> Output {
         .expect("start mlrl")
 }
 
+/// The directory a `configs/cartpole-balance.toml` run with these `--set`s
+/// gets under `--runs`: `cartpole-balance-<algorithm>-seed<seed>`, from the
+/// last `run.algorithm=` and `run.seed=` (the defaults rbrl-kl and 0).
+pub fn run_name(sets: &[&str]) -> String {
+    let last = |key: &str| sets.iter().rev().find_map(|s| s.strip_prefix(key));
+    format!(
+        "cartpole-balance-{}-seed{}",
+        last("run.algorithm=").unwrap_or("rbrl-kl"),
+        last("run.seed=").unwrap_or("0")
+    )
+}
+
 /// A fresh scratch folder under target/, unique per test.
 pub fn scratch(name: &str) -> PathBuf {
     let dir = repo().join("target/test-scratch").join(name);

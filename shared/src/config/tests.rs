@@ -49,7 +49,7 @@ fn base_toml_is_the_defaults() {
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/base.toml");
     let c = Config::load(&base, &sets(&["run.task=walker-walk"])).unwrap();
     let mut expected = walker();
-    expected.run.name = Some("walker-walk-seed0".into());
+    expected.run.name = Some("walker-walk-rbrl-kl-seed0".into());
     assert_eq!(c, expected);
     walker().validate().unwrap();
     // Without a task it does not load: base.toml leaves run.task out on purpose.
@@ -91,7 +91,7 @@ fn a_minimal_file_gets_the_defaults_and_a_derived_name() {
     let mut expected = Config::default();
     expected.run.task = "finger-spin".into();
     expected.run.seed = 7;
-    expected.run.name = Some("finger-spin-seed7".into());
+    expected.run.name = Some("finger-spin-rbrl-kl-seed7".into());
     assert_eq!(c, expected);
     let named = load_text("named", &format!("{WALKER}name = \"mine\"\n"), &[]).unwrap();
     assert_eq!(named.run.name.as_deref(), Some("mine"));
@@ -292,9 +292,16 @@ fn overrides_set_numbers_lists_bools_and_strings() {
     assert_eq!(c.ppo.learning_rate, 1.0);
     // The rest of the section stays as it was.
     assert_eq!(c.ppo.value_hidden, vec![256, 256, 256]);
-    // The derived name follows overridden task and seed.
+    // The derived name follows overridden task, algorithm and seed.
     let c = load_text("override-name", WALKER, &["run.seed=3"]).unwrap();
-    assert_eq!(c.run.name.as_deref(), Some("walker-walk-seed3"));
+    assert_eq!(c.run.name.as_deref(), Some("walker-walk-rbrl-kl-seed3"));
+    let c = load_text(
+        "override-algo",
+        WALKER,
+        &["run.algorithm=ppo", "run.seed=3"],
+    )
+    .unwrap();
+    assert_eq!(c.run.name.as_deref(), Some("walker-walk-ppo-seed3"));
 }
 
 #[test]
