@@ -1,7 +1,8 @@
 //! `mlrl`: the command-line front end. Each subcommand lives in `commands/`.
 //!
 //! Exit status: 0 on success, 2 for bad input (the message names the field or
-//! value and what was expected), 1 for anything else.
+//! value and what was expected), 1 for anything else. Logging:
+//! `mlrl_shared::logging` (`RUST_LOG`, `-q`, `-v`).
 
 mod commands;
 mod report;
@@ -19,6 +20,14 @@ use std::process::ExitCode;
     about = "Rating-based RL (RbRL, RbRL-KL) on DeepMind Control tasks"
 )]
 struct Cli {
+    /// Say less: warnings and errors only (RUST_LOG=warn, for the processes
+    /// this command starts too).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    /// Say more: -v debug, -vv trace (RUST_LOG=debug or trace). Without
+    /// either flag RUST_LOG applies, `info` when it is unset.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -55,6 +64,20 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let level = match (cli.quiet, cli.verbose) {
+        (true, _) => Some("warn"),
+        (false, 0) => None,
+        (false, 1) => Some("debug"),
+        (false, _) => Some("trace"),
+    };
+    if let Some(level) = level {
+        // Before any thread starts; the learner, actors and raters inherit it.
+        std::env::set_var("RUST_LOG", level);
+    }
+    if let Err(e) = mlrl_shared::logging::init() {
+        eprintln!("mlrl: error: {e}");
+        return ExitCode::from(2);
+    }
     let result = match cli.command {
         Command::Config(args) => commands::config::run(args),
         Command::Replay(args) => commands::replay::run(args),

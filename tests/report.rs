@@ -323,7 +323,9 @@ fn without_rsvg_convert_the_svgs_are_written_and_a_warning_says_so() {
         Some(empty.to_str().unwrap()),
     ));
     assert!(
-        stderr.contains("warning: PNGs skipped, SVGs written: rsvg-convert could not be started"),
+        stderr.contains(
+            "WARN mlrl report: PNGs skipped, SVGs written: rsvg-convert could not be started"
+        ),
         "{stderr}"
     );
     assert!(stdout.contains("(SVG only)"), "{stdout}");
@@ -408,7 +410,7 @@ fn a_bad_eval_csv_is_listed_as_broken_or_with_strict_an_error() {
         "{stdout}"
     );
     assert!(
-        stderr.contains("warning: listing run nested/bad as broken:"),
+        stderr.contains("WARN mlrl report: listing run nested/bad as broken:"),
         "{stderr}"
     );
     assert!(stderr.contains("nested/bad/eval.csv: line 3"), "{stderr}");

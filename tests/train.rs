@@ -148,3 +148,72 @@ fn task_algo_and_seed_are_shortcuts_for_their_sets() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("need a config"), "{}", stderr(&out));
 }
+
+/// `mlrl train` with the global flags (or `RUST_LOG`) in front.
+fn train_with(flags: &[&str], log: Option<&str>, runs: &str) -> std::process::Output {
+    let mut args: Vec<String> = flags.iter().map(|s| s.to_string()).collect();
+    args.extend(
+        [
+            "train",
+            "--config",
+            "configs/cartpole-balance.toml",
+            "--runs",
+            runs,
+        ]
+        .map(String::from),
+    );
+    // PPO, so that the learner (a process of its own) logs too.
+    args.extend(sets(&[
+        "run.algorithm=ppo",
+        "ppo.epochs=1",
+        "ppo.policy_hidden=[16,16]",
+        "ppo.value_hidden=[16,16]",
+    ]));
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_mlrl"));
+    cmd.args(&args).env_remove("RUST_LOG");
+    if let Some(filter) = log {
+        cmd.env("RUST_LOG", filter);
+    }
+    cmd.output().expect("start mlrl")
+}
+
+#[test]
+fn logs_have_levels_that_flags_and_rust_log_choose() {
+    let dir = scratch("train-logging");
+    // The default (info): the learner's progress reaches stderr with its level.
+    let out = train_with(&[], None, dir.join("info").to_str().unwrap());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("INFO mlrl train: cartpole-balance-ppo-seed0"),
+        "{err}"
+    );
+    assert!(
+        err.contains("INFO mlrl-learner: 0 steps: eval return"),
+        "{err}"
+    );
+    // -q: warnings and errors only, from mlrl and from the learner and
+    // actors it starts.
+    let out = train_with(&["-q"], None, dir.join("quiet").to_str().unwrap());
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("INFO"), "{}", stderr(&out));
+    // RUST_LOG=warn alike; a RUST_LOG that does not parse is bad input.
+    let out = train_with(&[], Some("warn"), dir.join("warn").to_str().unwrap());
+    assert!(
+        out.status.success() && !stderr(&out).contains("INFO"),
+        "{}",
+        stderr(&out)
+    );
+    let out = train_with(
+        &[],
+        Some("mlrl=notalevel"),
+        dir.join("bad").to_str().unwrap(),
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("RUST_LOG=\"mlrl=notalevel\""),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!dir.join("bad").exists(), "nothing was trained");
+}

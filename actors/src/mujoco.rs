@@ -71,11 +71,11 @@ fn on_message(message: &MjLogMessage) {
     let sep = if body.is_empty() { "" } else { ": " };
     match message.level() {
         MjtLogLevel::mjLOG_ERROR => {
-            eprintln!("mujoco error: {}{sep}{body}", message.subject())
+            tracing::error!("mujoco: {}{sep}{body}", message.subject())
         }
         MjtLogLevel::mjLOG_WARNING => {
             WARNINGS.fetch_add(1, Ordering::Relaxed);
-            eprintln!("mujoco warning: {}{sep}{body}", message.subject());
+            tracing::warn!("mujoco: {}{sep}{body}", message.subject());
         }
         _ => {}
     }

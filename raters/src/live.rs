@@ -232,7 +232,7 @@ impl LiveSink {
                 .get(&ack.refused_seq)
                 .map(|(_, id)| format!(" (segment {id})"))
                 .unwrap_or_default();
-            eprintln!(
+            tracing::warn!(
                 "mlrl-rater: the learner refused rating {}{what}: {}",
                 ack.refused_seq,
                 ack.reason()

@@ -209,7 +209,7 @@ impl Feed for FileFeed {
         let new = match self.first.take() {
             Some(first) => first,
             None => self.source.poll().unwrap_or_else(|e| {
-                eprintln!("mlrl-rater: {e} (keeping the segments read before)");
+                tracing::warn!("mlrl-rater: {e} (keeping the segments read before)");
                 Vec::new()
             }),
         };
@@ -240,7 +240,7 @@ impl Feed for LiveFeed<'_> {
             return Ok(Round::Idle(end));
         };
         let new = queries.poll().unwrap_or_else(|e| {
-            eprintln!("mlrl-rater: {e}");
+            tracing::warn!("mlrl-rater: {e}");
             Vec::new()
         });
         Ok(Round::Work { new, sink, end })

@@ -121,7 +121,7 @@ fn render_thread(
         let state = match result {
             Ok(render_s) => {
                 // Query to video: what a person waits for a new segment.
-                eprintln!(
+                tracing::info!(
                     "mlrl-rater: video of segment {} ready {:.2} s after it was asked for \
                      ({:.2} s waiting, {render_s:.2} s rendering, {:.2} s encoding)",
                     seg.id,
@@ -133,7 +133,7 @@ fn render_thread(
             }
             Err(e) => {
                 let _ = std::fs::write(dir.join(format!("{}.error", seg.id)), &e);
-                eprintln!("mlrl-rater: video of segment {}: {e}", seg.id);
+                tracing::warn!("mlrl-rater: video of segment {}: {e}", seg.id);
                 VideoStatus::Failed(e)
             }
         };

@@ -3,6 +3,7 @@
 //! validation lives here.
 
 pub mod config;
+pub mod logging;
 pub mod name;
 pub mod obs_norm;
 pub mod policy_file;

@@ -77,10 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if args.strict {
                 return Err(input_error!("{error}").into());
             }
-            eprintln!(
-                "mlrl report: warning: listing run {} as broken: {error}",
-                run.dir
-            );
+            tracing::warn!("mlrl report: listing run {} as broken: {error}", run.dir);
         }
     }
     let cells = gathered.cells();
@@ -337,8 +334,8 @@ impl Png {
             .output();
         match result {
             Ok(o) if o.status.success() => figure.png = Some(format!("curves/{name}.png")),
-            Ok(o) => eprintln!(
-                "mlrl report: warning: {RSVG} failed on {} ({}): {}; the SVG is written",
+            Ok(o) => tracing::warn!(
+                "mlrl report: {RSVG} failed on {} ({}): {}; the SVG is written",
                 svg_path.display(),
                 o.status,
                 String::from_utf8_lossy(&o.stderr).trim()
@@ -348,7 +345,7 @@ impl Png {
                     "{RSVG} could not be started: {e}; it is in Debian's librsvg2-bin, which \
                      scripts/setup.sh installs"
                 );
-                eprintln!("mlrl report: warning: PNGs skipped, SVGs written: {why}");
+                tracing::warn!("mlrl report: PNGs skipped, SVGs written: {why}");
                 self.skipped = Some(why);
             }
         }

@@ -171,7 +171,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let fps = 1.0 / (env.n_sub_steps() as f64 * env.physics().timestep());
         encode_video(&frames, WIDTH, HEIGHT, fps, path, format)
             .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
-        eprintln!(
+        tracing::info!(
             "{} frames of episode 0 at {fps} fps in {}",
             frames.len(),
             path.display()

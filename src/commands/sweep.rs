@@ -179,8 +179,8 @@ fn run_local(args: &Args, todo: &Todo) -> anyhow::Result<()> {
     let processes = todo.max_processes();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     if jobs * processes > cores {
-        eprintln!(
-            "warning: {jobs} jobs × actors.processes {processes} = {} processes on {cores} cores: \
+        tracing::warn!(
+            "{jobs} jobs × actors.processes {processes} = {} processes on {cores} cores: \
              the runs will slow each other down",
             jobs * processes
         );
@@ -189,7 +189,7 @@ fn run_local(args: &Args, todo: &Todo) -> anyhow::Result<()> {
         for r in todo.runs {
             println!("{}\t{}", r.run.index, r.run.name);
         }
-        eprintln!(
+        tracing::info!(
             "sweep {}: {} of {} runs to run, {jobs} at a time (dry run: nothing started)",
             todo.spec.name,
             todo.runs.len(),
@@ -203,7 +203,7 @@ fn run_local(args: &Args, todo: &Todo) -> anyhow::Result<()> {
 fn run_slurm(args: &Args, todo: &Todo) -> anyhow::Result<()> {
     let total = todo.manifest.runs.len();
     if todo.runs.is_empty() {
-        eprintln!(
+        tracing::info!(
             "sweep {}: all {total} runs are done; nothing to submit",
             todo.spec.name
         );
@@ -227,7 +227,7 @@ fn run_slurm(args: &Args, todo: &Todo) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", script_path.display()))?;
     if args.dry_run {
         print!("{script}");
-        eprintln!(
+        tracing::info!(
             "sweep {}: {} of {total} runs in the array; wrote {} (dry run: not submitted)",
             todo.spec.name,
             todo.runs.len(),
@@ -277,7 +277,7 @@ fn finish(end: Finish) -> anyhow::Result<()> {
             )
         }
         Finish::Stopped(signal) => {
-            eprintln!(
+            tracing::info!(
                 "mlrl sweep: stopped by signal {signal}; run the same command again to resume"
             );
             std::process::exit(super::train::EXIT_INTERRUPTED)

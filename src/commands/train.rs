@@ -105,7 +105,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         run.reset_eval()
             .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
     }
-    eprintln!(
+    tracing::info!(
         "mlrl train: {} ({} on {}, seed {}, attempt {attempt}{}) in {}",
         config.run.name.as_deref().unwrap_or(""),
         config.run.algorithm,
@@ -226,7 +226,7 @@ fn learner(run: &RunDir, config: &Config) -> anyhow::Result<()> {
         ))
         .into()),
         Some(LEARNER_INTERRUPTED) => {
-            eprintln!(
+            tracing::info!(
                 "mlrl train: {} interrupted; train it again to rerun it",
                 run.path.display()
             );
@@ -369,7 +369,7 @@ fn random_baseline(run: &RunDir, config: &Config) -> anyhow::Result<()> {
             return_se: se,
         })
         .with_context(|| format!("writing {}", run.file(run_dir::EVAL).display()))?;
-        eprintln!("mlrl train: {env_steps} steps: return {mean:.2} ± {se:.2}");
+        tracing::info!("mlrl train: {env_steps} steps: return {mean:.2} ± {se:.2}");
     }
     Ok(())
 }

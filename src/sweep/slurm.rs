@@ -182,7 +182,7 @@ pub fn submit(script: &Path, wait: bool) -> anyhow::Result<Submitted> {
     if !job.is_empty() {
         println!("{job}");
         let waiting = if wait { "; waiting for it to end" } else { "" };
-        eprintln!("submitted job array {job} ({}){waiting}", script.display());
+        tracing::info!("submitted job array {job} ({}){waiting}", script.display());
     }
     let status = child.wait()?;
     if job.is_empty() {

@@ -51,6 +51,10 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    if let Err(e) = mlrl_shared::logging::init() {
+        eprintln!("mlrl-actor {}: error: {e}", args.index);
+        return ExitCode::from(2);
+    }
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

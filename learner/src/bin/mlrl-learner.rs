@@ -35,6 +35,10 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    if let Err(e) = mlrl_shared::logging::init() {
+        eprintln!("mlrl-learner: error: {e}");
+        return ExitCode::from(2);
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&stop)) {
@@ -61,7 +65,7 @@ fn main() -> ExitCode {
         }
         Ok(Outcome::Interrupted) => {
             status.state = State::Interrupted;
-            eprintln!(
+            tracing::info!(
                 "mlrl-learner: interrupted; mlrl train --run-dir {} resumes it from its last checkpoint",
                 run.path.display()
             );

@@ -260,7 +260,7 @@ impl MetricsWriter {
                     },
                 ));
             }
-            None => eprintln!(
+            None => tracing::info!(
                 "mlrl-learner: {env_steps}/{total} steps  {sps:.0} steps/s  train return {train:.1}{}  ETA {eta}",
                 if eval.is_finite() { format!("  eval {eval:.1}") } else { String::new() },
             ),

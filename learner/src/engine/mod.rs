@@ -101,7 +101,7 @@ fn cpu_kernels(kernels: CpuKernels) -> anyhow::Result<()> {
         );
     }
     if kernels != CpuKernels::Native {
-        eprintln!("mlrl-learner: CPU kernels pinned to {kernels:?} (learner.cpu_kernels)");
+        tracing::info!("mlrl-learner: CPU kernels pinned to {kernels:?} (learner.cpu_kernels)");
     }
     Ok(())
 }
@@ -311,7 +311,7 @@ impl<'a> Learner<'a> {
                     .context("a rating run's checkpoint without its rating state")?;
                 let mut r = Ratings::resume(config, &names, &run.path, dims, saved)?;
                 r.model.load(reward_file).map_err(anyhow::Error::msg)?;
-                eprintln!(
+                tracing::info!(
                     "mlrl-learner: resuming from {} ({} ratings stored after it to take again)",
                     dir.display(),
                     r.link.replay_left()
@@ -384,7 +384,7 @@ impl<'a> Learner<'a> {
                     .filter(|r| r.env_steps > 0)
                     .map(|r| r.return_mean)
                     .fold(f64::NEG_INFINITY, f64::max);
-                eprintln!(
+                tracing::info!(
                     "mlrl-learner: resuming at {} steps (iteration {}) from {}",
                     s.env_steps,
                     s.version,
@@ -394,7 +394,7 @@ impl<'a> Learner<'a> {
             _ => {
                 // Evaluation at 0 steps, as every baseline has one.
                 let eval0 = learner.evaluate()?;
-                eprintln!("mlrl-learner: 0 steps: eval return {eval0:.1}");
+                tracing::info!("mlrl-learner: 0 steps: eval return {eval0:.1}");
             }
         }
         Ok((learner, procs, logs))
@@ -468,11 +468,13 @@ impl<'a> Learner<'a> {
                 let reward = self.ratings.as_ref().map(|r| &r.model);
                 let wait = Duration::from_secs(10);
                 match checkpoint::write(self.run, &p, &self.ppo, reward, k, wait) {
-                    Ok(_) => eprintln!(
+                    Ok(_) => tracing::info!(
                         "mlrl-learner: stopped; checkpoint at {} steps",
                         self.env_steps
                     ),
-                    Err(e) => eprintln!("mlrl-learner: stopped without a new checkpoint: {e:#}"),
+                    Err(e) => {
+                        tracing::warn!("mlrl-learner: stopped without a new checkpoint: {e:#}")
+                    }
                 }
                 return Ok(None);
             }
@@ -505,7 +507,7 @@ impl<'a> Learner<'a> {
             let size =
                 checkpoint::write(self.run, &p, &self.ppo, reward, k, Duration::from_secs(60))?;
             self.checkpoint_s = t.elapsed().as_secs_f64();
-            eprintln!(
+            tracing::info!(
                 "mlrl-learner: checkpoint at {} steps: {:.1} MB in {:.2} s",
                 p.env_steps,
                 size as f64 / 1e6,
@@ -551,7 +553,7 @@ impl<'a> Learner<'a> {
                     procs.actors.check()?;
                     pool::check_rater(&mut procs.rater)?;
                     if last_note.elapsed() > Duration::from_secs(30) {
-                        eprintln!(
+                        tracing::info!(
                             "mlrl-learner: waiting for {} ratings of round {} (mlrl rater ... --run-dir {})",
                             r.pending(),
                             r.rounds(),
@@ -562,7 +564,7 @@ impl<'a> Learner<'a> {
                     std::thread::sleep(Duration::from_millis(20));
                 }
                 if stop.load(Ordering::Relaxed) {
-                    eprintln!(
+                    tracing::info!(
                         "mlrl-learner: stopped during rating round {}: a resume starts from the last checkpoint",
                         r.rounds()
                     );
@@ -574,13 +576,13 @@ impl<'a> Learner<'a> {
         if r.round_complete() {
             let stats = self.obs.stats();
             let report: RoundReport = r.finish_round(stats.mean(), stats.var())?;
-            eprintln!(
+            tracing::info!(
                 "mlrl-learner: round {}: {} ratings (classes {:?}), reward model fitted in {:.1} s, r = {:.3} on fresh segments",
                 report.round, r.feedback.len(), report.class_counts, report.fit_s, report.pearson
             );
             if let Some(only) = one_class(&report.class_counts) {
-                eprintln!(
-                    "mlrl-learner: warning: every rating so far is class {only}: the reward model \
+                tracing::warn!(
+                    "mlrl-learner: every rating so far is class {only}: the reward model \
                      has nothing to tell apart and is not fitted; PPO {} (with the simulated \
                      rater, [simulated_rater] range or calibration bins the returns this policy \
                      reaches)",

@@ -154,6 +154,10 @@ struct ExportArgs {
 
 fn main() {
     let cli = Cli::parse();
+    if let Err(e) = mlrl_shared::logging::init() {
+        eprintln!("mlrl-rater: {e}");
+        std::process::exit(2);
+    }
     let result = match cli.command {
         Command::Web(args) => run_web(args),
         Command::Simulated(args) => run_simulated(args),
@@ -217,7 +221,7 @@ fn run_web(args: WebArgs) -> anyhow::Result<()> {
     out.flush()?;
     drop(out);
     let c = running.app.store().counts()?;
-    eprintln!(
+    tracing::info!(
         "mlrl-rater: segments: {}, waiting for ratings: {}; ratings are kept in {}; progress at {}stats",
         c.segments,
         c.waiting,
@@ -268,7 +272,7 @@ fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
         let (tally, end) = simulated::run_live(&opts, config.clone(), &who, wait, every, &stop)?;
         match end {
             LiveEnd::NotLive if run.join(SEGMENTS).is_file() => {
-                eprintln!(
+                tracing::info!(
                     "mlrl-rater: no live training of {}: rating its {SEGMENTS}",
                     run.display()
                 );
@@ -338,6 +342,6 @@ fn run_export(args: ExportArgs) -> anyhow::Result<()> {
             n
         }
     };
-    eprintln!("mlrl-rater: exported {n} ratings from {}", db.display());
+    tracing::info!("mlrl-rater: exported {n} ratings from {}", db.display());
     Ok(())
 }

@@ -76,7 +76,7 @@ impl QuerySource for Both<'_> {
                 Ok(a)
             }
             (Ok(a), Err(e)) | (Err(e), Ok(a)) => {
-                eprintln!("mlrl-rater: {e}");
+                tracing::warn!("mlrl-rater: {e}");
                 Ok(a)
             }
             (Err(e), Err(f)) => Err(InputError(format!("{e}; {f}"))),

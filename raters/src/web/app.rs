@@ -95,13 +95,13 @@ impl App {
             match (store.counts(), store.alpha()) {
                 (Ok(c), Ok(a)) => stats::MetricsRow::new(&c, a),
                 (Err(e), _) | (_, Err(e)) => {
-                    eprintln!("mlrl-rater: metrics: {e}");
+                    tracing::error!("mlrl-rater: metrics: {e}");
                     return;
                 }
             }
         };
         if let Err(e) = row.append(&self.settings.metrics_path) {
-            eprintln!(
+            tracing::error!(
                 "mlrl-rater: cannot append to {}: {e}",
                 self.settings.metrics_path.display()
             );

@@ -21,7 +21,7 @@ pub fn pump(
 ) -> anyhow::Result<()> {
     match source.poll() {
         Ok(new) => app.add_segments(new)?,
-        Err(e) => eprintln!("mlrl-rater: {e} (keeping the segments read before)"),
+        Err(e) => tracing::warn!("mlrl-rater: {e} (keeping the segments read before)"),
     }
     ends::deliver(app.store(), sink)
 }
@@ -44,7 +44,7 @@ pub fn pump_forever(
     loop {
         let state = match link.as_mut().map(Link::update) {
             Some(Err(e)) => {
-                eprintln!("mlrl-rater: {e:#}");
+                tracing::warn!("mlrl-rater: {e:#}");
                 None
             }
             Some(Ok(s)) => Some(s),
@@ -59,7 +59,7 @@ pub fn pump_forever(
             None => pump(app, source.as_mut(), sink.as_mut()),
         };
         if let Err(e) = pumped {
-            eprintln!("mlrl-rater: {e:#}");
+            tracing::warn!("mlrl-rater: {e:#}");
         }
         if let (Some(RunState::Ended(_)), Some(l)) = (state, link.as_mut()) {
             // After a last delivery: the training is over.

@@ -159,7 +159,7 @@ fn store_err(e: StoreError) -> ApiError {
 }
 
 fn db(e: StoreError) -> ApiError {
-    eprintln!("mlrl-rater: {e}");
+    tracing::error!("mlrl-rater: {e}");
     ApiError::new(
         500,
         "the rating database failed; the error is in the rater's log",
@@ -336,7 +336,7 @@ fn stats_now(app: &App) -> Result<StatsNow, ApiError> {
     let s = app.store();
     let run = crate::ends::run_dir_of_store(s.path()).map(|dir| {
         stats::run_progress(&dir).unwrap_or_else(|e| {
-            eprintln!("mlrl-rater: {e}");
+            tracing::error!("mlrl-rater: {e}");
             None
         })
     });
@@ -518,7 +518,7 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
         }
         VideoStatus::Failed(e) => {
             // The reason names files and ffmpeg's output: for the log only.
-            eprintln!("mlrl-rater: the video of {id} could not be made: {e}");
+            tracing::error!("mlrl-rater: the video of {id} could not be made: {e}");
             return Err(ApiError::new(
                 500,
                 "this clip could not be made into a video; the reason is in the rater's log",
@@ -530,7 +530,7 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
     match std::fs::symlink_metadata(&path) {
         Ok(m) if m.file_type().is_file() => {}
         _ => {
-            eprintln!(
+            tracing::error!(
                 "mlrl-rater: {} is not a plain file: not served",
                 path.display()
             );
@@ -538,7 +538,7 @@ fn video(app: &App, req: &Incoming, name: &str) -> Result<Reply, ApiError> {
         }
     }
     let bytes = std::fs::read(&path).map_err(|e| {
-        eprintln!("mlrl-rater: reading the video of {id}: {e}");
+        tracing::error!("mlrl-rater: reading the video of {id}: {e}");
         ApiError::new(500, "the clip's video could not be read")
     })?;
     let len = bytes.len();

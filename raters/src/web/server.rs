@@ -181,7 +181,7 @@ async fn accept_loop(
                 Err(e) => {
                     // Out of file descriptors, a connection reset before
                     // accept: wait a little and go on.
-                    eprintln!("mlrl-rater: accept: {e}");
+                    tracing::error!("mlrl-rater: accept: {e}");
                     tokio::time::sleep(Duration::from_millis(50)).await;
                     continue;
                 }
@@ -512,9 +512,9 @@ async fn respond(
     };
     if let Some(held) = logged {
         if held > 0 {
-            eprintln!("mlrl-rater: ({held} more 4xx answers were not logged)");
+            tracing::info!("mlrl-rater: ({held} more 4xx answers were not logged)");
         }
-        eprintln!(
+        tracing::info!(
             "mlrl-rater: {method} {} -> {} {}",
             path.chars().take(200).collect::<String>(),
             reply.status,

@@ -322,9 +322,10 @@ impl Link {
                 }
                 Err(reason) => {
                     self.refused += 1;
-                    eprintln!(
+                    tracing::warn!(
                         "mlrl-learner: refused rating {} of source {:x}: {reason}",
-                        m.seq, m.source
+                        m.seq,
+                        m.source
                     );
                     let ack = AckMsg::new(m.source, m.seq, Some((m.seq, &reason)));
                     self.end.publish_ack(&ack)?;
@@ -337,7 +338,7 @@ impl Link {
         }
         if !limited.is_empty() && self.limits.told.is_none_or(|t| t.elapsed().as_secs() >= 1) {
             self.limits.told = Some(Instant::now());
-            eprintln!(
+            tracing::warn!(
                 "mlrl-learner: rate limited {} source(s) sending refused ratings ({} left unjudged so far)",
                 limited.len(),
                 self.limits.limited
