@@ -23,7 +23,6 @@ use mlrl_actors::Env;
 use mlrl_shared::segments_file::{valid_id, SegmentRecord};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -43,7 +42,7 @@ pub enum VideoStatus {
 /// Renders and encodes segment videos in a background thread; see the module docs.
 pub struct VideoCache {
     dir: PathBuf,
-    jobs: Mutex<mpsc::Sender<(SegmentRecord, Instant)>>,
+    jobs: crossbeam_channel::Sender<(SegmentRecord, Instant)>,
     status: Arc<Mutex<HashMap<String, VideoStatus>>>,
 }
 
@@ -51,7 +50,7 @@ impl VideoCache {
     /// A cache in `dir` (created if needed) with its render thread.
     pub fn new(dir: &Path) -> std::io::Result<VideoCache> {
         std::fs::create_dir_all(dir)?;
-        let (tx, rx) = mpsc::channel::<(SegmentRecord, Instant)>();
+        let (tx, rx) = crossbeam_channel::unbounded::<(SegmentRecord, Instant)>();
         let status = Arc::new(Mutex::new(HashMap::new()));
         let (thread_dir, thread_status) = (dir.to_path_buf(), Arc::clone(&status));
         std::thread::Builder::new()
@@ -59,7 +58,7 @@ impl VideoCache {
             .spawn(move || render_thread(&thread_dir, rx, &thread_status))?;
         Ok(VideoCache {
             dir: dir.to_path_buf(),
-            jobs: Mutex::new(tx),
+            jobs: tx,
             status,
         })
     }
@@ -79,11 +78,7 @@ impl VideoCache {
             .expect("video status lock")
             .insert(seg.id.clone(), VideoStatus::Queued);
         // The thread only ends if this cache is dropped, so the send succeeds.
-        let _ = self
-            .jobs
-            .lock()
-            .expect("video jobs lock")
-            .send((seg.clone(), Instant::now()));
+        let _ = self.jobs.send((seg.clone(), Instant::now()));
     }
 
     /// The finished video's path, if it is ready.
@@ -111,7 +106,7 @@ impl VideoCache {
 /// The render thread: one (env, renderer) per task, reused across segments.
 fn render_thread(
     dir: &Path,
-    jobs: mpsc::Receiver<(SegmentRecord, Instant)>,
+    jobs: crossbeam_channel::Receiver<(SegmentRecord, Instant)>,
     status: &Mutex<HashMap<String, VideoStatus>>,
 ) {
     let mut renderers: HashMap<String, (Env, Renderer)> = HashMap::new();

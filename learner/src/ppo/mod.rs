@@ -18,13 +18,13 @@ mod tests;
 use crate::adam::{fused_step, owned_cpu, Adam, StepArgs};
 use crate::batch::Batch;
 use anyhow::{anyhow, bail, Context};
+use crossbeam_channel::{Receiver, Sender};
 use mlrl_shared::config::{PpoConfig, Schedule};
 use mlrl_shared::seeding::Rng;
 use nets::{to_vec, MlpVars};
 use rand::seq::SliceRandom;
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::mpsc::{Receiver, SyncSender};
 use tch::{nn, Device, Kind, Tensor};
 
 /// ln √(2π).
@@ -709,7 +709,7 @@ enum ValueHalf {
     },
     /// On a thread of its own (scoped to one update), fed through channels.
     Thread {
-        jobs: SyncSender<ValueJob>,
+        jobs: Sender<ValueJob>,
         done: Receiver<Option<Tensor>>,
     },
 }
@@ -741,8 +741,8 @@ impl ValueHalf {
         threads: i32,
         adam_range: [Tensor; 4],
     ) -> ValueHalf {
-        let (jobs, job_rx) = std::sync::mpsc::sync_channel::<ValueJob>(1);
-        let (done_tx, done) = std::sync::mpsc::sync_channel(1);
+        let (jobs, job_rx) = crossbeam_channel::bounded::<ValueJob>(1);
+        let (done_tx, done) = crossbeam_channel::bounded(1);
         let vf = vf.shallow_clone();
         scope.spawn(move || {
             tch::set_num_threads(threads);
