@@ -212,11 +212,5 @@ print(json.dumps({
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let probe = Command::new("ffprobe")
-        .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
-        .args(["-show_entries", "stream=nb_read_frames", "-of", "csv=p=0"])
-        .arg(&video)
-        .output()
-        .expect("ffprobe runs (scripts/setup.sh test installs ffmpeg)");
-    assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "25");
+    assert_eq!(common::probe_video(&video).0, 25);
 }

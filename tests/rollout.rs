@@ -58,36 +58,6 @@ fn lines_are_episode_return_length() {
     }
 }
 
-/// `ffprobe`'s frame count, frame rate and duration of a video's stream.
-pub fn probe_video(path: &std::path::Path) -> (u64, f64, f64) {
-    let out = std::process::Command::new("ffprobe")
-        .args(["-v", "error", "-select_streams", "v:0", "-count_frames"])
-        .args([
-            "-show_entries",
-            "stream=nb_read_frames,avg_frame_rate,codec_name",
-        ])
-        .args(["-show_entries", "format=duration", "-of", "json"])
-        .arg(path)
-        .output()
-        .expect("ffprobe runs (scripts/setup.sh test installs ffmpeg)");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let stream = &v["streams"][0];
-    let frames = stream["nb_read_frames"].as_str().unwrap().parse().unwrap();
-    let (num, den) = stream["avg_frame_rate"]
-        .as_str()
-        .unwrap()
-        .split_once('/')
-        .unwrap();
-    let fps = num.parse::<f64>().unwrap() / den.parse::<f64>().unwrap();
-    let duration = v["format"]["duration"].as_str().unwrap().parse().unwrap();
-    (frames, fps, duration)
-}
-
 #[test]
 fn a_video_has_a_frame_per_step_at_the_control_rate() {
     let dir = scratch("rollout-video");
@@ -121,7 +91,7 @@ fn a_video_has_a_frame_per_step_at_the_control_rate() {
         .collect();
     assert_eq!(lengths, [30, 30], "--max-steps ends each episode");
     // Episode 0 only: 30 frames at cartpole's 100 Hz control rate, 0.3 s.
-    let (frames, fps, duration) = probe_video(&video);
+    let (frames, fps, duration) = common::probe_video(&video);
     assert_eq!(frames, 30);
     assert!((fps - 100.0).abs() < 1e-9, "{fps} fps");
     assert!((duration - 0.3).abs() < 0.02, "{duration} s");

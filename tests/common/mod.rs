@@ -154,3 +154,33 @@ pub fn metrics_without_time(path: &Path) -> Vec<Vec<String>> {
         }))
         .collect()
 }
+
+/// `ffprobe`'s frame count, frame rate and duration of a video's stream.
+pub fn probe_video(path: &std::path::Path) -> (u64, f64, f64) {
+    let out = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v:0", "-count_frames"])
+        .args([
+            "-show_entries",
+            "stream=nb_read_frames,avg_frame_rate,codec_name",
+        ])
+        .args(["-show_entries", "format=duration", "-of", "json"])
+        .arg(path)
+        .output()
+        .expect("ffprobe runs (scripts/setup.sh test installs ffmpeg)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let stream = &v["streams"][0];
+    let frames = stream["nb_read_frames"].as_str().unwrap().parse().unwrap();
+    let (num, den) = stream["avg_frame_rate"]
+        .as_str()
+        .unwrap()
+        .split_once('/')
+        .unwrap();
+    let fps = num.parse::<f64>().unwrap() / den.parse::<f64>().unwrap();
+    let duration = v["format"]["duration"].as_str().unwrap().parse().unwrap();
+    (frames, fps, duration)
+}
