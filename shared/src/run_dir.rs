@@ -400,38 +400,48 @@ pub fn keep_rows_upto(path: &Path, column: &str, max: f64) -> Result<(), InputEr
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
         Err(e) => return Err(input_error!("cannot read {}: {e}", path.display())),
     };
-    let mut lines = text.lines();
-    let Some(header) = lines.next() else {
+    // A last row without its newline was cut short (a crash, a full disk):
+    // only the text up to the last newline is read.
+    let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(whole.as_bytes());
+    let mut records = reader.records();
+    let Some(header) = records.next() else {
         return Ok(());
     };
-    let at = header
-        .split(',')
-        .position(|c| c.trim() == column)
-        .ok_or_else(|| input_error!("{}: no column {column:?} in {header:?}", path.display()))?;
-    let mut out = String::with_capacity(text.len());
-    out.push_str(header);
-    out.push('\n');
-    let rows: Vec<&str> = lines.collect();
-    // A last row without its newline was cut short (a crash, a full disk).
-    let whole = if text.ends_with('\n') {
-        rows.len()
-    } else {
-        rows.len().saturating_sub(1)
+    let header = header.map_err(|e| input_error!("{}: {e}", path.display()))?;
+    let at = header.iter().position(|c| c == column).ok_or_else(|| {
+        input_error!(
+            "{}: no column {column:?} in {:?}",
+            path.display(),
+            header.iter().collect::<Vec<_>>().join(",")
+        )
+    })?;
+    // Rows are kept as they are written: each record's own line of `whole`
+    // (a record's position can be the line ending before it, or a blank line).
+    let line_of = |r: &csv::StringRecord| {
+        let start = r.position().map_or(0, |p| p.byte() as usize);
+        let rest = whole[start..].trim_start_matches(['\r', '\n']);
+        &rest[..rest.find('\n').unwrap_or(rest.len())]
     };
-    for (i, line) in rows[..whole].iter().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let field = line.split(',').nth(at).unwrap_or("").trim();
+    let mut out = String::with_capacity(text.len());
+    out.push_str(line_of(&header).trim_end_matches('\r'));
+    out.push('\n');
+    for record in records {
+        let record = record.map_err(|e| input_error!("{}: {e}", path.display()))?;
+        let field = record.get(at).unwrap_or("");
         let value: f64 = field.parse().map_err(|_| {
             input_error!(
                 "{}: line {}: {column} is {field:?}, not a number",
                 path.display(),
-                i + 2
+                record.position().map_or(0, |p| p.line())
             )
         })?;
         if value <= max {
-            out.push_str(line);
+            out.push_str(line_of(&record).trim_end_matches('\r'));
             out.push('\n');
         }
     }
@@ -479,8 +489,19 @@ mod tests {
             "iteration,env_steps\n1,100\n2,200\n",
             "a row cut short is dropped"
         );
-        fs::write(&path, "iteration\nx\n").unwrap();
-        assert!(keep_rows_upto(&path, "iteration", 2.0).is_err());
+        fs::write(&path, "iteration,env_steps\r\n1,100\r\n\n2,200\n3,300\n").unwrap();
+        keep_rows_upto(&path, "env_steps", 200.0).unwrap();
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "iteration,env_steps\n1,100\n2,200\n",
+            "blank lines and CRLF endings are read as the csv crate reads them"
+        );
+        fs::write(&path, "iteration\n1\nx\n").unwrap();
+        let err = keep_rows_upto(&path, "iteration", 2.0).unwrap_err();
+        assert!(
+            err.to_string().contains("line 3: iteration is \"x\""),
+            "{err}"
+        );
         keep_rows_upto(&d.file("absent.csv"), "iteration", 1.0).unwrap();
         assert!(!d.file("absent.csv").exists());
     }

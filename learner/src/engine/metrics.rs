@@ -18,9 +18,20 @@
 use super::tensorboard::{EventWriter, TB_DIR};
 use mlrl_shared::run_dir::RunDir;
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::Path;
 use std::time::Duration;
+
+/// Every record of a CSV text (the header first), through the `csv` crate;
+/// `path` names the file in errors.
+fn csv_records(text: &str, path: &Path) -> anyhow::Result<Vec<csv::StringRecord>> {
+    csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(text.as_bytes())
+        .records()
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
 
 /// The columns every run writes, in order.
 pub const BASE_COLUMNS: [&str; 19] = [
@@ -92,7 +103,7 @@ pub const TIME_COLUMNS: [&str; 6] = [
 /// Appends rows to `metrics.csv` and to the run's TensorBoard event file,
 /// and shows the progress ([`MetricsWriter::progress`]).
 pub struct MetricsWriter {
-    file: std::fs::File,
+    file: csv::Writer<std::fs::File>,
     progress: Option<Progress>,
     columns: Vec<String>,
     tb: EventWriter,
@@ -113,8 +124,9 @@ impl MetricsWriter {
             .map(|s| s.to_string())
             .chain(extra.iter().cloned())
             .collect();
-        let mut file = std::fs::File::create(path)?;
-        writeln!(file, "{}", columns.join(","))?;
+        let mut file = csv::Writer::from_path(path)?;
+        file.write_record(&columns)?;
+        file.flush()?;
         let run = RunDir::new(path.parent().unwrap_or(Path::new(".")));
         let tb = EventWriter::create(&run.file(TB_DIR))?;
         let mut w = MetricsWriter {
@@ -160,16 +172,20 @@ impl MetricsWriter {
             .collect();
         let text = std::fs::read_to_string(path)
             .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
-        let header = text.lines().next().unwrap_or("");
+        let header = csv_records(&text, path)?
+            .into_iter()
+            .next()
+            .unwrap_or_default();
         anyhow::ensure!(
-            header == columns.join(","),
-            "{}: its header is {header:?}, expected {:?} (a run of another version or config)",
+            header.iter().eq(columns.iter()),
+            "{}: its header is {:?}, expected {:?} (a run of another version or config)",
             path.display(),
+            header.iter().collect::<Vec<_>>().join(","),
             columns.join(",")
         );
         mlrl_shared::run_dir::keep_rows_upto(path, "iteration", iteration as f64)?;
-        let kept = std::fs::read_to_string(path)?;
-        let file = std::fs::OpenOptions::new().append(true).open(path)?;
+        let kept = csv_records(&std::fs::read_to_string(path)?, path)?;
+        let file = csv::Writer::from_writer(std::fs::OpenOptions::new().append(true).open(path)?);
         let run = RunDir::new(path.parent().unwrap_or(Path::new(".")));
         match std::fs::remove_dir_all(run.file(TB_DIR)) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e.into()),
@@ -185,11 +201,11 @@ impl MetricsWriter {
             evals_logged: 0,
             eval_len: u64::MAX,
         };
-        for line in kept.lines().skip(1) {
+        for record in kept.iter().skip(1) {
             let row: BTreeMap<String, f64> = w
                 .columns
                 .iter()
-                .zip(line.split(','))
+                .zip(record.iter())
                 .filter_map(|(c, v)| v.parse().ok().map(|v: f64| (c.clone(), v)))
                 .collect();
             w.log_to_tensorboard(&row)?;
@@ -207,7 +223,7 @@ impl MetricsWriter {
                 _ => String::new(),
             })
             .collect();
-        writeln!(self.file, "{}", cells.join(","))?;
+        self.file.write_record(&cells)?;
         self.file.flush()?;
         self.log_to_tensorboard(row)
     }

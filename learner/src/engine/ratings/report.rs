@@ -2,7 +2,6 @@
 //! `rating_metrics.csv` ([`RoundLog`]), and the statistics they use.
 
 use crate::reward::FitStats;
-use std::io::Write;
 use std::path::Path;
 
 /// What one finished round did, for `rating_metrics.csv`.
@@ -83,19 +82,36 @@ pub const ROUND_METRICS: &str = "rating_metrics.csv";
 
 /// Appends rows to `rating_metrics.csv`.
 pub struct RoundLog {
-    file: std::fs::File,
+    file: csv::Writer<std::fs::File>,
     classes: usize,
 }
 
+/// `rating_metrics.csv`'s columns after `round`, ..., `ratings_round` and
+/// the class counts.
+const ROUND_COLUMNS_AFTER_COUNTS: [&str; 10] = [
+    "fit_epochs",
+    "fit_loss",
+    "fit_accuracy",
+    "fit_balanced_accuracy",
+    "learned",
+    "fit_s",
+    "wait_s",
+    "pearson",
+    "spearman",
+    "selection_score",
+];
+
 impl RoundLog {
     pub fn create(path: &Path, classes: usize) -> std::io::Result<RoundLog> {
-        let mut file = std::fs::File::create(path)?;
-        let counts: Vec<String> = (0..classes).map(|i| format!("class_{i}")).collect();
-        writeln!(
-            file,
-            "round,env_steps,ratings_total,ratings_round,{},fit_epochs,fit_loss,fit_accuracy,fit_balanced_accuracy,learned,fit_s,wait_s,pearson,spearman,selection_score",
-            counts.join(",")
-        )?;
+        let mut file = csv::Writer::from_path(path)?;
+        let header: Vec<String> = ["round", "env_steps", "ratings_total", "ratings_round"]
+            .into_iter()
+            .map(str::to_string)
+            .chain((0..classes).map(|i| format!("class_{i}")))
+            .chain(ROUND_COLUMNS_AFTER_COUNTS.map(str::to_string))
+            .collect();
+        file.write_record(&header)?;
+        file.flush()?;
         Ok(RoundLog { file, classes })
     }
 
@@ -104,7 +120,10 @@ impl RoundLog {
     pub fn resume(path: &Path, classes: usize, env_steps: u64) -> anyhow::Result<RoundLog> {
         mlrl_shared::run_dir::keep_rows_upto(path, "env_steps", env_steps as f64)?;
         let file = std::fs::OpenOptions::new().append(true).open(path)?;
-        Ok(RoundLog { file, classes })
+        Ok(RoundLog {
+            file: csv::Writer::from_writer(file),
+            classes,
+        })
     }
 
     pub fn write(&mut self, env_steps: u64, r: &RoundReport) -> std::io::Result<()> {
@@ -112,10 +131,6 @@ impl RoundLog {
         let avg = |f: &dyn Fn(&crate::reward::MemberFit) -> f64| {
             r.fit.members.iter().map(f).sum::<f64>() / members
         };
-        let counts: Vec<String> = (0..self.classes)
-            .map(|i| r.class_counts.get(i).copied().unwrap_or(0).to_string())
-            .collect();
-        let total: usize = r.class_counts.iter().sum();
         let num = |x: f64| {
             if x.is_finite() {
                 format!("{x}")
@@ -123,23 +138,29 @@ impl RoundLog {
                 String::new()
             }
         };
-        writeln!(
-            self.file,
-            "{},{env_steps},{total},{},{},{},{},{},{},{},{},{},{},{},{}",
-            r.round,
-            r.ratings,
-            counts.join(","),
+        let total: usize = r.class_counts.iter().sum();
+        let row: Vec<String> = [
+            r.round.to_string(),
+            env_steps.to_string(),
+            total.to_string(),
+            r.ratings.to_string(),
+        ]
+        .into_iter()
+        .chain((0..self.classes).map(|i| r.class_counts.get(i).copied().unwrap_or(0).to_string()))
+        .chain([
             num(avg(&|m| m.epochs as f64)),
             num(avg(&|m| m.loss)),
             num(avg(&|m| m.accuracy)),
             num(avg(&|m| m.balanced_accuracy)),
-            r.learned as u8,
+            (r.learned as u8).to_string(),
             num(r.fit_s),
             num(r.wait_s),
             num(r.pearson),
             num(r.spearman),
             num(r.selection_score),
-        )?;
+        ])
+        .collect();
+        self.file.write_record(&row)?;
         self.file.flush()
     }
 }
