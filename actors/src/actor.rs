@@ -59,10 +59,10 @@ pub struct ActorSnapshot {
 
 impl ActorSnapshot {
     pub fn to_bytes(&self) -> Vec<u8> {
-        bincode::serialize(self).expect("an actor snapshot serialises")
+        postcard::to_stdvec(self).expect("an actor snapshot serialises")
     }
     pub fn from_bytes(bytes: &[u8]) -> Result<ActorSnapshot, String> {
-        bincode::deserialize(bytes).map_err(|e| format!("an actor snapshot: {e}"))
+        postcard::from_bytes(bytes).map_err(|e| format!("an actor snapshot: {e}"))
     }
 }
 

@@ -838,11 +838,11 @@ fn load_tree(
         shown: path.to_path_buf(),
     });
 
-    let layer: Layer =
-        toml::from_str(&text).map_err(|e| input_error!("{}: {e}", path.display()))?;
-    let mut tree: Value = text
-        .parse()
-        .map_err(|e| input_error!("{}: {e}", path.display()))?;
+    let layer: Layer = from_toml(&text).map_err(|e| input_error!("{}: {e}", path.display()))?;
+    let mut tree = Value::Table(
+        toml::from_str::<toml::Table>(&text)
+            .map_err(|e| input_error!("{}: {e}", path.display()))?,
+    );
     if let Some(table) = tree.as_table_mut() {
         table.remove("base");
     }
@@ -906,13 +906,25 @@ pub fn override_tree(key: &str, value: Value) -> Result<Value, String> {
     Ok(tree)
 }
 
+/// Deserialises a TOML document; an error names the key path of the value
+/// at fault (`ppo.epochs: TOML parse error at line 4, ...`), which toml's own
+/// message (its line, with a caret under the value) leaves out.
+pub fn from_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
+    let de = toml::Deserializer::parse(text).map_err(|e| e.to_string())?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        match path.as_str() {
+            "." => e.into_inner().to_string(),
+            _ => format!("{path}: {}", e.into_inner()),
+        }
+    })
+}
+
 /// A TOML value (`0.2`, `[64, 64]`, `true`, `"walker-walk"`), or else the text
 /// itself as a string (`walker-walk`).
 fn parse_value(text: &str) -> Value {
-    match format!("v = {text}").parse::<Value>() {
-        Ok(Value::Table(mut table)) if table.len() == 1 => {
-            table.remove("v").expect("the one key is v")
-        }
+    match toml::from_str::<toml::Table>(&format!("v = {text}")) {
+        Ok(mut table) if table.len() == 1 => table.remove("v").expect("the one key is v"),
         _ => Value::String(text.to_string()),
     }
 }

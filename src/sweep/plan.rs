@@ -307,10 +307,9 @@ fn leaves(config: &Config) -> BTreeMap<String, String> {
             }
         }
     }
-    let tree: toml::Value = config
-        .to_toml_string()
-        .parse()
-        .expect("a config's TOML parses");
+    let tree = toml::Value::Table(
+        toml::from_str(&config.to_toml_string()).expect("a config's TOML parses"),
+    );
     let mut out = BTreeMap::new();
     walk("", &tree, &mut out);
     out

@@ -118,7 +118,8 @@ impl Spec {
     /// Checks the text of a sweep file; `path` names it in errors and anchors `base`.
     pub fn parse(text: &str, path: &Path) -> Result<Spec, InputError> {
         let file = path.display();
-        let raw: RawSpec = toml::from_str(text).map_err(|e| input_error!("{file}: {e}"))?;
+        let raw: RawSpec =
+            mlrl_shared::config::from_toml(text).map_err(|e| input_error!("{file}: {e}"))?;
         let err = |msg: String| input_error!("{file}: {msg}");
         check_name("name", &raw.name).map_err(err)?;
         if raw.base.trim().is_empty() {

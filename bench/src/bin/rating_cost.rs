@@ -94,9 +94,8 @@ fn main() {
 /// The sweep file's `[set]` as `key=value` overrides.
 fn sweep_sets(path: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let doc: toml::Value = text
-        .parse()
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let doc: toml::Table =
+        toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     // No [set] (configs/paper/): the task files' own settings.
     match doc.get("set").and_then(|s| s.as_table()) {
         Some(set) => set.iter().map(|(k, v)| format!("{k}={v}")).collect(),

@@ -4,7 +4,7 @@
 //! learner publishes policy version `v`: `checkpoints/ckpt-<v>/` in the run
 //! directory holds
 //!
-//! - `learner.bin`: [`LearnerState`] (bincode): counters, the observation
+//! - `learner.bin`: [`LearnerState`] (postcard): counters, the observation
 //!   normaliser, every generator of the learner, the episode returns in
 //!   progress, PEBBLE's running moments, and the rating side
 //!   ([`RatingsState`]: schedule position, pending and staged queries, the
@@ -43,7 +43,8 @@ use std::time::{Duration, Instant};
 /// Complete checkpoints kept (older ones are removed once a new one is in).
 pub const KEEP: usize = 2;
 /// Changes whenever [`LearnerState`] does: an older checkpoint is refused.
-pub const FORMAT: u32 = 2;
+/// 3: postcard (2 and before: bincode 1).
+pub const FORMAT: u32 = 3;
 
 /// The learner's side of a checkpoint (`learner.bin`).
 #[derive(Serialize, Deserialize)]
@@ -120,14 +121,24 @@ pub fn latest(run: &RunDir, config_text: &str) -> anyhow::Result<Option<Found>> 
     let dir = dir_of(run, v);
     let path = dir.join("learner.bin");
     let bytes = fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let state: LearnerState = bincode::deserialize(&bytes)
+    // The format comes first (a u32, which bincode 1 wrote as 4 bytes little
+    // endian and postcard as a varint: the first byte is the format either
+    // way while it is below 128), so an older checkpoint is named as such.
+    let (format, _) = postcard::take_from_bytes::<u32>(&bytes)
         .with_context(|| format!("{}: not a checkpoint of this mlrl", path.display()))?;
     anyhow::ensure!(
-        state.format == FORMAT,
-        "{}: checkpoint format {}, this mlrl reads {FORMAT}",
+        format == FORMAT,
+        "{}: checkpoint format {format}, this mlrl reads {FORMAT}{}; resume with the mlrl \
+         that wrote it, or start over (mlrl train --force)",
         path.display(),
-        state.format
+        if format < FORMAT {
+            " (an older mlrl's: bincode)"
+        } else {
+            ""
+        }
     );
+    let state: LearnerState = postcard::from_bytes(&bytes)
+        .with_context(|| format!("{}: not a checkpoint of this mlrl", path.display()))?;
     anyhow::ensure!(
         state.config == config_text,
         "{}: the run's config.toml changed since this checkpoint was written; \
@@ -159,7 +170,7 @@ impl Pending {
         Ok(Pending {
             version: state.version,
             env_steps: state.env_steps,
-            learner: bincode::serialize(state).context("serialising the learner's state")?,
+            learner: postcard::to_stdvec(state).context("serialising the learner's state")?,
         })
     }
 }
@@ -287,5 +298,45 @@ mod tests {
         assert!(err.contains("ckpt-00000010"), "{err}");
         clear(&run).unwrap();
         assert!(complete(&run).unwrap().is_empty());
+    }
+
+    #[test]
+    fn an_older_format_is_refused_by_name_and_this_one_round_trips() {
+        let d = tempfile::tempdir().unwrap();
+        let run = RunDir::new(d.path());
+        fs::create_dir_all(dir_of(&run, 4)).unwrap();
+        let file = dir_of(&run, 4).join("learner.bin");
+        // The head of a bincode 1 checkpoint of format 2: the u32 as 4 bytes,
+        // then the config's length as a u64.
+        fs::write(&file, [2u8, 0, 0, 0, 9, 0, 0, 0, 0, 0, 0, 0]).unwrap();
+        let err = format!("{:#}", latest(&run, "").err().unwrap());
+        assert!(
+            err.contains("checkpoint format 2, this mlrl reads 3 (an older mlrl's: bincode)")
+                && err.contains("start over (mlrl train --force)"),
+            "{err}"
+        );
+        let state = LearnerState {
+            format: FORMAT,
+            config: "a = 1\n".into(),
+            version: 4,
+            env_steps: 4000,
+            wall_s: 1.5,
+            last_train_return: f64::NAN,
+            normaliser: RunningMeanVar::new(3),
+            minibatch_rng: mlrl_shared::seeding::rng(7, mlrl_shared::seeding::Purpose::Minibatches),
+            eval_rngs: (
+                mlrl_shared::seeding::rng(7, mlrl_shared::seeding::Purpose::Minibatches),
+                mlrl_shared::seeding::rng(8, mlrl_shared::seeding::Purpose::Minibatches),
+            ),
+            returns: EpisodeReturns::default(),
+            pretrain: None,
+            ratings: None,
+        };
+        fs::write(&file, postcard::to_stdvec(&state).unwrap()).unwrap();
+        let err = format!("{:#}", latest(&run, "b = 2\n").err().unwrap());
+        assert!(err.contains("config.toml changed"), "{err}");
+        let found = latest(&run, "a = 1\n").unwrap().unwrap();
+        assert_eq!(found.state.env_steps, 4000);
+        assert_eq!(found.state.minibatch_rng, state.minibatch_rng);
     }
 }

@@ -242,8 +242,8 @@ fn run_simulated(args: SimArgs) -> anyhow::Result<()> {
         (Some(path), _) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| input_error!("cannot read {}: {e}", path.display()))?;
-            let config: RaterConfig =
-                toml::from_str(&text).map_err(|e| input_error!("{}: {e}", path.display()))?;
+            let config: RaterConfig = mlrl_shared::config::from_toml(&text)
+                .map_err(|e| input_error!("{}: {e}", path.display()))?;
             config
         }
         // The run's own noise models (validated when the run was configured).

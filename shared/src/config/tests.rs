@@ -222,7 +222,7 @@ fn unknown_fields_and_wrong_types_name_file_key_and_line() {
         "run.toml",
         "unknown field `clip_rang`",
         "`clip_range`",
-        "for key `ppo` at line 3",
+        "at line 4, column 1", // the key itself (toml 0.5 named its table's line)
     ] {
         assert!(e.contains(needle), "{e:?} lacks {needle:?}");
     }
@@ -380,7 +380,7 @@ fn errors_in_a_base_name_the_base_file() {
     let top = write(&d, "top.toml", &format!("base = \"base.toml\"\n{WALKER}"));
     let e = Config::load(&top, &[]).unwrap_err().0;
     assert!(
-        e.contains("base.toml") && e.contains("`epoch`") && e.contains("line 1"),
+        e.contains("base.toml") && e.contains("`epoch`") && e.contains("line 2"),
         "{e}"
     );
     let missing = write(&d, "missing.toml", "base = \"nope.toml\"\n");

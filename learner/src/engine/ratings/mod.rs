@@ -130,7 +130,7 @@ impl Ratings {
             fit_rng: self.fit_rng.clone(),
             pending,
             staged,
-            segmenter: bincode::serialize(&r.segmenter).expect("the segmenter serialises"),
+            segmenter: postcard::to_stdvec(&r.segmenter).expect("the segmenter serialises"),
             rated: self.feedback.rated.clone(),
             class_stats: self.feedback.class_stats.to_bytes()?,
             last_selection_score: r.last_selection_score,
@@ -164,7 +164,7 @@ impl Ratings {
         rounds.asked = state.asked;
         rounds.queries_rng = state.queries_rng;
         rounds.queue = Queue::restore(state.pending, state.staged);
-        rounds.segmenter = bincode::deserialize(&state.segmenter)
+        rounds.segmenter = postcard::from_bytes(&state.segmenter)
             .map_err(|e| anyhow::anyhow!("the checkpoint's segment pool: {e}"))?;
         rounds.last_selection_score = state.last_selection_score;
         r.fit_rng = state.fit_rng;
@@ -339,7 +339,7 @@ fn query_len(config: &Config, (_, action_dim, state_dim): Dims) -> usize {
 }
 
 /// What a checkpoint keeps of [`Ratings`]. Its fields, in this order, are
-/// the checkpoint format's (bincode): a change is a new `checkpoint::FORMAT`.
+/// the checkpoint format's (postcard): a change is a new `checkpoint::FORMAT`.
 #[derive(Serialize, Deserialize)]
 pub struct RatingsState {
     next_round_at: u64,
@@ -349,7 +349,7 @@ pub struct RatingsState {
     fit_rng: Rng,
     pending: Vec<(String, Pending)>,
     staged: Vec<Staged>,
-    /// The [`crate::segments::Segmenter`], bincode.
+    /// The [`crate::segments::Segmenter`], postcard.
     segmenter: Vec<u8>,
     rated: RatedSet,
     /// [`ClassStats::to_bytes`].
