@@ -54,10 +54,20 @@ fi
 # --- 2. Python venv -------------------------------------------------------------
 req="$root/scripts/requirements.txt"
 stamp="$deps/venv/.mlrl-requirements.sha256"
-want=$(sha256sum "$req" | cut -d' ' -f1)
+# MLRL_TORCH_INDEX: a package index to take torch from instead of PyPI, e.g.
+# https://download.pytorch.org/whl/cpu for the CPU-only build (about 200 MB
+# where PyPI's build brings some 3 GB of CUDA libraries; the learner runs on
+# the CPU either way). Its torch 2.13.0+cpu satisfies the pin torch==2.13.0.
+torch_index=${MLRL_TORCH_INDEX:-}
+want=$( (cat "$req"; echo "torch index: $torch_index") | sha256sum | cut -d' ' -f1)
 if [ ! -x "$deps/venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   say "creating .deps/venv from scripts/requirements.txt (a few minutes the first time)"
   [ -x "$deps/venv/bin/python" ] || python3 -m venv "$deps/venv"
+  if [ -n "$torch_index" ]; then
+    torch_pin=$(grep -E '^torch==' "$req")
+    say "torch from $torch_index ($torch_pin)"
+    "$deps/venv/bin/pip" install -q --disable-pip-version-check --index-url "$torch_index" "$torch_pin" >&2
+  fi
   "$deps/venv/bin/pip" install -q --disable-pip-version-check -r "$req" 2>&1 \
     | grep -v "is ignored: it is neither a file nor a directory" >&2 || true
   "$deps/venv/bin/python" -c "import mujoco, dm_control, torch, iceoryx2" \

@@ -4,7 +4,7 @@
 //! computes for 32 observations equal what mlrl's actors and learner compute
 //! for them. And a finished run keeps its best policy: `policy_best.json` is
 //! the policy of the evaluation with the highest mean return, which `mlrl
-//! rollout --video` shows.
+//! rollout --video` shows, and `mlrl report --videos` for each cell's best run.
 
 mod common;
 
@@ -213,4 +213,32 @@ print(json.dumps({
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(common::probe_video(&video).0, 25);
+
+    // `mlrl report --videos`: the cell's best run (here its only one) as a
+    // video, listed in report.md.
+    let report = dir.join("report");
+    let out = mlrl(&[
+        "report",
+        run.to_str().unwrap(),
+        "--out",
+        report.to_str().unwrap(),
+        "--videos",
+        "--video-steps",
+        "20",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cell = format!("cartpole-balance_n{}_rbrl", config.rating.classes);
+    assert_eq!(
+        common::probe_video(&report.join(format!("videos/{cell}.mp4"))).0,
+        20
+    );
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(
+        md.contains("## Videos") && md.contains(&format!("[videos/{cell}.mp4](videos/{cell}.mp4)")),
+        "{md}"
+    );
 }

@@ -20,7 +20,14 @@
 //!                                 external) beside the paper's
 //! curves/<task>.svg, .png         a task with baselines only
 //! curves/overview.svg, .png       all of them in a grid (when more than one)
+//! videos/<cell>.mp4               with --videos: the best run of each cell
 //! ```
+//!
+//! `--videos` renders, for every cell but the random policy's, one
+//! deterministic episode of its best run (the highest final evaluation) with
+//! that run's best policy (`policy_best.json`), by `mlrl rollout --policy RUN
+//! --video FILE` in a process of its own (rendering stays out of any
+//! process that loads libtorch); report.md lists them under "Videos".
 //!
 //! `curves/` is rewritten each time. PNGs are made by `rsvg-convert`
 //! (Debian's librsvg2-bin, which scripts/setup.sh installs) at twice the
@@ -38,6 +45,7 @@ use crate::report::tables::{build, Cell, Grid};
 use crate::report::{curves, render, Protocol, BASELINES, PAPER_ALGORITHMS};
 use anyhow::Context;
 use mlrl_shared::input_error;
+use mlrl_shared::policy_file::{BEST_POLICY_FILE, POLICY_FILE};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -58,6 +66,13 @@ pub struct Args {
     /// as broken among the missing runs.
     #[arg(long)]
     strict: bool,
+    /// Also render a video of each cell's best run (OUT/videos/<cell>.mp4).
+    #[arg(long)]
+    videos: bool,
+    /// With --videos: end each video after this many steps [default: the
+    /// task's time limit].
+    #[arg(long, value_name = "N", requires = "videos")]
+    video_steps: Option<usize>,
 }
 
 const RSVG: &str = "rsvg-convert";
@@ -112,7 +127,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         overview: figures.overview.as_ref(),
         png_skipped: figures.png_skipped.as_deref(),
     };
-    write("report.md", &document::markdown(&doc))?;
+    let mut markdown = document::markdown(&doc);
+    if args.videos {
+        let videos = write_videos(&args.dir, &out, &gathered, args.video_steps)?;
+        markdown += &videos_section(&videos);
+        println!("videos: {} in {}", videos.len(), out.join(VIDEOS).display());
+    }
+    write("report.md", &markdown)?;
 
     let missing = gathered.missing();
     let mut by_state: BTreeMap<&str, usize> = BTreeMap::new();
@@ -153,6 +174,118 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out.join("curves").display()
     );
     Ok(())
+}
+
+/// The folder of the report's videos, in OUT.
+const VIDEOS: &str = "videos";
+
+/// One cell's video: its best run and that run's final return.
+struct Video {
+    cell: String,
+    run: String,
+    final_return: f64,
+    file: String,
+}
+
+/// The file name of a cell: `<task>_n<k>_<algorithm>` (`<task>_<algorithm>`
+/// for a baseline), `_<protocol>` after it for other than the paper's.
+fn cell_name(key: &CellKey) -> String {
+    let mut name = key.task.clone();
+    if let Some(n) = key.n {
+        name += &format!("_n{n}");
+    }
+    name += &format!("_{}", key.algorithm);
+    if let Some(p) = key.protocol.filter(|&p| p != Protocol::Paper) {
+        name += &format!("_{}", p.name());
+    }
+    name
+}
+
+/// Renders the best finished run of every cell (but the random policy's)
+/// into `out/videos/` with `mlrl rollout`; fails naming the run whose
+/// rollout failed.
+fn write_videos(
+    dir: &Path,
+    out: &Path,
+    gathered: &gather::Gathered,
+    steps: Option<usize>,
+) -> anyhow::Result<Vec<Video>> {
+    let mut best: BTreeMap<CellKey, (&gather::Run, f64)> = BTreeMap::new();
+    for run in &gathered.runs {
+        let (Some(key), Some(ret)) = (&run.key, run.final_return()) else {
+            continue;
+        };
+        if key.algorithm == mlrl_shared::config::Algorithm::Random {
+            continue;
+        }
+        let slot = best.entry(key.cell()).or_insert((run, ret));
+        if ret > slot.1 {
+            *slot = (run, ret);
+        }
+    }
+    let folder = out.join(VIDEOS);
+    if folder.exists() {
+        std::fs::remove_dir_all(&folder)
+            .with_context(|| format!("cannot clear {}", folder.display()))?;
+    }
+    std::fs::create_dir_all(&folder)
+        .with_context(|| format!("cannot create {}", folder.display()))?;
+    let exe = std::env::current_exe().context("cannot find the mlrl executable")?;
+    let mut videos = Vec::new();
+    for (key, (run, final_return)) in best {
+        let cell = cell_name(&key);
+        let file = format!("{cell}.mp4");
+        let run_dir = dir.join(&run.dir);
+        // The best policy; a run of an mlrl before policy_best.json, its last.
+        let best_policy = run_dir.join(BEST_POLICY_FILE);
+        let policy = match best_policy.exists() {
+            true => best_policy,
+            false => run_dir.join(POLICY_FILE),
+        };
+        let mut cmd = Command::new(&exe);
+        cmd.arg("rollout")
+            .arg("--policy")
+            .arg(&policy)
+            .arg("--video")
+            .arg(folder.join(&file));
+        if let Some(n) = steps {
+            cmd.arg("--max-steps").arg(n.to_string());
+        }
+        let result = cmd
+            .output()
+            .with_context(|| format!("cannot start {}", exe.display()))?;
+        anyhow::ensure!(
+            result.status.success(),
+            "the video of {cell} ({}): mlrl rollout failed: {}",
+            run_dir.display(),
+            String::from_utf8_lossy(&result.stderr).trim()
+        );
+        tracing::info!("mlrl report: {cell}: {} ({final_return:.1})", run.dir);
+        videos.push(Video {
+            cell,
+            run: run.dir.clone(),
+            final_return,
+            file: format!("{VIDEOS}/{file}"),
+        });
+    }
+    Ok(videos)
+}
+
+/// report.md's "Videos" section.
+fn videos_section(videos: &[Video]) -> String {
+    let mut out = String::from(
+        "\n## Videos\n\nThe best run of each cell (its final evaluation), one \
+         deterministic episode with its best policy (`policy_best.json`, or \
+         `policy.json` where a run has none):\n\n\
+         | cell | run | final return | video |\n|---|---|---:|---|\n",
+    );
+    for v in videos {
+        out += &format!(
+            "| {} | {} | {:.1} | [{}]({}) |\n",
+            v.cell, v.run, v.final_return, v.file, v.file
+        );
+    }
+    out
 }
 
 /// What [`write_figures`] wrote.
