@@ -10,8 +10,8 @@
 # What it sets up:
 #   1. apt, for both: the C compiler for MuJoCo's shim, EGL with Mesa's
 #      software OpenGL (the actors crate links it; segments render headless),
-#      SQLite (the raters' store), rsvg-convert and a font (the report's PNG
-#      plots). For the tests also: ffmpeg (segment videos, `mlrl rollout
+#      rsvg-convert and a font (the report's PNG plots; SQLite, the raters'
+#      store, is built in: rusqlite's `bundled`). For the tests also: ffmpeg (segment videos, `mlrl rollout
 #      --video`), SLURM with munge (the sweep's cluster executor and its
 #      one-node test cluster), Chromium and Node.js (the web rater's browser test).
 #   2. .deps/venv: python venv with scripts/requirements.txt (mujoco 3.17.0,
@@ -33,7 +33,7 @@ case $mode in
   run | test) ;;
   *) echo "usage: scripts/setup.sh [run|test]" >&2; exit 2 ;;
 esac
-apt_pkgs=(gcc g++ libc6-dev libegl1 libgl1-mesa-dri libegl-dev libsqlite3-dev
+apt_pkgs=(gcc g++ libc6-dev libegl1 libgl1-mesa-dri libegl-dev
   librsvg2-bin fonts-dejavu-core)
 if [ "$mode" = test ]; then
   apt_pkgs+=(ffmpeg slurm-wlm munge chromium)
