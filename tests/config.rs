@@ -168,8 +168,8 @@ fn bad_configs_and_overrides_exit_2_naming_the_field() {
         &[
             "unknown.toml",
             "unknown field `clip_rang`",
-            "for key `ppo`",
-            "line 4",
+            "ppo.clip_rang: ",
+            "at line 5, column 1",
         ],
     );
     expect_input_error(
