@@ -89,6 +89,17 @@ pub(crate) unsafe fn fused_step(bufs: &[Tensor; 4], args: &StepArgs) {
             std::slice::from_raw_parts_mut(bufs[3].data_ptr() as *mut f32, n),
         )
     };
+    step_slices(p, g, m, v, args);
+}
+
+/// Adam's step over slices of the flat buffers (values, gradients, first and
+/// second moments; one length): [`fused_step`]'s pass, for a caller that
+/// holds the buffers' elements as slices (`crate::ppo::native`).
+pub(crate) fn step_slices(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], args: &StepArgs) {
+    assert!(
+        g.len() == p.len() && m.len() == p.len() && v.len() == p.len(),
+        "Adam's slices have one length"
+    );
     let w1 = (1.0 - args.beta1) as f32;
     let b2 = args.beta2 as f32;
     let w2 = (1.0 - args.beta2) as f32;
@@ -270,14 +281,7 @@ impl Adam {
     pub(crate) fn begin_step(&mut self, lr: f64) -> StepArgs {
         self.check_views();
         self.step += 1;
-        let t = self.step as f64;
-        StepArgs {
-            step_size: lr / (1.0 - self.beta1.powf(t)),
-            bias2_sqrt: (1.0 - self.beta2.powf(t)).sqrt(),
-            beta1: self.beta1,
-            beta2: self.beta2,
-            eps: self.eps,
-        }
+        self.args_at(self.step, lr)
     }
 
     /// Values, gradients and moments of the flat elements `[from, to)`
@@ -285,6 +289,51 @@ impl Adam {
     pub(crate) fn range(&self, from: i64, to: i64) -> [Tensor; 4] {
         [&self.values, &self.grads, &self.m_flat, &self.v_flat]
             .map(|t| t.narrow(0, from, to - from))
+    }
+
+    /// The four flat buffers as slices `[values, grads, m, v]`, after the
+    /// views are checked, for a step computed outside libtorch
+    /// (`crate::ppo::native`).
+    ///
+    /// # Safety
+    /// The parameters' tensors (the VarStore's, the networks' handles) alias
+    /// the values, and their `.grad`s the gradients: while the slices live,
+    /// no libtorch call may read or write any parameter or its gradient.
+    pub(crate) unsafe fn slices(&mut self) -> [&mut [f32]; 4] {
+        self.check_views();
+        let n = self.values.numel();
+        [&self.values, &self.grads, &self.m_flat, &self.v_flat].map(|t| {
+            assert!(
+                t.device() == Device::Cpu
+                    && t.is_contiguous()
+                    && t.kind() == Kind::Float
+                    && t.numel() == n,
+                "Adam's flat buffers are contiguous f32 of one length on the CPU"
+            );
+            // SAFETY: four distinct allocations made by `Adam::new`, each
+            // contiguous f32 of `n` elements on the CPU (checked), borrowed
+            // mutably through `self` for the slices' life; the caller keeps
+            // libtorch off them meanwhile.
+            unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
+        })
+    }
+
+    /// Counts `steps` steps taken outside [`Adam::begin_step`] (their
+    /// arguments from [`Adam::args_at`]).
+    pub(crate) fn count_steps(&mut self, steps: i64) {
+        self.step += steps;
+    }
+
+    /// The arguments of step number `t` (from 1) at learning rate `lr`.
+    pub(crate) fn args_at(&self, t: i64, lr: f64) -> StepArgs {
+        let t = t as f64;
+        StepArgs {
+            step_size: lr / (1.0 - self.beta1.powf(t)),
+            bias2_sqrt: (1.0 - self.beta2.powf(t)).sqrt(),
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+        }
     }
 
     /// The flat offset where parameter `i` starts (the total for `i` = the

@@ -6,7 +6,7 @@
 //!     cargo run --release -p mlrl-bench --bin learner [-- --rows 16000 --repeats 3 --threads 1,2 --minibatches 64,128 --cpu-time]
 //!
 //! Per setting, three timings, each the median of R runs:
-//! - `update`: `Ppo::update` over one epoch of a random batch of `--rows`
+//! - `update`: `Ppo::update` on libtorch over one epoch of a random batch of `--rows`
 //!   rows — minibatch gather, Gaussian log-probabilities, clipped surrogate,
 //!   value loss, backward, global gradient-norm clipping, Adam: what the
 //!   learner runs per minibatch;
@@ -19,7 +19,10 @@
 //! - `split` (from 2 threads): `update` with the value network's half of each
 //!   minibatch on a thread of its own (`Ppo::set_threads`, what the learner
 //!   does with `learner.threads` ≥ 2), against `update`'s libtorch intra-op
-//!   threads.
+//!   threads;
+//! - `faer`, `faer split`: `update` and `split` on the hand-written path
+//!   (`learner.update = "faer"`, `mlrl_learner::ppo`'s `native` module),
+//!   where `update` and `split` are libtorch's (`learner.update = "libtorch"`).
 //!
 //! GFLOP/s counts 6 FLOPs per weight and sample for the two networks (2 for
 //! the forward, 4 for the backward's input and weight gradients), biases and
@@ -28,7 +31,7 @@
 
 use mlrl_bench::{arg, list_arg, median};
 use mlrl_learner::batch::Batch;
-use mlrl_learner::ppo::Ppo;
+use mlrl_learner::ppo::{Kernel, Ppo};
 use mlrl_shared::config::{Activation, PpoConfig};
 use mlrl_shared::seeding::{rng, Purpose};
 use rand::Rng as _;
@@ -155,7 +158,7 @@ fn main() {
     let flop_per_sample = 6.0 * (weights(OBS, ACT) + weights(OBS, 1)) as f64;
 
     println!(
-        "{:>7} {:>9} {:>10} {:>11} {:>8} {:>11} {:>8} {:>10} {:>9}",
+        "{:>7} {:>9} {:>10} {:>11} {:>8} {:>11} {:>8} {:>10} {:>9} {:>8} {:>10}",
         "threads",
         "minibatch",
         "updates/s",
@@ -164,7 +167,9 @@ fn main() {
         "fwd+bwd ms",
         "update ms",
         "gemm GF/s",
-        "split ms"
+        "split ms",
+        "faer ms",
+        "faer split"
     );
     let mut json = Vec::new();
     for &t in &threads {
@@ -172,6 +177,7 @@ fn main() {
         for &mb in &minibatches {
             tch::manual_seed(0);
             let mut ppo = Ppo::new(OBS, ACT, &cfg(mb), Device::Cpu);
+            ppo.set_kernel(Kernel::Libtorch);
             let batch = random_batch(&ppo, rows);
             let mut order = rng(0, Purpose::Minibatches);
             let n_mb = rows.div_ceil(mb) as f64;
@@ -180,6 +186,19 @@ fn main() {
             }) / n_mb;
             // From 2 threads: the value half of each minibatch on its own thread.
             let split = (t >= 2).then(|| {
+                ppo.set_threads(t as usize);
+                let s = seconds(repeats, || {
+                    ppo.update(&batch, 1.0, &mut order);
+                }) / n_mb;
+                ppo.set_threads(1);
+                s
+            });
+            // The same on the hand-written path (ppo::native), serial and split.
+            ppo.set_kernel(Kernel::Faer);
+            let faer = seconds(repeats, || {
+                ppo.update(&batch, 1.0, &mut order);
+            }) / n_mb;
+            let faer_split = (t >= 2).then(|| {
                 ppo.set_threads(t as usize);
                 let s = seconds(repeats, || {
                     ppo.update(&batch, 1.0, &mut order);
@@ -214,7 +233,7 @@ fn main() {
 
             let gflops = flop_per_sample * mb as f64 / update / 1e9;
             println!(
-                "{:>7} {:>9} {:>10.0} {:>11.0} {:>8.1} {:>11.3} {:>8.3} {:>10.1} {:>9}",
+                "{:>7} {:>9} {:>10.0} {:>11.0} {:>8.1} {:>11.3} {:>8.3} {:>10.1} {:>9} {:>8.3} {:>10}",
                 t,
                 mb,
                 1.0 / update,
@@ -223,7 +242,9 @@ fn main() {
                 fwd_bwd * 1e3,
                 update * 1e3,
                 gemm_gflops,
-                split.map_or("-".into(), |s| format!("{:.3}", s * 1e3))
+                split.map_or("-".into(), |s| format!("{:.3}", s * 1e3)),
+                faer * 1e3,
+                faer_split.map_or("-".into(), |s| format!("{:.3}", s * 1e3))
             );
             json.push(serde_json::json!({
                 "threads": t,
@@ -235,6 +256,8 @@ fn main() {
                 "fwd_bwd_ms": fwd_bwd * 1e3,
                 "gemm_gflops": gemm_gflops,
                 "split_update_ms": split.map(|s| s * 1e3),
+                "faer_update_ms": faer * 1e3,
+                "faer_split_update_ms": faer_split.map(|s| s * 1e3),
             }));
         }
     }

@@ -11,6 +11,7 @@
 //! `Purpose::Torch`); [`Ppo::update`] draws only the minibatch permutations,
 //! from the caller's generator (`Purpose::Minibatches`).
 
+mod native;
 mod nets;
 #[cfg(test)]
 mod tests;
@@ -95,6 +96,16 @@ pub struct PpoStats {
 /// named scalars to log, or nothing.
 pub type ExtraLoss<'f> = dyn FnMut(&MinibatchCtx) -> Option<(Tensor, Vec<(String, f64)>)> + 'f;
 
+/// What computes an update on the CPU ([`Ppo::set_kernel`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// Loss and gradients by hand over faer's matrix products (`native`'s
+    /// module docs): about 2× libtorch's speed at the paper's sizes.
+    Faer,
+    /// libtorch's autograd: the reference, and the path on CUDA.
+    Libtorch,
+}
+
 /// The PPO learner: networks, log-std, Adam state.
 #[derive(Debug)]
 pub struct Ppo {
@@ -114,6 +125,7 @@ pub struct Ppo {
     /// minibatch runs on a thread of its own ([`Ppo::set_threads`]), or
     /// `None`: one thread drives both halves.
     split: Option<i32>,
+    kernel: Kernel,
 }
 
 /// A batch's training columns on the device.
@@ -242,6 +254,7 @@ impl Ppo {
             gsde: cfg.gsde,
             adam: Adam::new(&[], 0.9, 0.999, ADAM_EPS),
             split: None,
+            kernel: Kernel::Faer,
         };
         let params: Vec<Tensor> = ppo.named_params().into_iter().map(|(_, t)| t).collect();
         ppo.adam = Adam::new(&params, 0.9, 0.999, ADAM_EPS);
@@ -280,6 +293,20 @@ impl Ppo {
     /// both halves (the default).
     pub fn set_threads(&mut self, threads: usize) {
         self.split = (threads >= 2 && self.device == Device::Cpu).then_some((threads / 2) as i32);
+    }
+
+    /// What computes the updates: [`Kernel::Faer`] (the default) or
+    /// [`Kernel::Libtorch`]; on CUDA always libtorch.
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.kernel = kernel;
+    }
+
+    /// The kernel the updates run on (libtorch on CUDA whatever was set).
+    pub fn kernel(&self) -> Kernel {
+        match self.device {
+            Device::Cpu => self.kernel,
+            _ => Kernel::Libtorch,
+        }
     }
 
     /// The index in [`Ppo::named_params`] of the value network's first tensor.
@@ -334,6 +361,10 @@ impl Ppo {
     /// One PPO update on `batch` (SB3's `PPO.train`), at `progress_remaining`
     /// (1 → 0 over training) for the schedules, minibatch order from `rng`.
     pub fn update(&mut self, batch: &Batch, progress_remaining: f64, rng: &mut Rng) -> PpoStats {
+        if self.kernel() == Kernel::Faer {
+            self.check_batch(batch);
+            return self.update_faer(batch, progress_remaining, rng, None);
+        }
         self.update_with(batch, progress_remaining, rng, &mut |_| None)
     }
 
@@ -349,6 +380,9 @@ impl Ppo {
         extra: &mut ExtraLoss,
     ) -> PpoStats {
         self.check_batch(batch);
+        if self.kernel() == Kernel::Faer {
+            return self.update_faer(batch, progress_remaining, rng, Some(extra));
+        }
         let cfg = &self.cfg;
         let lr = scheduled(cfg.learning_rate, cfg.lr_schedule, progress_remaining);
         let clip = scheduled(cfg.clip_range, cfg.clip_schedule, progress_remaining);
@@ -434,15 +468,7 @@ impl Ppo {
                 sums[i] as f64 / steps as f64
             }
         };
-        let std = if self.gsde {
-            tch::no_grad(|| {
-                let (_, log_std) = self.distribution(&data.obs);
-                log_std.exp().mean(Kind::Double).double_value(&[])
-            })
-        } else {
-            let log_std = to_vec(&self.log_std);
-            log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>() / log_std.len() as f64
-        };
+        let std = self.std_after(batch);
         // The last minibatch's loss: policy half + value_coef · MSE + the hook's term.
         let loss = last.map_or(f64::NAN, |(stats, mse): (Tensor, Tensor)| {
             let stats = to_vec(&stats);
@@ -466,6 +492,149 @@ impl Ppo {
                 .into_iter()
                 .map(|(n, s, c)| (n, s / c as f64))
                 .collect(),
+        }
+    }
+
+    /// [`Ppo::update_with`] on [`Kernel::Faer`]: the same minibatches in the
+    /// same order, each one's loss and gradient by hand (`native`), the
+    /// value side on a thread of its own when [`Ppo::set_threads`] split it.
+    fn update_faer(
+        &mut self,
+        batch: &Batch,
+        progress_remaining: f64,
+        rng: &mut Rng,
+        mut hook: native::Hook,
+    ) -> PpoStats {
+        let cfg = self.cfg.clone();
+        let lr = scheduled(cfg.learning_rate, cfg.lr_schedule, progress_remaining);
+        let clip = scheduled(cfg.clip_range, cfg.clip_schedule, progress_remaining);
+        let minibatch = cfg.minibatch.max(1);
+        let per_epoch = batch.rows.div_ceil(minibatch);
+        let first = self.adam.step + 1;
+        let args: Vec<StepArgs> = (0..(cfg.epochs * per_epoch) as i64)
+            .map(|i| self.adam.args_at(first + i, lr))
+            .collect();
+        let value_from = self.adam.offset(self.value_param_index()) as usize;
+        let split = self.split.is_some();
+        let threads_before = tch::get_num_threads();
+        if split && hook.is_some() {
+            // The hook's libtorch calls beside the value thread.
+            tch::set_num_threads(1);
+        }
+        let mut sums = [0.0f64; stat::LEN];
+        let mut last = None;
+        let mut extra_sums: Vec<(String, f64, usize)> = Vec::new();
+        let mut steps = 0;
+        let mut order: Vec<i64> = (0..batch.rows as i64).collect();
+        {
+            // SAFETY: until these slices drop, nothing calls libtorch on a
+            // parameter or gradient: the sides read and write only the
+            // slices, and the hook sees copies (`native`'s module docs).
+            let [values, grads, m, v] = unsafe { self.adam.slices() };
+            let (pv, vv) = values.split_at_mut(value_from);
+            let (pg, vg) = grads.split_at_mut(value_from);
+            let (pm, vm) = m.split_at_mut(value_from);
+            let (p2, v2) = v.split_at_mut(value_from);
+            let policy_flat = native::Flat {
+                values: pv,
+                grads: pg,
+                m: pm,
+                v: p2,
+            };
+            let value_flat = native::Flat {
+                values: vv,
+                grads: vg,
+                m: vm,
+                v: v2,
+            };
+            let mut policy = native::PolicySide::new(
+                &self.pi,
+                self.action_dim,
+                self.gsde,
+                (clip, cfg.entropy_coef),
+                policy_flat,
+            );
+            let value_side = native::ValueSide::new(&self.vf, cfg.value_coef, value_flat);
+            std::thread::scope(|scope| {
+                let mut value = native::ValueRunner::new(scope, value_side, batch, split);
+                for epoch in 0..cfg.epochs {
+                    order.shuffle(rng);
+                    for (k, rows) in order.chunks(minibatch).enumerate() {
+                        value.start(rows);
+                        let (stats, named, policy_sq) =
+                            policy.minibatch(batch, rows, (epoch, k), &mut hook);
+                        let (mse, value_sq) = value.finish();
+                        // clip_grad_norm_ over both networks together.
+                        let norm = (policy_sq + value_sq).sqrt();
+                        let coef = (cfg.max_grad_norm / (norm + 1e-6)).min(1.0) as f32;
+                        let step = &args[steps];
+                        value.step(coef, step);
+                        policy.flat.step(coef, step);
+                        value.wait_step();
+                        for (sum, x) in sums.iter_mut().zip(stats) {
+                            *sum += x;
+                        }
+                        sums[stat::VALUE_LOSS] += mse;
+                        sums[stat::GRAD_NORM] += norm;
+                        last = Some(
+                            stats[stat::POLICY_HALF]
+                                + cfg.value_coef * mse
+                                + stats[stat::HOOK_TERM],
+                        );
+                        for (name, value) in named {
+                            match extra_sums.iter_mut().find(|(n, _, _)| *n == name) {
+                                Some((_, s, c)) => {
+                                    *s += value;
+                                    *c += 1;
+                                }
+                                None => extra_sums.push((name, value, 1)),
+                            }
+                        }
+                        steps += 1;
+                    }
+                }
+            });
+        }
+        self.adam.count_steps(steps as i64);
+        tch::set_num_threads(threads_before);
+        let mean = |i: usize| {
+            if steps == 0 {
+                f64::NAN
+            } else {
+                sums[i] / steps as f64
+            }
+        };
+        PpoStats {
+            policy_loss: mean(stat::POLICY_LOSS),
+            value_loss: mean(stat::VALUE_LOSS),
+            entropy: mean(stat::ENTROPY),
+            approx_kl: mean(stat::APPROX_KL),
+            clip_fraction: mean(stat::CLIP_FRACTION),
+            grad_norm: mean(stat::GRAD_NORM),
+            explained_variance: explained_variance(&batch.values, &batch.returns),
+            learning_rate: lr,
+            clip_range: clip,
+            loss: last.unwrap_or(f64::NAN),
+            std: self.std_after(batch),
+            minibatches: steps,
+            extra: extra_sums
+                .into_iter()
+                .map(|(n, s, c)| (n, s / c as f64))
+                .collect(),
+        }
+    }
+
+    /// `mean(exp(log_std))` after an update: over the batch's rows with gSDE.
+    fn std_after(&self, batch: &Batch) -> f64 {
+        if self.gsde {
+            let obs = self.rows_tensor(&batch.obs, batch.rows, self.obs_dim);
+            tch::no_grad(|| {
+                let (_, log_std) = self.distribution(&obs);
+                log_std.exp().mean(Kind::Double).double_value(&[])
+            })
+        } else {
+            let log_std = to_vec(&self.log_std);
+            log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>() / log_std.len() as f64
         }
     }
 

@@ -310,38 +310,42 @@ fn the_value_half_on_its_own_thread_gives_the_same_bits_as_one_thread() {
         cfg.value_hidden = vec![64, 64];
         cfg.gsde = gsde;
         cfg.entropy_coef = 0.01;
-        let run = |threads: usize| {
-            let mut ppo = new_ppo(23, 5, 3, &cfg);
-            ppo.set_threads(threads);
-            let batch = random_batch(&ppo, 300, 4);
-            let mut order = rng(3, Purpose::Minibatches);
-            let mut stats = Vec::new();
-            for _ in 0..2 {
-                // A hook on the policy's side, as RbRL-KL's push-away.
-                stats.push(ppo.update_with(&batch, 0.7, &mut order, &mut |ctx| {
-                    let term =
-                        (ctx.mean.square().mean(Kind::Float) + ctx.log_std.mean(Kind::Float)) * 0.1;
-                    let v = f64::try_from(&term.detach()).unwrap();
-                    Some((term, vec![("term".into(), v)]))
-                }));
-            }
-            (ppo.all_params_flat(), stats, ppo.optimizer_steps())
-        };
-        let (one, one_stats, one_steps) = run(1);
-        let (two, two_stats, two_steps) = run(2);
-        assert_eq!(bits(&one), bits(&two), "gsde {gsde}: parameters");
-        assert_eq!(one_stats, two_stats, "gsde {gsde}: statistics");
-        assert_eq!(
-            (one_steps, two_steps),
-            (20, 20),
-            "2 updates × 2 epochs × 5 minibatches"
-        );
-        assert!(one_stats[1].value_loss > 0.0 && one_stats[1].loss.is_finite());
-        assert_ne!(
-            bits(&one),
-            bits(&new_ppo(23, 5, 3, &cfg).all_params_flat()),
-            "it trained"
-        );
+        for kernel in [Kernel::Faer, Kernel::Libtorch] {
+            let run = |threads: usize| {
+                let mut ppo = new_ppo(23, 5, 3, &cfg);
+                ppo.set_kernel(kernel);
+                ppo.set_threads(threads);
+                let batch = random_batch(&ppo, 300, 4);
+                let mut order = rng(3, Purpose::Minibatches);
+                let mut stats = Vec::new();
+                for _ in 0..2 {
+                    // A hook on the policy's side, as RbRL-KL's push-away.
+                    stats.push(ppo.update_with(&batch, 0.7, &mut order, &mut |ctx| {
+                        let term = (ctx.mean.square().mean(Kind::Float)
+                            + ctx.log_std.mean(Kind::Float))
+                            * 0.1;
+                        let v = f64::try_from(&term.detach()).unwrap();
+                        Some((term, vec![("term".into(), v)]))
+                    }));
+                }
+                (ppo.all_params_flat(), stats, ppo.optimizer_steps())
+            };
+            let (one, one_stats, one_steps) = run(1);
+            let (two, two_stats, two_steps) = run(2);
+            assert_eq!(bits(&one), bits(&two), "gsde {gsde}: parameters");
+            assert_eq!(one_stats, two_stats, "gsde {gsde}: statistics");
+            assert_eq!(
+                (one_steps, two_steps),
+                (20, 20),
+                "2 updates × 2 epochs × 5 minibatches"
+            );
+            assert!(one_stats[1].value_loss > 0.0 && one_stats[1].loss.is_finite());
+            assert_ne!(
+                bits(&one),
+                bits(&new_ppo(23, 5, 3, &cfg).all_params_flat()),
+                "it trained"
+            );
+        }
     }
 }
 
@@ -802,5 +806,189 @@ fn timing_minibatch_updates_per_second() {
             let per_s = steps as f64 / t.elapsed().as_secs_f64();
             println!("threads {threads} minibatch {minibatch}: {per_s:.0} minibatch updates/s");
         }
+    }
+}
+
+/// The gradients of the last minibatch (after clipping), flat.
+fn last_grads(ppo: &mut Ppo) -> Vec<f32> {
+    to_vec(ppo.adam.flat_grads())
+}
+
+/// `|a − b| ≤ tol · max|b|` element by element; returns the largest
+/// difference over that scale.
+fn assert_close(a: &[f32], b: &[f32], tol: f64, what: &str) -> f64 {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let scale = b
+        .iter()
+        .fold(0f64, |m, &x| m.max(x.abs() as f64))
+        .max(1e-12);
+    let worst = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| (x as f64 - y as f64).abs() / scale)
+        .fold(0.0, f64::max);
+    assert!(
+        worst <= tol,
+        "{what}: largest difference {worst:.2e} of the scale {scale:.3e}"
+    );
+    worst
+}
+
+#[test]
+fn faer_tanh_is_within_a_few_ulp_of_libm() {
+    let mut worst = 0f32;
+    for i in -200_000..=200_000 {
+        let x = i as f32 * 5e-5; // [−10, 10]
+        let (got, want) = (native::tanh(x), x.tanh());
+        worst = worst.max((got - want).abs());
+        assert!(got.abs() <= 1.0);
+        assert_eq!(native::tanh(-x), -got, "odd at {x}");
+    }
+    assert!(worst < 5e-7, "largest error {worst:e}");
+    assert_eq!(native::tanh(0.0), 0.0);
+    assert_eq!((native::tanh(50.0), native::tanh(-50.0)), (1.0, -1.0));
+}
+
+/// A batch whose stored log-probabilities are off by up to ±0.4 (ratios
+/// 0.67–1.5, so clipping acts on both sides).
+fn off_policy_batch(ppo: &Ppo, rows: usize, seed: u64) -> Batch {
+    let mut b = random_batch(ppo, rows, seed);
+    let mut r = rng(seed, Purpose::Actions(3));
+    b.log_probs
+        .iter_mut()
+        .for_each(|l| *l += r.gen_range(-0.4..0.4));
+    b
+}
+
+#[test]
+fn one_minibatchs_gradient_agrees_between_faer_and_libtorch() {
+    tch::set_num_threads(1);
+    for activation in [Activation::Tanh, Activation::Relu, Activation::LeakyRelu] {
+        for gsde in [false, true] {
+            for hook in [false, true] {
+                let mut cfg = small_cfg(activation);
+                cfg.epochs = 1;
+                cfg.minibatch = 96;
+                cfg.gsde = gsde;
+                cfg.entropy_coef = 0.01;
+                cfg.max_grad_norm = 1e9; // the raw gradient
+                let what = format!("{activation:?} gsde {gsde} hook {hook}");
+                let run = |kernel: Kernel| {
+                    let mut ppo = new_ppo(31, 5, 3, &cfg);
+                    randomise(&ppo, 4);
+                    ppo.set_kernel(kernel);
+                    let batch = off_policy_batch(&ppo, 96, 6);
+                    let stats = ppo.update_with(
+                        &batch,
+                        1.0,
+                        &mut rng(2, Purpose::Minibatches),
+                        &mut |ctx| {
+                            hook.then(|| {
+                                let term = (ctx.mean.square().mean(Kind::Float)
+                                    + ctx.log_std.exp().mean(Kind::Float))
+                                    * 0.3;
+                                let v = f64::try_from(&term.detach()).unwrap();
+                                (term, vec![("term".into(), v)])
+                            })
+                        },
+                    );
+                    (last_grads(&mut ppo), stats)
+                };
+                let (faer, fs) = run(Kernel::Faer);
+                let (torch, ts) = run(Kernel::Libtorch);
+                assert_close(&faer, &torch, 1e-4, &what);
+                assert!(torch.iter().any(|&g| g != 0.0), "{what}: a gradient");
+                for (name, a, b) in [
+                    ("policy_loss", fs.policy_loss, ts.policy_loss),
+                    ("value_loss", fs.value_loss, ts.value_loss),
+                    ("entropy", fs.entropy, ts.entropy),
+                    ("approx_kl", fs.approx_kl, ts.approx_kl),
+                    ("clip_fraction", fs.clip_fraction, ts.clip_fraction),
+                    ("grad_norm", fs.grad_norm, ts.grad_norm),
+                    ("loss", fs.loss, ts.loss),
+                    ("std", fs.std, ts.std),
+                ] {
+                    assert!(
+                        (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                        "{what}: {name} {a} vs {b}"
+                    );
+                }
+                assert!(ts.clip_fraction > 0.1, "{what}: clipping acts");
+                assert_eq!(fs.extra.len(), ts.extra.len(), "{what}: the hook's scalars");
+                assert_eq!(fs.minibatches, 1);
+            }
+        }
+    }
+}
+
+#[test]
+fn whole_updates_agree_between_faer_and_libtorch() {
+    tch::set_num_threads(1);
+    for gsde in [false, true] {
+        let mut cfg = small_cfg(Activation::Tanh);
+        cfg.policy_hidden = vec![32, 32];
+        cfg.value_hidden = vec![32, 32];
+        cfg.gsde = gsde;
+        cfg.entropy_coef = 0.01;
+        let init = new_ppo(41, 6, 2, &cfg).all_params_flat();
+        let run = |kernel: Kernel| {
+            let mut ppo = new_ppo(41, 6, 2, &cfg);
+            ppo.set_kernel(kernel);
+            let batch = off_policy_batch(&ppo, 320, 9);
+            let mut order = rng(5, Purpose::Minibatches);
+            for _ in 0..3 {
+                ppo.update(&batch, 0.8, &mut order);
+            }
+            (ppo.all_params_flat(), ppo.optimizer_steps())
+        };
+        let (faer, faer_steps) = run(Kernel::Faer);
+        let (torch, torch_steps) = run(Kernel::Libtorch);
+        assert_eq!(
+            (faer_steps, torch_steps),
+            (30, 30),
+            "3 updates × 2 epochs × 5 minibatches"
+        );
+        // What the updates moved, against where the two paths differ.
+        let moved: Vec<f32> = torch.iter().zip(&init).map(|(a, b)| a - b).collect();
+        let scale = moved.iter().fold(0f32, |m, d| m.max(d.abs()));
+        let apart = faer
+            .iter()
+            .zip(&torch)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        eprintln!("gsde {gsde}: paths {apart:.2e} apart, moved up to {scale:.2e}");
+        assert!(
+            apart <= 1e-4 * scale,
+            "gsde {gsde}: the paths {apart:e} apart, moved up to {scale:e}"
+        );
+        assert!(
+            moved.iter().any(|&d| d.abs() > 1e-3),
+            "gsde {gsde}: it trained"
+        );
+    }
+}
+
+#[test]
+fn faer_updates_repeat_bit_for_bit_and_its_value_thread_changes_nothing() {
+    tch::set_num_threads(1);
+    for gsde in [false, true] {
+        let mut cfg = small_cfg(Activation::Tanh);
+        cfg.gsde = gsde;
+        cfg.entropy_coef = 0.01;
+        let run = |threads: usize| {
+            let mut ppo = new_ppo(43, 5, 3, &cfg);
+            ppo.set_threads(threads);
+            assert_eq!(ppo.kernel(), Kernel::Faer, "the CPU's default");
+            let batch = off_policy_batch(&ppo, 200, 2);
+            let s = ppo.update(&batch, 1.0, &mut rng(8, Purpose::Minibatches));
+            (bits(&ppo.all_params_flat()), s)
+        };
+        let (a, sa) = run(1);
+        assert_eq!((&a, &sa), (&run(1).0, &run(1).1), "gsde {gsde}: again");
+        let (b, sb) = run(2);
+        assert_eq!(
+            (a, sa),
+            (b, sb),
+            "gsde {gsde}: value half on its own thread"
+        );
     }
 }
