@@ -84,33 +84,88 @@ pub(crate) unsafe fn fused_step(bufs: &[Tensor; 4], args: &StepArgs) {
     let (p, g, m, v) = unsafe {
         (
             std::slice::from_raw_parts_mut(bufs[0].data_ptr() as *mut f32, n),
-            std::slice::from_raw_parts(bufs[1].data_ptr() as *const f32, n),
+            std::slice::from_raw_parts_mut(bufs[1].data_ptr() as *mut f32, n),
             std::slice::from_raw_parts_mut(bufs[2].data_ptr() as *mut f32, n),
             std::slice::from_raw_parts_mut(bufs[3].data_ptr() as *mut f32, n),
         )
     };
-    step_slices(p, g, m, v, args);
+    step_slices(p, g, m, v, None, args);
 }
 
 /// Adam's step over slices of the flat buffers (values, gradients, first and
 /// second moments; one length): [`fused_step`]'s pass, for a caller that
-/// holds the buffers' elements as slices (`crate::ppo::native`).
-pub(crate) fn step_slices(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], args: &StepArgs) {
+/// holds the buffers' elements as slices (`crate::ppo::native`). With
+/// `scale`, each gradient is first multiplied by it in place (gradient
+/// clipping's `g *= coef`, the same product as a separate pass).
+///
+/// Element-wise IEEE f32 without FMA, so the AVX2 copy that runs where the
+/// CPU has it gives the same bits as the baseline one.
+pub(crate) fn step_slices(
+    p: &mut [f32],
+    g: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    scale: Option<f32>,
+    args: &StepArgs,
+) {
     assert!(
         g.len() == p.len() && m.len() == p.len() && v.len() == p.len(),
         "Adam's slices have one length"
     );
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { step_avx2(p, g, m, v, scale, args) };
+        return;
+    }
+    step_body(p, g, m, v, scale, args);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn step_avx2(
+    p: &mut [f32],
+    g: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    scale: Option<f32>,
+    args: &StepArgs,
+) {
+    step_body(p, g, m, v, scale, args);
+}
+
+#[inline(always)]
+fn step_body(
+    p: &mut [f32],
+    g: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    scale: Option<f32>,
+    args: &StepArgs,
+) {
     let w1 = (1.0 - args.beta1) as f32;
     let b2 = args.beta2 as f32;
     let w2 = (1.0 - args.beta2) as f32;
     let bias2_sqrt = args.bias2_sqrt as f32;
     let eps = args.eps as f32;
     let neg_step = -args.step_size as f32;
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+    let update = |p: &mut f32, g: f32, m: &mut f32, v: &mut f32| {
         *m += w1 * (g - *m); // lerp(m, g, 1 − β1), weight below ½
         *v = *v * b2 + (g * w2) * g;
         let denom = v.sqrt() / bias2_sqrt + eps;
         *p += (*m * neg_step) / denom;
+    };
+    let it = p
+        .iter_mut()
+        .zip(g.iter_mut())
+        .zip(m.iter_mut())
+        .zip(v.iter_mut());
+    match scale {
+        Some(c) => it.for_each(|(((p, g), m), v)| {
+            *g *= c;
+            update(p, *g, m, v)
+        }),
+        None => it.for_each(|(((p, g), m), v)| update(p, *g, m, v)),
     }
 }
 

@@ -334,6 +334,38 @@ pub struct LearnerConfig {
     pub threads: usize,
     /// Which CPU kernels libtorch and MKL use ([`CpuKernels`]).
     pub cpu_kernels: CpuKernels,
+    /// What computes the PPO update ([`UpdateKernel`]).
+    pub update: UpdateKernel,
+}
+
+/// What computes the PPO update. `Faer`: the loss and its gradient written
+/// out by hand over faer's matrix products (`mlrl_learner::ppo`'s `native`
+/// module), about 2× libtorch's autograd at the paper's sizes on the CPU,
+/// equal to it to float rounding; faer picks AVX-512 where the CPU has it,
+/// so it cannot be pinned to AVX2. `Libtorch`: autograd, the reference, the
+/// path on CUDA and under `cpu_kernels = "avx2"`. `Auto` (the default):
+/// `Faer` on the CPU with `cpu_kernels = "native"`, else `Libtorch`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateKernel {
+    Auto,
+    Faer,
+    Libtorch,
+}
+
+impl LearnerConfig {
+    /// The update's kernel for a learner on the CPU (`on_cpu`) or not:
+    /// [`UpdateKernel::Faer`] or [`UpdateKernel::Libtorch`], never `Auto`.
+    pub fn update_kernel(&self, on_cpu: bool) -> UpdateKernel {
+        match self.update {
+            UpdateKernel::Auto if on_cpu && self.cpu_kernels == CpuKernels::Native => {
+                UpdateKernel::Faer
+            }
+            UpdateKernel::Auto => UpdateKernel::Libtorch,
+            UpdateKernel::Faer if on_cpu => UpdateKernel::Faer,
+            _ => UpdateKernel::Libtorch,
+        }
+    }
 }
 
 /// The CPU kernels of the learner's libtorch. A seed's run is the same run
@@ -636,6 +668,7 @@ impl Default for LearnerConfig {
             device: Device::Cpu,
             threads: 0,
             cpu_kernels: CpuKernels::Native,
+            update: UpdateKernel::Auto,
         }
     }
 }

@@ -42,13 +42,13 @@ use crate::batch::{advantages, Batch, Rollout};
 use crate::gae::Discount;
 use crate::kl::{KlPush, PolicyBatch};
 use crate::ppo::MinibatchCtx;
-use crate::ppo::{Ppo, PpoStats};
+use crate::ppo::{Kernel, Ppo, PpoStats};
 use crate::reward::StateEntropy;
 use anyhow::Context;
 use episodes::EpisodeReturns;
 use eval::{mean_se, Evaluator};
 use metrics::MetricsWriter;
-use mlrl_shared::config::{Algorithm, Config, CpuKernels, Device, RaterChoice};
+use mlrl_shared::config::{Algorithm, Config, CpuKernels, Device, RaterChoice, UpdateKernel};
 use mlrl_shared::policy_file::{PolicyFile, BEST_POLICY_FILE, POLICY_FILE};
 use mlrl_shared::run_dir::{self, EvalRow, RunDir};
 use mlrl_shared::seeding::{rng, Purpose, Rng};
@@ -271,6 +271,16 @@ impl<'a> Learner<'a> {
             0 => tch::get_num_threads().max(1) as usize,
             n => n,
         });
+        ppo.set_kernel(
+            match config.learner.update_kernel(dev == tch::Device::Cpu) {
+                UpdateKernel::Faer => Kernel::Faer,
+                _ => Kernel::Libtorch,
+            },
+        );
+        tracing::info!(
+            "mlrl-learner: PPO update on {:?} (learner.update)",
+            ppo.kernel()
+        );
         let mut obs = ObsNormaliser::new(obs_dim, config.ppo.normalize_obs);
         let mut evaluator = Evaluator::new(config)?;
         let actor_files: Option<Vec<_>> = resume

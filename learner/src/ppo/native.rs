@@ -15,6 +15,10 @@
 //! work left is the element-wise code below, done in one pass per layer
 //! into buffers kept for the whole update.
 //!
+//! The element-wise code is compiled twice, for the baseline x86-64 and for
+//! AVX2 (picked at run time): IEEE f32 operations without FMA, so both give
+//! the same bits; only the width of the vectors differs.
+//!
 //! What it computes is the libtorch path's loss and gradient to float
 //! rounding (the products and reductions run in another order, tanh is a
 //! rational approximation, [`tanh`]): `super::tests` compare one minibatch's
@@ -57,7 +61,7 @@ pub(crate) fn tanh(x: f32) -> f32 {
     const A9: f32 = -8.604_672e-11;
     const A11: f32 = 2.000_188e-13;
     const A13: f32 = -2.760_768_5e-16;
-    const B0: f32 = 4.893_525_2e-3;
+    const B0: f32 = 4.893_525e-3;
     const B2: f32 = 2.268_434_6e-3;
     const B4: f32 = 1.185_347_1e-4;
     const B6: f32 = 1.198_258_4e-6;
@@ -113,6 +117,7 @@ impl Net {
 
     /// The output for `n` rows `x` (`n × n_0`), kept in `tape` with every
     /// layer's input for [`Net::backward`] (the output: [`Tape::output`]).
+    #[inline(always)]
     fn forward(&self, params: &[f32], x: &[f32], n: usize, tape: &mut Tape) {
         let last = self.layers() - 1;
         tape.acts.resize_with(self.layers() + 1, Vec::new);
@@ -155,6 +160,7 @@ impl Net {
     /// Backward from the output's gradient, which the caller has written
     /// into [`Tape::out_grad`], after [`Net::forward`] on the same tape:
     /// writes (replaces) every parameter's gradient into `grads`.
+    #[inline(always)]
     fn backward(&self, params: &[f32], grads: &mut [f32], n: usize, tape: &mut Tape) {
         let Tape { acts, delta, next } = tape;
         for l in (0..self.layers()).rev() {
@@ -232,9 +238,20 @@ impl Tape {
     }
 }
 
-/// `Σ x²` in f64.
+/// `Σ x²` in f64, over 8 lanes so that the loop vectorises (a fixed order:
+/// the same bits every time).
+#[inline(always)]
 fn sum_squares(xs: &[f32]) -> f64 {
-    xs.iter().map(|&x| (x as f64) * (x as f64)).sum()
+    let mut lanes = [0f64; 8];
+    let chunks = xs.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (l, &x) in lanes.iter_mut().zip(c) {
+            *l += (x as f64) * (x as f64);
+        }
+    }
+    let tail: f64 = tail.iter().map(|&x| (x as f64) * (x as f64)).sum();
+    lanes.iter().sum::<f64>() + tail
 }
 
 /// One side of the update (the policy's or the value's): its slices of
@@ -249,8 +266,7 @@ pub(crate) struct Flat<'a> {
 impl Flat<'_> {
     /// Scales the gradients by `coef` (the clipping) and takes Adam's step.
     pub(crate) fn step(&mut self, coef: f32, args: &StepArgs) {
-        self.grads.iter_mut().for_each(|g| *g *= coef);
-        step_slices(self.values, self.grads, self.m, self.v, args);
+        step_slices(self.values, self.grads, self.m, self.v, Some(coef), args);
     }
 }
 
@@ -282,6 +298,22 @@ impl<'a> ValueSide<'a> {
     /// Forward and backward on `rows` of `batch`: the MSE and the sum of the
     /// value gradients' squares.
     pub(crate) fn minibatch(&mut self, batch: &Batch, rows: &[i64]) -> (f64, f64) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.minibatch_avx2(batch, rows) };
+        }
+        self.minibatch_body(batch, rows)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn minibatch_avx2(&mut self, batch: &Batch, rows: &[i64]) -> (f64, f64) {
+        self.minibatch_body(batch, rows)
+    }
+
+    #[inline(always)]
+    fn minibatch_body(&mut self, batch: &Batch, rows: &[i64]) -> (f64, f64) {
         let n = rows.len();
         gather(&batch.obs, batch.obs_dim, rows, &mut self.obs);
         self.net
@@ -369,6 +401,34 @@ impl<'a> PolicySide<'a> {
         &mut self,
         batch: &Batch,
         rows: &[i64],
+        at: (usize, usize),
+        hook: &mut Hook,
+    ) -> (PolicyStats, Vec<(String, f64)>, f64) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.minibatch_avx2(batch, rows, at, hook) };
+        }
+        self.minibatch_body(batch, rows, at, hook)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn minibatch_avx2(
+        &mut self,
+        batch: &Batch,
+        rows: &[i64],
+        at: (usize, usize),
+        hook: &mut Hook,
+    ) -> (PolicyStats, Vec<(String, f64)>, f64) {
+        self.minibatch_body(batch, rows, at, hook)
+    }
+
+    #[inline(always)]
+    fn minibatch_body(
+        &mut self,
+        batch: &Batch,
+        rows: &[i64],
         (epoch, minibatch): (usize, usize),
         hook: &mut Hook,
     ) -> (PolicyStats, Vec<(String, f64)>, f64) {
@@ -425,8 +485,8 @@ impl<'a> PolicySide<'a> {
         s.d_mean.resize(n * a_dim, 0.0);
         s.d_log_std.resize(n * a_dim, 0.0);
         let d_surrogate = -1.0 / n as f64;
-        for i in 0..n {
-            let r = rows[i] as usize;
+        for (i, &row) in rows.iter().enumerate() {
+            let r = row as usize;
             let actions = &batch.actions[r * a_dim..(r + 1) * a_dim];
             let at = i * a_dim..(i + 1) * a_dim;
             let (mu, ls) = (&mean[at.clone()], &s.log_std[at.clone()]);
@@ -575,6 +635,7 @@ fn leaf_grad(leaf: &Tensor) -> Option<Vec<f32>> {
 }
 
 /// `rows` of a row-major `[_, cols]` column into `out`.
+#[inline(always)]
 fn gather(xs: &[f32], cols: usize, rows: &[i64], out: &mut Vec<f32>) {
     out.clear();
     for &r in rows {

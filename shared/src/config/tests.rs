@@ -551,3 +551,56 @@ fn the_rater_protocols_expand_as_documented() {
         "{e}"
     );
 }
+
+#[test]
+fn the_update_kernel_resolves_by_device_and_pinning_and_faer_refuses_avx2() {
+    use super::{CpuKernels, UpdateKernel};
+    let c = walker();
+    assert_eq!(c.learner.update, UpdateKernel::Auto, "the default");
+    assert_eq!(c.learner.update_kernel(true), UpdateKernel::Faer);
+    assert_eq!(
+        c.learner.update_kernel(false),
+        UpdateKernel::Libtorch,
+        "CUDA"
+    );
+    let mut pinned = c.clone();
+    pinned.learner.cpu_kernels = CpuKernels::Avx2;
+    assert_eq!(pinned.learner.update_kernel(true), UpdateKernel::Libtorch);
+    let mut torch = c.clone();
+    torch.learner.update = UpdateKernel::Libtorch;
+    assert_eq!(torch.learner.update_kernel(true), UpdateKernel::Libtorch);
+
+    let e = load_text(
+        "validate",
+        WALKER,
+        &["learner.update=\"faer\"", "learner.cpu_kernels=\"avx2\""],
+    )
+    .expect_err("faer with avx2")
+    .0;
+    assert!(
+        e.contains("learner.update = \"faer\": expected \"auto\" or \"libtorch\" with learner.cpu_kernels = \"avx2\""),
+        "{e}"
+    );
+    let e = load_text(
+        "validate",
+        WALKER,
+        &["learner.update=\"faer\"", "learner.device=\"cuda\""],
+    )
+    .expect_err("faer on cuda")
+    .0;
+    assert!(e.contains("learner.update = \"faer\": expected"), "{e}");
+    let e = load_text("validate", WALKER, &["learner.update=\"mkl\""])
+        .expect_err("an unknown kernel")
+        .0;
+    assert!(e.contains("learner.update"), "{e}");
+    load_text("validate", WALKER, &["learner.update=\"faer\""]).unwrap();
+    load_text(
+        "validate",
+        WALKER,
+        &[
+            "learner.update=\"libtorch\"",
+            "learner.cpu_kernels=\"avx2\"",
+        ],
+    )
+    .unwrap();
+}

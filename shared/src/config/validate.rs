@@ -125,6 +125,21 @@ pub(super) fn config(c: &Config) -> Result<(), InputError> {
         c.learner.threads <= 1024,
         "an integer from 0 (libtorch's choice) to 1024",
     )?;
+    if c.learner.update == super::UpdateKernel::Faer {
+        check(
+            "learner.update",
+            "\"faer\"",
+            c.learner.cpu_kernels == super::CpuKernels::Native,
+            "\"auto\" or \"libtorch\" with learner.cpu_kernels = \"avx2\" (faer picks \
+             AVX-512 where the CPU has it, so only libtorch's update can be pinned to AVX2)",
+        )?;
+        check(
+            "learner.update",
+            "\"faer\"",
+            c.learner.device != super::Device::Cuda,
+            "\"auto\" or \"libtorch\" with learner.device = \"cuda\" (faer's update runs on the CPU)",
+        )?;
+    }
 
     // [reward]
     at_least_one("reward.ensemble", reward.ensemble)?;
