@@ -15,7 +15,8 @@
 //!   update's networks impose, so `update − fwd+bwd` is what the loss and the
 //!   optimiser add;
 //! - `gemm`: one `[minibatch, 256] × [256, 256]` matrix product, the
-//!   hidden layers' shape: the rate libtorch's GEMM reaches at this size;
+//!   hidden layers' shape: the rate libtorch's GEMM reaches at this size
+//!   (`faer GF/s`: faer's, on one thread, as the faer path calls it);
 //! - `split` (from 2 threads): `update` with the value network's half of each
 //!   minibatch on a thread of its own (`Ppo::set_threads`, what the learner
 //!   does with `learner.threads` ≥ 2), against `update`'s libtorch intra-op
@@ -127,6 +128,10 @@ thread_local! {
     static START: Instant = Instant::now();
 }
 
+fn to_f32(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(&t.contiguous().view([-1])).expect("a float tensor")
+}
+
 fn mlp(path: nn::Path, n_out: usize) -> nn::Sequential {
     let mut seq = nn::seq();
     let mut n_in = OBS as i64;
@@ -158,7 +163,7 @@ fn main() {
     let flop_per_sample = 6.0 * (weights(OBS, ACT) + weights(OBS, 1)) as f64;
 
     println!(
-        "{:>7} {:>9} {:>10} {:>11} {:>8} {:>11} {:>8} {:>10} {:>9} {:>8} {:>10}",
+        "{:>7} {:>9} {:>10} {:>11} {:>8} {:>11} {:>8} {:>10} {:>9} {:>8} {:>10} {:>10}",
         "threads",
         "minibatch",
         "updates/s",
@@ -169,7 +174,8 @@ fn main() {
         "gemm GF/s",
         "split ms",
         "faer ms",
-        "faer split"
+        "faer split",
+        "faer GF/s"
     );
     let mut json = Vec::new();
     for &t in &threads {
@@ -230,10 +236,26 @@ fn main() {
                 }
             }) / gemm_n as f64;
             let gemm_gflops = 2.0 * (mb * 256 * 256) as f64 / gemm / 1e9;
+            // The same product in faer (the faer path's GEMM), one thread.
+            let (fa, fb) = (to_f32(&a), to_f32(&b));
+            let mut fc = vec![0f32; mb * 256];
+            let faer_gemm = seconds(repeats, || {
+                for _ in 0..gemm_n {
+                    faer::linalg::matmul::matmul(
+                        faer::MatMut::from_row_major_slice_mut(&mut fc, mb, 256),
+                        faer::Accum::Replace,
+                        faer::MatRef::from_row_major_slice(&fa, mb, 256),
+                        faer::MatRef::from_row_major_slice(&fb, 256, 256),
+                        1.0f32,
+                        faer::Par::Seq,
+                    );
+                }
+            }) / gemm_n as f64;
+            let faer_gemm_gflops = 2.0 * (mb * 256 * 256) as f64 / faer_gemm / 1e9;
 
             let gflops = flop_per_sample * mb as f64 / update / 1e9;
             println!(
-                "{:>7} {:>9} {:>10.0} {:>11.0} {:>8.1} {:>11.3} {:>8.3} {:>10.1} {:>9} {:>8.3} {:>10}",
+                "{:>7} {:>9} {:>10.0} {:>11.0} {:>8.1} {:>11.3} {:>8.3} {:>10.1} {:>9} {:>8.3} {:>10} {:>10.1}",
                 t,
                 mb,
                 1.0 / update,
@@ -244,7 +266,8 @@ fn main() {
                 gemm_gflops,
                 split.map_or("-".into(), |s| format!("{:.3}", s * 1e3)),
                 faer * 1e3,
-                faer_split.map_or("-".into(), |s| format!("{:.3}", s * 1e3))
+                faer_split.map_or("-".into(), |s| format!("{:.3}", s * 1e3)),
+                faer_gemm_gflops
             );
             json.push(serde_json::json!({
                 "threads": t,
@@ -258,6 +281,7 @@ fn main() {
                 "split_update_ms": split.map(|s| s * 1e3),
                 "faer_update_ms": faer * 1e3,
                 "faer_split_update_ms": faer_split.map(|s| s * 1e3),
+                "faer_gemm_gflops": faer_gemm_gflops,
             }));
         }
     }

@@ -11,7 +11,7 @@
 //! took the update to ~3× its matrix products (`bench/src/bin/learner.rs`,
 //! the `faer` column beside `update`). tch binds no fused or graph-free
 //! alternative. faer's GEMM (private-gemm-x86) runs these shapes at
-//! libtorch's MKL rate or above (`learner/examples/gemm_probe.rs`), so the
+//! libtorch's MKL rate (`bench/src/bin/learner.rs`: `gemm GF/s` and `faer GF/s`), so the
 //! work left is the element-wise code below, done in one pass per layer
 //! into buffers kept for the whole update.
 //!
