@@ -5,7 +5,7 @@
 //!
 //!     cargo build --release -p mlrl -p mlrl-raters -p mlrl-learner -p mlrl-actors --bins
 //!     cargo run --release -p mlrl-bench --bin rating_cost [-- --tasks walker-walk \
-//!         --sweep configs/quick/sweep.toml --classes 4 --steps 500000]
+//!         --sweep configs/quick/sweep.toml --classes 4 --steps 500000 --update faer]
 //!
 //! The settings are the `[set]` table of the sweep file (by default the quick
 //! protocol's: every rating round falls inside the run; `configs/paper/sweep.toml`
@@ -33,6 +33,10 @@ fn main() {
     sets.retain(|s| !s.starts_with("run.total_steps="));
     sets.push(format!("run.total_steps={steps}"));
     sets.push(format!("rating.classes={classes}"));
+    // `learner.update` (faer, the CPU default, or libtorch's autograd).
+    if let Some(update) = arg("--update") {
+        sets.push(format!("learner.update={update}"));
+    }
     println!(
         "{:<14} {:<8} {:>10} {:>8} {:>9} {:>9} {:>8}",
         "task", "algo", "steps/s", "of ppo", "fit s", "wait s", "wall s"

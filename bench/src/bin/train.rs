@@ -5,7 +5,13 @@
 //! peak resident memory of the whole training (every process of it, summed).
 //!
 //!     cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins
-//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --threads 1,2 --peer-threads 1,2 --no-peer]
+//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --threads 1,2 --peer-threads 1,2 --modes plain,gsde --updates faer,libtorch --no-peer]
+//!
+//! `--modes`: plain PPO and/or gSDE (ours `ppo.gsde = true`,
+//! `gsde_sample_freq = 4`; the peer SB3's `use_sde=True, sde_sample_freq=4`,
+//! as the prior runs every task); `--updates`: ours on `learner.update =
+//! "faer"` (the CPU default) and/or `"libtorch"`, each against the same
+//! peer figure.
 //!
 //! Our figure: steps per second over the iterations after the first (the
 //! warm-up), from metrics.csv's wall clock, evaluation time excluded, at the
@@ -33,6 +39,20 @@ fn main() {
         .split(',')
         .map(|s| s.parse().expect("--threads 1,2"))
         .collect();
+    let modes = list_arg("--modes", "plain,gsde");
+    for m in &modes {
+        assert!(
+            m == "plain" || m == "gsde",
+            "--modes: plain and/or gsde, not {m}"
+        );
+    }
+    let updates = list_arg("--updates", "faer");
+    for u in &updates {
+        assert!(
+            u == "faer" || u == "libtorch",
+            "--updates: faer and/or libtorch, not {u}"
+        );
+    }
     let no_peer = std::env::args().any(|a| a == "--no-peer");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let mlrl = root.join("target/release/mlrl");
@@ -41,51 +61,62 @@ fn main() {
         "build first: cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins"
     );
     println!(
-        "{:<14} {:>10} {:>10} {:>8} {:>10} {:>12}",
-        "task", "mlrl sps", "peer sps", "ratio", "peak MB", "update s/it"
+        "{:<14} {:>6} {:>9} {:>10} {:>10} {:>8} {:>10} {:>12}",
+        "task", "mode", "update", "mlrl sps", "peer sps", "ratio", "peak MB", "update s/it"
     );
     let mut figures = serde_json::Map::new();
     for task in &tasks {
-        // Ours at the faster of the learner thread counts, as the peer's.
-        let (sps, update_s, peak_kb, ours_threads) = threads
-            .iter()
-            .map(|&t| {
-                let (sps, update_s, peak_kb) = mlrl_sps(&root, task, iterations, t);
-                (sps, update_s, peak_kb, t)
-            })
-            .max_by(|a, b| a.0.total_cmp(&b.0))
-            .expect("at least one --threads");
-        let peer = if no_peer {
-            None
-        } else {
-            peer_threads
-                .iter()
-                .filter_map(|&t| peer_sps(&root, task, iterations, t))
-                .max_by(|a, b| a.0.total_cmp(&b.0))
-        };
-        let ratio = peer.map(|(p, _)| sps / p);
-        println!(
-            "{:<14} {:>10} {:>10} {:>8} {:>10.0} {:>12.2}",
-            task,
-            format!("{sps:.0} ({ours_threads}t)"),
-            peer.map_or("-".into(), |(p, t)| format!("{p:.0} ({t}t)")),
-            ratio.map_or("-".into(), |r| format!("{r:.2}×")),
-            peak_kb as f64 / 1024.0,
-            update_s
-        );
-        figures.insert(
-            task.clone(),
-            serde_json::json!({
-                "mlrl_steps_per_s": sps,
-                "mlrl_threads": ours_threads,
-                "peer_steps_per_s": peer.map(|p| p.0),
-                "peer_threads": peer.map(|p| p.1),
-                "ratio": ratio,
-                "peak_rss_mb": peak_kb as f64 / 1024.0,
-                "update_s_per_iteration": update_s,
-                "iterations": iterations,
-            }),
-        );
+        for mode in &modes {
+            let gsde = mode == "gsde";
+            let peer = if no_peer {
+                None
+            } else {
+                peer_threads
+                    .iter()
+                    .filter_map(|&t| peer_sps(&root, task, iterations, t, gsde))
+                    .max_by(|a, b| a.0.total_cmp(&b.0))
+            };
+            for update in &updates {
+                // Ours at the faster of the learner thread counts, as the peer's.
+                let (sps, update_s, peak_kb, ours_threads) = threads
+                    .iter()
+                    .map(|&t| {
+                        let (sps, update_s, peak_kb) =
+                            mlrl_sps(&root, task, iterations, t, gsde, update);
+                        (sps, update_s, peak_kb, t)
+                    })
+                    .max_by(|a, b| a.0.total_cmp(&b.0))
+                    .expect("at least one --threads");
+                let ratio = peer.map(|(p, _)| sps / p);
+                println!(
+                    "{:<14} {:>6} {:>9} {:>10} {:>10} {:>8} {:>10.0} {:>12.2}",
+                    task,
+                    mode,
+                    update,
+                    format!("{sps:.0} ({ours_threads}t)"),
+                    peer.map_or("-".into(), |(p, t)| format!("{p:.0} ({t}t)")),
+                    ratio.map_or("-".into(), |r| format!("{r:.2}×")),
+                    peak_kb as f64 / 1024.0,
+                    update_s
+                );
+                figures.insert(
+                    format!("{task}/{mode}/{update}"),
+                    serde_json::json!({
+                        "task": task,
+                        "gsde": gsde,
+                        "update": update,
+                        "mlrl_steps_per_s": sps,
+                        "mlrl_threads": ours_threads,
+                        "peer_steps_per_s": peer.map(|p| p.0),
+                        "peer_threads": peer.map(|p| p.1),
+                        "ratio": ratio,
+                        "peak_rss_mb": peak_kb as f64 / 1024.0,
+                        "update_s_per_iteration": update_s,
+                        "iterations": iterations,
+                    }),
+                );
+            }
+        }
     }
     println!(
         "{}",
@@ -94,9 +125,18 @@ fn main() {
 }
 
 /// `mlrl train` at the prior's walker settings with `learner.threads =
-/// threads`: its steps/s and update seconds per iteration ([`steady_sps`])
-/// and the peak summed resident memory (kB) of its processes.
-fn mlrl_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> (f64, f64, u64) {
+/// threads`, gSDE (resampled every 4 steps, SB3's `sde_sample_freq=4`) or
+/// not, the update on `update` (`learner.update`): its steps/s and update
+/// seconds per iteration ([`steady_sps`]) and the peak summed resident
+/// memory (kB) of its processes.
+fn mlrl_sps(
+    root: &Path,
+    task: &str,
+    iterations: u64,
+    threads: u32,
+    gsde: bool,
+    update: &str,
+) -> (f64, f64, u64) {
     let runs = root.join("target/bench-train");
     let _ = std::fs::remove_dir_all(&runs);
     let rollout = 32 * 500;
@@ -111,6 +151,9 @@ fn mlrl_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> (f64, f64
         "ppo.epochs=10".into(),
         "ppo.gae_lambda=0.92".into(),
         format!("learner.threads={threads}"),
+        format!("learner.update={update}"),
+        format!("ppo.gsde={gsde}"),
+        "ppo.gsde_sample_freq=4".into(),
         format!("eval.every_steps={}", total * 10),
         "eval.episodes=1".into(),
         format!("run.name=bench-{task}"),
@@ -151,11 +194,19 @@ fn steady_sps(metrics: &Path) -> (f64, f64) {
     (steps / secs, update)
 }
 
-/// The peer's steps/s with `threads` torch threads.
-fn peer_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> Option<(f64, u32)> {
+/// The peer's steps/s with `threads` torch threads, gSDE (`use_sde=True,
+/// sde_sample_freq=4`) or not.
+fn peer_sps(
+    root: &Path,
+    task: &str,
+    iterations: u64,
+    threads: u32,
+    gsde: bool,
+) -> Option<(f64, u32)> {
     let started = Instant::now();
     let out = Command::new(root.join("bench/peer/run.sh"))
         .args(["--task", task, "--envs", "32", "--epochs", "10"])
+        .args(gsde.then_some("--use-sde"))
         .args([
             "--iterations",
             &iterations.to_string(),
@@ -174,7 +225,7 @@ fn peer_sps(root: &Path, task: &str, iterations: u64, threads: u32) -> Option<(f
         .to_string();
     let v: serde_json::Value = serde_json::from_str(&last).ok()?;
     eprintln!(
-        "peer {task} {threads}t: {:.0} s",
+        "peer {task} {threads}t gsde {gsde}: {:.0} s",
         started.elapsed().as_secs_f64()
     );
     Some((v["steps_per_s"].as_f64()?, threads))

@@ -40,9 +40,10 @@ pub mod tensorboard;
 
 use crate::batch::{advantages, Batch, Rollout};
 use crate::gae::Discount;
+use crate::kl::grad::PolicyRows;
 use crate::kl::{KlPush, PolicyBatch};
-use crate::ppo::MinibatchCtx;
 use crate::ppo::{Kernel, Ppo, PpoStats};
+use crate::ppo::{MinibatchCtx, RowsCtx};
 use crate::reward::StateEntropy;
 use anyhow::Context;
 use episodes::EpisodeReturns;
@@ -662,18 +663,36 @@ impl<'a> Learner<'a> {
                 let gaussians = r
                     .feedback
                     .gaussians(&m, &v, push.ridge, push.weights.len())?;
-                let mut term = |ctx: &MinibatchCtx| {
-                    let policy = PolicyBatch {
-                        obs: ctx.obs,
-                        mean: ctx.mean,
-                        log_std: ctx.log_std,
+                if self.ppo.kernel() == Kernel::Faer {
+                    let mut term = |ctx: &RowsCtx, d_mean: &mut [f32], d_log_std: &mut [f32]| {
+                        let rows = PolicyRows {
+                            obs: ctx.obs,
+                            mean: ctx.mean,
+                            log_std: ctx.log_std,
+                            obs_dim: ctx.obs_dim,
+                            action_dim: ctx.action_dim,
+                        };
+                        let t = push
+                            .terms_by_hand(&gaussians, &rows, d_mean, d_log_std)
+                            .ok()?;
+                        Some((t.term, t.scalars()))
                     };
-                    let t = push.terms(&gaussians, &policy).ok()?;
-                    let scalars = t.scalars();
-                    Some((t.loss, scalars))
-                };
-                self.ppo
-                    .update_with(batch, progress, &mut self.minibatch_rng, &mut term)
+                    self.ppo
+                        .update_by_hand(batch, progress, &mut self.minibatch_rng, &mut term)
+                } else {
+                    let mut term = |ctx: &MinibatchCtx| {
+                        let policy = PolicyBatch {
+                            obs: ctx.obs,
+                            mean: ctx.mean,
+                            log_std: ctx.log_std,
+                        };
+                        let t = push.terms(&gaussians, &policy).ok()?;
+                        let scalars = t.scalars();
+                        Some((t.loss, scalars))
+                    };
+                    self.ppo
+                        .update_with(batch, progress, &mut self.minibatch_rng, &mut term)
+                }
             }
             _ => self.ppo.update(batch, progress, &mut self.minibatch_rng),
         };

@@ -32,10 +32,12 @@
 //!
 //! Parts: [`classes`] (the class moments as ratings arrive, and the class
 //! Gaussians), [`policy`] (`Dπ` from a minibatch), [`divergence`] (KL in
-//! libtorch, the bounds). Not here: the PPO loss itself, the reward model.
+//! libtorch, the bounds), [`grad`] (the term and its gradient by hand, for
+//! the faer update). Not here: the PPO loss itself, the reward model.
 
 pub mod classes;
 pub mod divergence;
+pub mod grad;
 pub mod policy;
 
 #[cfg(test)]

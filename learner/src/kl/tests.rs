@@ -590,3 +590,87 @@ fn time_the_term_against_a_ppo_minibatch() {
         100.0 * (ppo_kl / ppo - 1.0)
     );
 }
+
+#[test]
+fn the_term_by_hand_equals_autograds_value_and_gradient() {
+    let mut s = setup();
+    let mean = tch::no_grad(|| s.obs.matmul(&s.w.tr()) + &s.b);
+    let mean_v: Vec<f32> = Vec::try_from(&mean.view([-1])).unwrap();
+    let obs_v: Vec<f32> = Vec::try_from(&s.obs.view([-1])).unwrap();
+    // Per-row log σ, varied, so that the rows' σ differ.
+    let log_std_v: Vec<f32> = (0..128 * 2)
+        .map(|i| -0.6 + 0.004 * (i % 97) as f32)
+        .collect();
+    for bound in [KlBound::Hinge, KlBound::Clip, KlBound::Tanh, KlBound::None] {
+        for direction in [KlDirection::Push, KlDirection::Pull] {
+            let p = push(bound, direction);
+            let g = s.stats.gaussians(&[0.0; 3], &[1.0; 3], p.ridge, 3).unwrap();
+            let mean_t = Tensor::from_slice(&mean_v)
+                .view([128, 2])
+                .set_requires_grad(true);
+            let ls_t = Tensor::from_slice(&log_std_v)
+                .view([128, 2])
+                .set_requires_grad(true);
+            tch::manual_seed(7);
+            let auto = p
+                .terms(
+                    &g,
+                    &PolicyBatch {
+                        obs: &s.obs,
+                        mean: &mean_t,
+                        log_std: &ls_t,
+                    },
+                )
+                .unwrap();
+            auto.loss.backward();
+            let grad = |t: &Tensor| -> Vec<f32> { Vec::try_from(&t.grad().view([-1])).unwrap() };
+            let (want_mean, want_ls) = (grad(&mean_t), grad(&ls_t));
+
+            let (mut d_mean, mut d_ls) = (vec![0f32; 256], vec![0f32; 256]);
+            tch::manual_seed(7);
+            let hand = p
+                .terms_by_hand(
+                    &g,
+                    &grad::PolicyRows {
+                        obs: &obs_v,
+                        mean: &mean_v,
+                        log_std: &log_std_v,
+                        obs_dim: 3,
+                        action_dim: 2,
+                    },
+                    &mut d_mean,
+                    &mut d_ls,
+                )
+                .unwrap();
+            let what = format!("{bound:?} {direction:?}");
+            assert!(
+                (hand.term - auto.term).abs() < 1e-9 * (1.0 + auto.term.abs()),
+                "{what}: term"
+            );
+            assert_eq!(hand.active_fraction, auto.active_fraction, "{what}");
+            for (h, a) in hand.per_class.iter().zip(&auto.per_class) {
+                let (h, a) = (h.unwrap(), a.unwrap());
+                assert!(
+                    (h - a).abs() < 1e-9 * (1.0 + a.abs()),
+                    "{what}: KL {h} vs {a}"
+                );
+            }
+            for (name, got, want) in [("mean", &d_mean, &want_mean), ("log σ", &d_ls, &want_ls)] {
+                let scale = want.iter().fold(0f32, |m, x| m.max(x.abs()));
+                let worst = got
+                    .iter()
+                    .zip(want.iter())
+                    .fold(0f32, |m, (g, w)| m.max((g - w).abs()));
+                assert!(
+                    worst <= 1e-5 * scale.max(1e-12),
+                    "{what}: ∂/∂{name} {worst:e} of {scale:e}"
+                );
+            }
+            if bound == KlBound::Hinge {
+                // Class 2 sits past the bound: no force; the others push.
+                assert!(auto.per_class[2].unwrap() > p.target);
+                assert!(d_mean.iter().any(|&x| x != 0.0));
+            }
+        }
+    }
+}

@@ -106,6 +106,31 @@ pub enum Kernel {
     Libtorch,
 }
 
+/// What a hook computed by hand ([`Ppo::update_by_hand`]) sees of one
+/// minibatch: row-major f32 slices.
+pub struct RowsCtx<'a> {
+    /// Normalised observations, `[n, obs_dim]`.
+    pub obs: &'a [f32],
+    /// The policy's mean, `[n, action_dim]`.
+    pub mean: &'a [f32],
+    /// Each row's log-std, `[n, action_dim]` (without gSDE every row holds
+    /// the parameter).
+    pub log_std: &'a [f32],
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    /// The minibatch's rows of the batch, the epoch and the minibatch within it.
+    pub rows: &'a [i64],
+    pub epoch: usize,
+    pub minibatch: usize,
+}
+
+/// A term computed by hand: given the minibatch, it adds its gradient with
+/// respect to each row's mean and log-std into the two slices (`[n,
+/// action_dim]` each) and returns its value and named scalars, or nothing.
+/// It may draw from libtorch's default generator.
+pub type ByHandLoss<'f> =
+    dyn FnMut(&RowsCtx, &mut [f32], &mut [f32]) -> Option<(f64, Vec<(String, f64)>)> + 'f;
+
 /// The PPO learner: networks, log-std, Adam state.
 #[derive(Debug)]
 pub struct Ppo {
@@ -363,7 +388,7 @@ impl Ppo {
     pub fn update(&mut self, batch: &Batch, progress_remaining: f64, rng: &mut Rng) -> PpoStats {
         if self.kernel() == Kernel::Faer {
             self.check_batch(batch);
-            return self.update_faer(batch, progress_remaining, rng, None);
+            return self.update_faer(batch, progress_remaining, rng, native::Hook::None);
         }
         self.update_with(batch, progress_remaining, rng, &mut |_| None)
     }
@@ -381,7 +406,7 @@ impl Ppo {
     ) -> PpoStats {
         self.check_batch(batch);
         if self.kernel() == Kernel::Faer {
-            return self.update_faer(batch, progress_remaining, rng, Some(extra));
+            return self.update_faer(batch, progress_remaining, rng, native::Hook::Torch(extra));
         }
         let cfg = &self.cfg;
         let lr = scheduled(cfg.learning_rate, cfg.lr_schedule, progress_remaining);
@@ -493,6 +518,24 @@ impl Ppo {
                 .map(|(n, s, c)| (n, s / c as f64))
                 .collect(),
         }
+    }
+
+    /// [`Ppo::update_with`] with a term computed by hand (RbRL-KL's
+    /// `KlPush::terms_by_hand`): on [`Kernel::Faer`] only.
+    pub fn update_by_hand(
+        &mut self,
+        batch: &Batch,
+        progress_remaining: f64,
+        rng: &mut Rng,
+        extra: &mut ByHandLoss,
+    ) -> PpoStats {
+        assert_eq!(
+            self.kernel(),
+            Kernel::Faer,
+            "a term by hand needs the faer update"
+        );
+        self.check_batch(batch);
+        self.update_faer(batch, progress_remaining, rng, native::Hook::ByHand(extra))
     }
 
     /// [`Ppo::update_with`] on [`Kernel::Faer`]: the same minibatches in the

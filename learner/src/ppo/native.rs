@@ -44,8 +44,20 @@ use faer::{Accum, MatMut, MatRef, Par};
 use mlrl_shared::config::Activation;
 use tch::Tensor;
 
-/// The hook of [`super::Ppo::update_with`].
-pub(crate) type Hook<'h, 'f> = Option<&'h mut super::ExtraLoss<'f>>;
+/// The extra term of a minibatch, if any: a tch hook
+/// ([`super::Ppo::update_with`]) or one computed by hand
+/// ([`super::Ppo::update_by_hand`]).
+pub(crate) enum Hook<'h, 'f> {
+    None,
+    Torch(&'h mut super::ExtraLoss<'f>),
+    ByHand(&'h mut super::ByHandLoss<'f>),
+}
+
+impl Hook<'_, '_> {
+    pub(crate) fn is_some(&self) -> bool {
+        !matches!(self, Hook::None)
+    }
+}
 
 /// `tanh(x)` for f32 as Eigen's `generic_fast_tanh_float` (also XLA's): a
 /// 13/6 rational approximation on [−9, 9], outside which tanh is ±1 in f32;
@@ -536,7 +548,20 @@ impl<'a> PolicySide<'a> {
         // Without gSDE, the hook's gradient for the shared log-std.
         let mut hook_sigma: Option<Vec<f32>> = None;
         let (term, named) = match hook {
-            Some(extra) => {
+            Hook::ByHand(extra) => {
+                let ctx = super::RowsCtx {
+                    obs: &s.obs,
+                    mean,
+                    log_std: &s.log_std,
+                    obs_dim: batch.obs_dim,
+                    action_dim: a_dim,
+                    rows,
+                    epoch,
+                    minibatch,
+                };
+                extra(&ctx, &mut s.d_mean, &mut s.d_log_std).unwrap_or((0.0, Vec::new()))
+            }
+            Hook::Torch(extra) => {
                 let obs = Tensor::from_slice(&s.obs).view([n as i64, batch.obs_dim as i64]);
                 let mean_t = Tensor::from_slice(mean)
                     .view([n as i64, a_dim as i64])
@@ -573,7 +598,7 @@ impl<'a> PolicySide<'a> {
                     None => (0.0, Vec::new()),
                 }
             }
-            None => (0.0, Vec::new()),
+            Hook::None => (0.0, Vec::new()),
         };
 
         // log σ's gradient into its parameter.

@@ -992,3 +992,56 @@ fn faer_updates_repeat_bit_for_bit_and_its_value_thread_changes_nothing() {
         );
     }
 }
+
+#[test]
+fn a_term_by_hand_trains_as_the_same_term_through_autograd() {
+    tch::set_num_threads(1);
+    for gsde in [false, true] {
+        let mut cfg = small_cfg(Activation::Tanh);
+        cfg.epochs = 1;
+        cfg.minibatch = 80;
+        cfg.gsde = gsde;
+        cfg.max_grad_norm = 1e9;
+        let new = || {
+            let ppo = new_ppo(37, 4, 3, &cfg);
+            randomise(&ppo, 5);
+            ppo
+        };
+        // 0.3 · (mean(μ²) + mean(σ)) over the minibatch's rows and actions.
+        let mut torch = new();
+        torch.set_kernel(Kernel::Libtorch);
+        let batch = off_policy_batch(&torch, 80, 3);
+        let ts = torch.update_with(&batch, 1.0, &mut rng(4, Purpose::Minibatches), &mut |ctx| {
+            let t =
+                (ctx.mean.square().mean(Kind::Float) + ctx.log_std.exp().mean(Kind::Float)) * 0.3;
+            let v = f64::try_from(&t.detach()).unwrap();
+            Some((t, vec![("term".into(), v)]))
+        });
+        let mut hand = new();
+        let hs = hand.update_by_hand(
+            &batch,
+            1.0,
+            &mut rng(4, Purpose::Minibatches),
+            &mut |ctx, d_mean, d_log_std| {
+                let len = ctx.mean.len() as f64;
+                let mut v = 0.0;
+                for (i, (&m, &l)) in ctx.mean.iter().zip(ctx.log_std).enumerate() {
+                    v += (m as f64).powi(2) + (l as f64).exp();
+                    d_mean[i] += (0.6 * m as f64 / len) as f32;
+                    d_log_std[i] += (0.3 * (l as f64).exp() / len) as f32;
+                }
+                let v = 0.3 * v / len;
+                Some((v, vec![("term".into(), v)]))
+            },
+        );
+        assert_close(
+            &last_grads(&mut hand),
+            &last_grads(&mut torch),
+            1e-4,
+            &format!("gsde {gsde}"),
+        );
+        assert!((hs.loss - ts.loss).abs() < 1e-5 * (1.0 + ts.loss.abs()));
+        let (h, t) = (hs.extra[0].1, ts.extra[0].1);
+        assert!((h - t).abs() < 1e-6, "the term's value: {h} vs {t}");
+    }
+}
