@@ -33,3 +33,8 @@ pub mod ppo;
 pub mod reward;
 pub mod segments;
 pub mod stats;
+
+/// Tests that seed or draw from libtorch's one global generator hold this,
+/// so that tests on other threads do not draw in between.
+#[cfg(test)]
+pub(crate) static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());

@@ -24,6 +24,8 @@
 use super::{divergence, ClassGaussians, KlPush, KlTerms};
 use crate::stats::linalg::Cholesky;
 use anyhow::{ensure, Context, Result};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use mlrl_shared::config::{KlBound, KlDirection};
 use tch::{Kind, Tensor};
 
@@ -117,20 +119,22 @@ impl KlPush {
         }
         let ddof = (n - 1).max(1) as f64;
         let mut s = vec![0f64; k * k];
-        for row in x.chunks_exact(k) {
-            for i in 0..k {
-                let xi = row[i];
-                for j in 0..=i {
-                    s[i * k + j] += xi * row[j];
-                }
-            }
-        }
+        matmul(
+            MatMut::from_row_major_slice_mut(&mut s, k, k),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&x, n, k).transpose(),
+            MatRef::from_row_major_slice(&x, n, k),
+            1.0 / ddof,
+            Par::Seq,
+        );
         for i in 0..k {
-            for j in 0..=i {
-                let v = s[i * k + j] / ddof + if i == j { self.ridge } else { 0.0 };
+            for j in 0..i {
+                // Exactly symmetric (the product's two triangles may round apart).
+                let v = 0.5 * (s[i * k + j] + s[j * k + i]);
                 s[i * k + j] = v;
                 s[j * k + i] = v;
             }
+            s[i * k + i] += self.ridge;
         }
         let chol = Cholesky::new(&s, k).context("the policy rows' covariance")?;
         let log_det_s = chol.log_det();
@@ -196,19 +200,27 @@ impl KlPush {
         // G = ½ [(Σc) S⁻¹ − S⁻¹ W S⁻¹ − Σ c uuᵀ]; only its action rows are needed.
         if c_sum != 0.0 || g.iter().any(|&x| x != 0.0) {
             let sws = mat_mul(&mat_mul(&s_inv, &w_cov, k), &s_inv, k);
+
             let grad_s: Vec<f64> = (0..k * k)
                 .map(|i| 0.5 * (c_sum * s_inv[i] - sws[i] - uu[i]))
                 .collect();
-            let scale = 2.0 / ddof;
+            // ∂L/∂a_r = 2/(B−1) · G[actions, :] x_r + g[actions] / B, all rows
+            // at once: [n, k] × [k, A].
+            let mut dx = vec![0f64; n * a];
+            matmul(
+                MatMut::from_row_major_slice_mut(&mut dx, n, a),
+                Accum::Replace,
+                MatRef::from_row_major_slice(&x, n, k),
+                MatRef::from_row_major_slice(&grad_s[o * k..], a, k).transpose(),
+                2.0 / ddof,
+                Par::Seq,
+            );
             for r in 0..n {
-                let xc = &x[r * k..(r + 1) * k];
                 for j in 0..a {
-                    let row = &grad_s[(o + j) * k..(o + j + 1) * k];
-                    let dx = scale * row.iter().zip(xc).map(|(g, x)| g * x).sum::<f64>()
-                        + g[o + j] / n as f64;
                     let i = r * a + j;
-                    d_mean[i] += dx as f32;
-                    d_log_std[i] += (dx * (sd[i] * eps[i]) as f64) as f32;
+                    let d = dx[i] + g[o + j] / n as f64;
+                    d_mean[i] += d as f32;
+                    d_log_std[i] += (d * (sd[i] * eps[i]) as f64) as f32;
                 }
             }
         }
@@ -221,19 +233,16 @@ impl KlPush {
     }
 }
 
-/// `A B` for k×k row-major matrices.
+/// `A B` for k×k row-major matrices (faer).
 fn mat_mul(a: &[f64], b: &[f64], k: usize) -> Vec<f64> {
     let mut out = vec![0f64; k * k];
-    for i in 0..k {
-        for p in 0..k {
-            let x = a[i * k + p];
-            if x == 0.0 {
-                continue;
-            }
-            for j in 0..k {
-                out[i * k + j] += x * b[p * k + j];
-            }
-        }
-    }
+    matmul(
+        MatMut::from_row_major_slice_mut(&mut out, k, k),
+        Accum::Replace,
+        MatRef::from_row_major_slice(a, k, k),
+        MatRef::from_row_major_slice(b, k, k),
+        1.0,
+        Par::Seq,
+    );
     out
 }

@@ -91,6 +91,9 @@ const W0: [f64; 6] = [0.5, -0.2, 0.1, 0.0, 0.3, -0.4];
 /// The tiny setup: class statistics (0: near the policy, 1: shifted, 2: far,
 /// 3: top, no term) and the policy's parameters and batch observations.
 struct Setup {
+    /// Held for the test's life: the tests seed and draw from libtorch's
+    /// one global generator (`tch::manual_seed(7)`), so they run one at a time.
+    _torch: std::sync::MutexGuard<'static, ()>,
     stats: ClassStats,
     obs: Tensor,
     w: Tensor,
@@ -99,6 +102,7 @@ struct Setup {
 }
 
 fn setup() -> Setup {
+    let torch = crate::TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let mut stats = ClassStats::new(4, 3, 2);
     let segs = [
         (0, [0.0, 0.0], 0.8),
@@ -118,6 +122,7 @@ fn setup() -> Setup {
         .collect();
     let w: Vec<f32> = W0.iter().map(|&v| v as f32).collect();
     Setup {
+        _torch: torch,
         stats,
         obs: Tensor::from_slice(&obs).reshape([128, 3]),
         w: Tensor::from_slice(&w)

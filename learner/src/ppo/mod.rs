@@ -560,6 +560,7 @@ impl Ppo {
         let value_from = self.adam.offset(self.value_param_index()) as usize;
         let split = self.split.is_some();
         let threads_before = tch::get_num_threads();
+        let _flush = native::FlushDenormals::new();
         if split && hook.is_some() {
             // The hook's libtorch calls beside the value thread.
             tch::set_num_threads(1);

@@ -92,6 +92,45 @@ pub(crate) fn tanh(x: f32) -> f32 {
     (p / q).clamp(-1.0, 1.0)
 }
 
+/// Flush-to-zero and denormals-are-zero on this thread (x86-64's MXCSR)
+/// while it lives; the previous mode comes back on drop. Adam's second
+/// moments and the gradients of units that barely move fall below f32's
+/// normal range (1.2e-38) in long runs, and x86 computes on such values
+/// many times slower; flushed, they are 0, which changes nothing a float
+/// tolerance can see.
+pub(crate) struct FlushDenormals {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+impl FlushDenormals {
+    pub(crate) fn new() -> FlushDenormals {
+        #[cfg(target_arch = "x86_64")]
+        #[allow(deprecated)] // _mm_getcsr/_mm_setcsr: the documented way to set MXCSR
+        {
+            use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+            // SAFETY: reads and sets this thread's SSE control register; FTZ
+            // (bit 15) and DAZ (bit 6) change only how denormals round.
+            let saved = unsafe { _mm_getcsr() };
+            unsafe { _mm_setcsr(saved | 0x8040) };
+            FlushDenormals { saved }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        FlushDenormals {}
+    }
+}
+
+impl Drop for FlushDenormals {
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        #[allow(deprecated)]
+        // SAFETY: restores the mode `new` found.
+        unsafe {
+            std::arch::x86_64::_mm_setcsr(self.saved)
+        };
+    }
+}
+
 /// An MLP `[n_0, ..., n_L]` in a flat buffer as [`super::nets::MlpVars`]
 /// exports it: per layer the weight `[n_{l+1}, n_l]` row-major, then the
 /// bias; the activation after every layer but the last.
@@ -711,6 +750,7 @@ impl<'a> ValueRunner<'a> {
         let (jobs, job_rx) = crossbeam_channel::bounded::<ValueJob>(1);
         let (done_tx, done) = crossbeam_channel::bounded(1);
         scope.spawn(move || {
+            let _flush = FlushDenormals::new();
             for job in job_rx {
                 let answer = match job {
                     ValueJob::Minibatch(rows) => side.minibatch(batch, &rows),

@@ -1,13 +1,11 @@
 use super::*;
+use crate::TORCH_RNG;
 use mlrl_actors::policy::{log_prob as actor_log_prob, Activation, GaussianPolicy, Mlp};
 use mlrl_shared::seeding::{rng, Purpose};
 use rand::Rng as _;
-use std::sync::Mutex;
 
-/// `tch::manual_seed` and `Ppo::new` draw on libtorch's global generator; tests
-/// run in parallel threads, so construction is serialised.
-static TORCH_RNG: Mutex<()> = Mutex::new(());
-
+/// `tch::manual_seed` and `Ppo::new` draw on libtorch's global generator
+/// ([`TORCH_RNG`]); tests run in parallel threads, so construction is serialised.
 fn new_ppo(seed: i64, obs_dim: usize, action_dim: usize, cfg: &PpoConfig) -> Ppo {
     let _guard = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(seed);

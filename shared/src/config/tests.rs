@@ -571,7 +571,7 @@ fn the_update_kernel_resolves_by_device_and_pinning_and_faer_refuses_avx2() {
     assert_eq!(torch.learner.update_kernel(true), UpdateKernel::Libtorch);
 
     let e = load_text(
-        "validate",
+        "update-kernel",
         WALKER,
         &["learner.update=\"faer\"", "learner.cpu_kernels=\"avx2\""],
     )
@@ -582,20 +582,20 @@ fn the_update_kernel_resolves_by_device_and_pinning_and_faer_refuses_avx2() {
         "{e}"
     );
     let e = load_text(
-        "validate",
+        "update-kernel",
         WALKER,
         &["learner.update=\"faer\"", "learner.device=\"cuda\""],
     )
     .expect_err("faer on cuda")
     .0;
     assert!(e.contains("learner.update = \"faer\": expected"), "{e}");
-    let e = load_text("validate", WALKER, &["learner.update=\"mkl\""])
+    let e = load_text("update-kernel", WALKER, &["learner.update=\"mkl\""])
         .expect_err("an unknown kernel")
         .0;
     assert!(e.contains("learner.update"), "{e}");
-    load_text("validate", WALKER, &["learner.update=\"faer\""]).unwrap();
+    load_text("update-kernel", WALKER, &["learner.update=\"faer\""]).unwrap();
     load_text(
-        "validate",
+        "update-kernel",
         WALKER,
         &[
             "learner.update=\"libtorch\"",
