@@ -679,3 +679,121 @@ fn the_term_by_hand_equals_autograds_value_and_gradient() {
         }
     }
 }
+
+#[test]
+fn a_ppo_update_with_the_term_by_hand_equals_the_one_through_autograd() {
+    use crate::batch::Batch;
+    use crate::ppo::{Kernel, Ppo};
+    use mlrl_shared::config::{Activation, PpoConfig, Schedule};
+    let mut s = setup(); // holds the generator's lock for the whole test
+    for gsde in [false, true] {
+        let p = KlPush {
+            coef: 0.5,
+            ..push(KlBound::Hinge, KlDirection::Push)
+        };
+        let g = s.stats.gaussians(&[0.0; 3], &[1.0; 3], p.ridge, 3).unwrap();
+        let cfg = PpoConfig {
+            epochs: 2,
+            minibatch: 64,
+            learning_rate: 1e-3,
+            lr_schedule: Schedule::Constant,
+            clip_schedule: Schedule::Constant,
+            policy_hidden: vec![16, 16],
+            value_hidden: vec![16, 16],
+            activation: Activation::Tanh,
+            gsde,
+            ..PpoConfig::default()
+        };
+        let make = |kernel: Kernel| {
+            tch::manual_seed(3);
+            let mut ppo = Ppo::new(3, 2, &cfg, Device::Cpu);
+            ppo.set_kernel(kernel);
+            ppo
+        };
+        let (mut hand, mut torch) = (make(Kernel::Faer), make(Kernel::Libtorch));
+        let init = torch.all_params_flat();
+        let mut r = testdata::gen(11);
+        let mut draw =
+            |n: usize| -> Vec<f32> { (0..n).map(|_| testdata::normal(&mut r) as f32).collect() };
+        let rows = 192;
+        let obs = draw(rows * 3);
+        let actions = draw(rows * 2);
+        let values = draw(rows);
+        let advantages = draw(rows);
+        let batch = Batch {
+            rows,
+            obs_dim: 3,
+            action_dim: 2,
+            log_probs: torch.log_prob(&obs, &actions, rows),
+            returns: values.iter().zip(&advantages).map(|(v, a)| v + a).collect(),
+            obs,
+            actions,
+            values,
+            advantages,
+            ..Default::default()
+        };
+        tch::manual_seed(9);
+        let hs = hand.update_by_hand(
+            &batch,
+            1.0,
+            &mut mlrl_shared::seeding::rng(1, mlrl_shared::seeding::Purpose::Minibatches),
+            &mut |ctx, d_mean, d_log_std| {
+                let rows = grad::PolicyRows {
+                    obs: ctx.obs,
+                    mean: ctx.mean,
+                    log_std: ctx.log_std,
+                    obs_dim: ctx.obs_dim,
+                    action_dim: ctx.action_dim,
+                };
+                let t = p.terms_by_hand(&g, &rows, d_mean, d_log_std).ok()?;
+                Some((t.term, t.scalars()))
+            },
+        );
+        tch::manual_seed(9);
+        let ts = torch.update_with(
+            &batch,
+            1.0,
+            &mut mlrl_shared::seeding::rng(1, mlrl_shared::seeding::Purpose::Minibatches),
+            &mut |ctx| {
+                let t = p
+                    .terms(
+                        &g,
+                        &PolicyBatch {
+                            obs: ctx.obs,
+                            mean: ctx.mean,
+                            log_std: ctx.log_std,
+                        },
+                    )
+                    .ok()?;
+                let scalars = t.scalars();
+                Some((t.loss, scalars))
+            },
+        );
+        let (a, b) = (hand.all_params_flat(), torch.all_params_flat());
+        let moved = b
+            .iter()
+            .zip(&init)
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        let apart = a
+            .iter()
+            .zip(&b)
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(moved > 1e-3, "gsde {gsde}: it trained ({moved})");
+        assert!(
+            apart <= 1e-4 * moved,
+            "gsde {gsde}: {apart:e} apart, moved {moved:e}"
+        );
+        for ((n1, v1), (n2, v2)) in hs.extra.iter().zip(&ts.extra) {
+            assert_eq!(n1, n2);
+            assert!(
+                (v1 - v2).abs() <= 1e-4 * (1.0 + v2.abs()) || (v1.is_nan() && v2.is_nan()),
+                "gsde {gsde}: {n1} {v1} vs {v2}"
+            );
+        }
+        assert!(
+            hs.extra.iter().any(|(n, v)| n == "kl_active" && *v > 0.0),
+            "gsde {gsde}: the term acts: {:?}",
+            hs.extra
+        );
+    }
+}
