@@ -9,27 +9,36 @@
 #   scripts/same-behaviour.sh OLD_BIN_DIR NEW_BIN_DIR [OUT]
 #   e.g. scripts/same-behaviour.sh /tmp/old/release target/release
 #
+# NEW_SETS (space-separated key=value) adds --set overrides to the new
+# build's runs only, for a key the old build does not have, e.g.
+# NEW_SETS=learner.update=libtorch against a build from before the faer
+# update (session 15).
+#
 # Exit 0 when every file agrees, 1 otherwise (the differing columns listed).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 old=$1 new=$2 out=${3:-$(mktemp -d)}
-train() { # BIN DIR
+train() { # BIN DIR [--set KEY=VALUE ...]
+  local bin=$1 dir=$2
+  shift 2
   for algo in rbrl rbrl-kl; do
     for proto in paper calibrated; do
-      "$1/mlrl" train --config configs/cartpole-balance.toml --run-dir "$2/$algo-$proto" --force \
+      "$bin/mlrl" train --config configs/cartpole-balance.toml --run-dir "$dir/$algo-$proto" --force \
         --set run.algorithm=$algo --set run.total_steps=48000 --set rating.protocol=$proto \
         --set eval.every_steps=16000 --set eval.episodes=2 --set actors.processes=1 \
         --set actors.envs_per_process=8 --set ppo.steps_per_env=250 --set ppo.minibatch=250 \
         --set 'ppo.policy_hidden=[64,64]' --set 'ppo.value_hidden=[64,64]' \
         --set rating.classes=4 --set rating.pretrain_steps=8000 --set rating.round_every_steps=8000 \
         --set rating.round_size=60 --set rating.budget=180 --set 'reward.hidden=[32,32]' \
-        --set learner.threads=1 --set reward.query_pool=history > "$2/$algo-$proto.log" 2>&1
+        --set learner.threads=1 --set reward.query_pool=history "$@" > "$dir/$algo-$proto.log" 2>&1
     done
   done
 }
 mkdir -p "$out/old" "$out/new"
 train "$old" "$out/old"
-train "$new" "$out/new"
+new_sets=()
+for kv in ${NEW_SETS:-}; do new_sets+=(--set "$kv"); done
+train "$new" "$out/new" "${new_sets[@]}"
 python3 - "$out/old" "$out/new" <<'PY'
 import csv, json, sys
 a, b = sys.argv[1], sys.argv[2]

@@ -5,15 +5,17 @@
 //! Adam's step over the same flat buffers ([`crate::adam`]).
 //!
 //! Why by hand: at the paper's sizes (3×256 networks, minibatches of 64–128
-//! rows) one minibatch is about 0.7 ms of matrix products on one core, and
-//! libtorch's autograd adds some 40 calls on the policy's side and 15 on the
-//! value's, each allocating its result and recording a graph node, which
-//! took the update to ~3× its matrix products (`bench/src/bin/learner.rs`,
-//! the `faer` column beside `update`). tch binds no fused or graph-free
-//! alternative. faer's GEMM (private-gemm-x86) runs these shapes at
-//! libtorch's MKL rate (`bench/src/bin/learner.rs`: `gemm GF/s` and `faer GF/s`), so the
+//! rows) each network's half of a minibatch is about 0.7 ms of matrix
+//! products on one core, and libtorch's autograd adds some 40 calls on the
+//! policy's side and 15 on the value's, each allocating its result and
+//! recording a graph node, which took the update to ~2.5× its matrix
+//! products (`bench/src/bin/learner.rs`, the `faer` columns beside
+//! `update`; `bench/README.md` has the profile). tch binds no fused or
+//! graph-free alternative. faer's GEMM (private-gemm-x86) runs these shapes
+//! at libtorch's MKL rate (the bench's `gemm GF/s` and `faer GF/s`), so the
 //! work left is the element-wise code below, done in one pass per layer
-//! into buffers kept for the whole update.
+//! into buffers kept for the whole update. Denormals are flushed while it
+//! runs ([`FlushDenormals`]).
 //!
 //! The element-wise code is compiled twice, for the baseline x86-64 and for
 //! AVX2 (picked at run time): IEEE f32 operations without FMA, so both give
@@ -28,11 +30,14 @@
 //! has them, so across machines a seed reproduces on the libtorch path
 //! pinned to AVX2 (`learner.cpu_kernels = "avx2"`, which selects it).
 //!
-//! The hook (RbRL-KL's push-away) still sees tch tensors: the minibatch's
+//! An extra term comes in one of two ways. A tch hook
+//! ([`super::Ppo::update_with`]) sees tch tensors: the minibatch's
 //! observations, and the policy's mean and log-std as leaves that require
 //! grad; its term's gradient with respect to them joins the hand-computed
-//! one before the backward pass through the networks. So a hook's term may
-//! depend on the parameters only through `ctx.mean` and `ctx.log_std`.
+//! one before the backward pass through the networks, so such a term may
+//! depend on the parameters only through `ctx.mean` and `ctx.log_std`. A
+//! term by hand ([`super::Ppo::update_by_hand`], RbRL-KL's in the engine:
+//! `crate::kl::grad`) sees row-major slices and adds its own gradient.
 
 use super::nets::MlpVars;
 use super::{MinibatchCtx, ADV_EPS, HALF_LN_2PI};
