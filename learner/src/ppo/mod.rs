@@ -469,15 +469,7 @@ impl Ppo {
                         sums += Tensor::cat(&[&stats, &value_loss.view([1]), &norm.view([1])], 0);
                     });
                     last = Some((stats, value_loss));
-                    for (name, value) in named {
-                        match extra_sums.iter_mut().find(|(n, _, _)| *n == name) {
-                            Some((_, s, c)) => {
-                                *s += value;
-                                *c += 1;
-                            }
-                            None => extra_sums.push((name, value, 1)),
-                        }
-                    }
+                    add_named(&mut extra_sums, named);
                     steps += 1;
                 }
             }
@@ -485,39 +477,14 @@ impl Ppo {
         if self.split.is_some() {
             tch::set_num_threads(threads_before);
         }
-        let sums = to_vec(&sums);
-        let mean = |i: usize| {
-            if steps == 0 {
-                f64::NAN
-            } else {
-                sums[i] as f64 / steps as f64
-            }
-        };
-        let std = self.std_after(batch);
+        let sums: Vec<f64> = to_vec(&sums).into_iter().map(f64::from).collect();
         // The last minibatch's loss: policy half + value_coef · MSE + the hook's term.
         let loss = last.map_or(f64::NAN, |(stats, mse): (Tensor, Tensor)| {
             let stats = to_vec(&stats);
             let mse = f64::try_from(&mse).expect("a scalar");
             stats[stat::POLICY_HALF] as f64 + value_coef * mse + stats[stat::HOOK_TERM] as f64
         });
-        PpoStats {
-            policy_loss: mean(stat::POLICY_LOSS),
-            value_loss: mean(stat::VALUE_LOSS),
-            entropy: mean(stat::ENTROPY),
-            approx_kl: mean(stat::APPROX_KL),
-            clip_fraction: mean(stat::CLIP_FRACTION),
-            grad_norm: mean(stat::GRAD_NORM),
-            explained_variance: explained_variance(&batch.values, &batch.returns),
-            learning_rate: lr,
-            clip_range: clip,
-            loss,
-            std,
-            minibatches: steps,
-            extra: extra_sums
-                .into_iter()
-                .map(|(n, s, c)| (n, s / c as f64))
-                .collect(),
-        }
+        self.finish_stats(batch, &sums, steps, (lr, clip), loss, extra_sums)
     }
 
     /// [`Ppo::update_with`] with a term computed by hand (RbRL-KL's
@@ -625,15 +592,7 @@ impl Ppo {
                                 + cfg.value_coef * mse
                                 + stats[stat::HOOK_TERM],
                         );
-                        for (name, value) in named {
-                            match extra_sums.iter_mut().find(|(n, _, _)| *n == name) {
-                                Some((_, s, c)) => {
-                                    *s += value;
-                                    *c += 1;
-                                }
-                                None => extra_sums.push((name, value, 1)),
-                            }
-                        }
+                        add_named(&mut extra_sums, named);
                         steps += 1;
                     }
                 }
@@ -641,6 +600,22 @@ impl Ppo {
         }
         self.adam.count_steps(steps as i64);
         tch::set_num_threads(threads_before);
+        let loss = last.unwrap_or(f64::NAN);
+        self.finish_stats(batch, &sums, steps, (lr, clip), loss, extra_sums)
+    }
+
+    /// An update's [`PpoStats`] from its per-minibatch sums (`stat`'s
+    /// places), its step count, the last minibatch's loss and the hook's
+    /// named scalars ([`add_named`]).
+    fn finish_stats(
+        &self,
+        batch: &Batch,
+        sums: &[f64],
+        steps: usize,
+        (learning_rate, clip_range): (f64, f64),
+        loss: f64,
+        extra_sums: Vec<(String, f64, usize)>,
+    ) -> PpoStats {
         let mean = |i: usize| {
             if steps == 0 {
                 f64::NAN
@@ -656,9 +631,9 @@ impl Ppo {
             clip_fraction: mean(stat::CLIP_FRACTION),
             grad_norm: mean(stat::GRAD_NORM),
             explained_variance: explained_variance(&batch.values, &batch.returns),
-            learning_rate: lr,
-            clip_range: clip,
-            loss: last.unwrap_or(f64::NAN),
+            learning_rate,
+            clip_range,
+            loss,
             std: self.std_after(batch),
             minibatches: steps,
             extra: extra_sums
@@ -1029,6 +1004,20 @@ impl ValueHalf {
                 answer.is_none(),
                 "the value thread answers a step with nothing"
             );
+        }
+    }
+}
+
+/// Adds one minibatch's named scalars to the update's (name, sum, count),
+/// in first-reported order.
+fn add_named(acc: &mut Vec<(String, f64, usize)>, named: Vec<(String, f64)>) {
+    for (name, value) in named {
+        match acc.iter_mut().find(|(n, _, _)| *n == name) {
+            Some((_, s, c)) => {
+                *s += value;
+                *c += 1;
+            }
+            None => acc.push((name, value, 1)),
         }
     }
 }

@@ -1043,3 +1043,16 @@ fn a_term_by_hand_trains_as_the_same_term_through_autograd() {
         assert!((h - t).abs() < 1e-6, "the term's value: {h} vs {t}");
     }
 }
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn flushing_denormals_zeroes_them_while_it_lasts_and_restores_the_mode() {
+    // 1e-30 · 1e-10 = 1e-40, below f32's smallest normal (1.2e-38).
+    let product = || std::hint::black_box(1e-30f32) * std::hint::black_box(1e-10f32);
+    assert!(product() > 0.0, "a denormal before");
+    {
+        let _flush = native::FlushDenormals::new();
+        assert_eq!(product(), 0.0, "flushed to zero");
+    }
+    assert!(product() > 0.0, "the mode restored");
+}
