@@ -96,3 +96,86 @@ pub fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
             .sum()
     })
 }
+
+/// One environment's part of a chunk, for [`replay_floor`]: its states and
+/// the actions it took (the policy's raw sample, clipped here as the actor
+/// clips them), and where its episodes ended.
+pub struct Trajectory {
+    pub states: Vec<Vec<f64>>,
+    pub actions: Vec<Vec<f64>>,
+    pub ends: Vec<bool>,
+}
+
+impl Trajectory {
+    /// Every environment's trajectory of a chunk.
+    pub fn of_chunk(chunk: &mlrl_shared::wire::ChunkView) -> Vec<Trajectory> {
+        let l = chunk.layout();
+        (0..l.envs)
+            .map(|i| Trajectory {
+                states: (0..l.steps).map(|t| chunk.state(i, t).to_vec()).collect(),
+                actions: (0..l.steps).map(|t| chunk.action(i, t).to_vec()).collect(),
+                ends: (0..l.steps)
+                    .map(|t| chunk.end(i, t).expect("end code").ends_episode())
+                    .collect(),
+            })
+            .collect()
+    }
+}
+
+/// The physics floor of a rollout: `Env::step` alone over the same states
+/// with the same actions as `trajectories` (each started from its recorded
+/// state; at each episode's end `Env::reset`, as the actor, then the
+/// recorded state of the next step, so that resets cost what they cost the
+/// rollout and the steps after them are the rollout's), the
+/// trajectories shared out over `threads` threads, each replaying its share
+/// until `budget` has passed: steps/s in all. Random actions
+/// ([`env_floor`]) reach other states than a policy's, and the physics'
+/// cost depends on the state (contacts): only a replay measures the floor
+/// of the steps a rollout took.
+pub fn replay_floor(
+    task: &str,
+    trajectories: &[Trajectory],
+    threads: usize,
+    budget: Duration,
+) -> f64 {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|k| {
+                let share: Vec<&Trajectory> =
+                    trajectories.iter().skip(k).step_by(threads).collect();
+                s.spawn(move || {
+                    let mut env = Env::new(task).expect("task");
+                    let mut init = rng(0, Purpose::EnvInit(k as u32));
+                    let (low, high) = env.action_bounds();
+                    let (low, high) = (low.to_vec(), high.to_vec());
+                    let mut obs = vec![0.0; env.obs_dim()];
+                    let mut action = vec![0.0; env.action_dim()];
+                    let (start, mut n) = (Instant::now(), 0usize);
+                    while start.elapsed() < budget && !share.is_empty() {
+                        for traj in &share {
+                            env.physics_mut().set_state(&traj.states[0]);
+                            for (t, raw) in traj.actions.iter().enumerate() {
+                                for (j, a) in action.iter_mut().enumerate() {
+                                    *a = raw[j].clamp(low[j], high[j]);
+                                }
+                                env.step(&action, &mut obs);
+                                n += 1;
+                                if traj.ends[t] {
+                                    env.reset(&mut init, &mut obs);
+                                    if t + 1 < traj.states.len() {
+                                        env.physics_mut().set_state(&traj.states[t + 1]);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    n as f64 / start.elapsed().as_secs_f64()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("replay thread"))
+            .sum()
+    })
+}

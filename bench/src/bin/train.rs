@@ -5,13 +5,15 @@
 //! peak resident memory of the whole training (every process of it, summed).
 //!
 //!     cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins
-//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --threads 1,2 --peer-threads 1,2 --modes plain,gsde --updates faer,libtorch --no-peer]
+//!     cargo run --release -p mlrl-bench --bin train [-- --tasks walker-walk,cheetah-run --iterations 3 --threads 1,2 --peer-threads 1,2 --modes plain,gsde --updates faer,libtorch --layouts 2x16 --no-peer]
 //!
 //! `--modes`: plain PPO and/or gSDE (ours `ppo.gsde = true`,
 //! `gsde_sample_freq = 4`; the peer SB3's `use_sde=True, sde_sample_freq=4`,
 //! as the prior runs every task); `--updates`: ours on `learner.update =
 //! "faer"` (the CPU default) and/or `"libtorch"`, each against the same
-//! peer figure.
+//! peer figure; `--layouts`: ours with K actor processes of E environments
+//! each (`KxE`, default the prior's 2x16 = 32 envs; the peer always runs 32),
+//! for the scaling figure (steps/s against K and E; bench/README.md).
 //!
 //! Our figure: steps per second over the iterations after the first (the
 //! warm-up), from metrics.csv's wall clock, evaluation time excluded, at the
@@ -53,6 +55,16 @@ fn main() {
             "--updates: faer and/or libtorch, not {u}"
         );
     }
+    let layouts: Vec<(usize, usize)> = list_arg("--layouts", "2x16")
+        .iter()
+        .map(|l| {
+            let (k, e) = l.split_once('x').expect("--layouts KxE,...");
+            (
+                k.parse().expect("--layouts: K a number"),
+                e.parse().expect("--layouts: E a number"),
+            )
+        })
+        .collect();
     let no_peer = std::env::args().any(|a| a == "--no-peer");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let mlrl = root.join("target/release/mlrl");
@@ -61,8 +73,17 @@ fn main() {
         "build first: cargo build --release -p mlrl -p mlrl-learner -p mlrl-actors --bins"
     );
     println!(
-        "{:<14} {:>6} {:>9} {:>10} {:>10} {:>8} {:>10} {:>12}",
-        "task", "mode", "update", "mlrl sps", "peer sps", "ratio", "peak MB", "update s/it"
+        "{:<14} {:>6} {:>9} {:>6} {:>10} {:>10} {:>8} {:>10} {:>12} {:>13}",
+        "task",
+        "mode",
+        "update",
+        "K×E",
+        "mlrl sps",
+        "peer sps",
+        "ratio",
+        "peak MB",
+        "update s/it",
+        "collect s/it"
     );
     let mut figures = serde_json::Map::new();
     for task in &tasks {
@@ -77,44 +98,56 @@ fn main() {
                     .max_by(|a, b| a.0.total_cmp(&b.0))
             };
             for update in &updates {
-                // Ours at the faster of the learner thread counts, as the peer's.
-                let (sps, update_s, peak_kb, ours_threads) = threads
-                    .iter()
-                    .map(|&t| {
-                        let (sps, update_s, peak_kb) =
-                            mlrl_sps(&root, task, iterations, t, gsde, update);
-                        (sps, update_s, peak_kb, t)
-                    })
-                    .max_by(|a, b| a.0.total_cmp(&b.0))
-                    .expect("at least one --threads");
-                let ratio = peer.map(|(p, _)| sps / p);
-                println!(
-                    "{:<14} {:>6} {:>9} {:>10} {:>10} {:>8} {:>10.0} {:>12.2}",
-                    task,
-                    mode,
-                    update,
-                    format!("{sps:.0} ({ours_threads}t)"),
-                    peer.map_or("-".into(), |(p, t)| format!("{p:.0} ({t}t)")),
-                    ratio.map_or("-".into(), |r| format!("{r:.2}×")),
-                    peak_kb as f64 / 1024.0,
-                    update_s
-                );
-                figures.insert(
-                    format!("{task}/{mode}/{update}"),
-                    serde_json::json!({
-                        "task": task,
-                        "gsde": gsde,
-                        "update": update,
-                        "mlrl_steps_per_s": sps,
-                        "mlrl_threads": ours_threads,
-                        "peer_steps_per_s": peer.map(|p| p.0),
-                        "peer_threads": peer.map(|p| p.1),
-                        "ratio": ratio,
-                        "peak_rss_mb": peak_kb as f64 / 1024.0,
-                        "update_s_per_iteration": update_s,
-                        "iterations": iterations,
-                    }),
-                );
+                for &layout in &layouts {
+                    // Ours at the faster of the learner thread counts, as the peer's.
+                    let (run, ours_threads) = threads
+                        .iter()
+                        .map(|&t| {
+                            let run = mlrl_sps(&root, task, iterations, t, gsde, update, layout);
+                            (run, t)
+                        })
+                        .max_by(|a, b| a.0.sps.total_cmp(&b.0.sps))
+                        .expect("at least one --threads");
+                    let ratio = peer.map(|(p, _)| run.sps / p);
+                    let (k, e) = layout;
+                    println!(
+                        "{:<14} {:>6} {:>9} {:>6} {:>10} {:>10} {:>8} {:>10.0} {:>12.2} {:>13.2}",
+                        task,
+                        mode,
+                        update,
+                        format!("{k}×{e}"),
+                        format!("{:.0} ({ours_threads}t)", run.sps),
+                        peer.map_or("-".into(), |(p, t)| format!("{p:.0} ({t}t)")),
+                        ratio.map_or("-".into(), |r| format!("{r:.2}×")),
+                        run.peak_kb as f64 / 1024.0,
+                        run.update_s,
+                        run.collect_s
+                    );
+                    // The key of the default layout alone is as before.
+                    let key = match layouts.as_slice() {
+                        [_] => format!("{task}/{mode}/{update}"),
+                        _ => format!("{task}/{mode}/{update}/{k}x{e}"),
+                    };
+                    figures.insert(
+                        key,
+                        serde_json::json!({
+                            "task": task,
+                            "gsde": gsde,
+                            "update": update,
+                            "actor_processes": k,
+                            "envs_per_process": e,
+                            "mlrl_steps_per_s": run.sps,
+                            "mlrl_threads": ours_threads,
+                            "peer_steps_per_s": peer.map(|p| p.0),
+                            "peer_threads": peer.map(|p| p.1),
+                            "ratio": ratio,
+                            "peak_rss_mb": run.peak_kb as f64 / 1024.0,
+                            "update_s_per_iteration": run.update_s,
+                            "collect_s_per_iteration": run.collect_s,
+                            "iterations": iterations,
+                        }),
+                    );
+                }
             }
         }
     }
@@ -124,11 +157,20 @@ fn main() {
     );
 }
 
+/// One `mlrl train` of the bench: steps/s after the warm-up iteration
+/// (evaluation excluded), update and collection seconds per iteration, and
+/// the peak summed resident memory (kB) of its processes.
+struct Run {
+    sps: f64,
+    update_s: f64,
+    collect_s: f64,
+    peak_kb: u64,
+}
+
 /// `mlrl train` at the prior's walker settings with `learner.threads =
 /// threads`, gSDE (resampled every 4 steps, SB3's `sde_sample_freq=4`) or
-/// not, the update on `update` (`learner.update`): its steps/s and update
-/// seconds per iteration ([`steady_sps`]) and the peak summed resident
-/// memory (kB) of its processes.
+/// not, the update on `update` (`learner.update`), `layout.0` actor
+/// processes of `layout.1` environments each.
 fn mlrl_sps(
     root: &Path,
     task: &str,
@@ -136,16 +178,17 @@ fn mlrl_sps(
     threads: u32,
     gsde: bool,
     update: &str,
-) -> (f64, f64, u64) {
+    (processes, envs): (usize, usize),
+) -> Run {
     let runs = root.join("target/bench-train");
     let _ = std::fs::remove_dir_all(&runs);
-    let rollout = 32 * 500;
+    let rollout = (processes * envs * 500) as u64;
     let total = (iterations + 1) * rollout;
     let sets = [
         "run.algorithm=ppo".to_string(),
         format!("run.total_steps={total}"),
-        "actors.processes=2".into(),
-        "actors.envs_per_process=16".into(),
+        format!("actors.processes={processes}"),
+        format!("actors.envs_per_process={envs}"),
         "ppo.steps_per_env=500".into(),
         "ppo.minibatch=64".into(),
         "ppo.epochs=10".into(),
@@ -166,13 +209,19 @@ fn mlrl_sps(
         peak_kb = peak_kb.max(tree_rss_kb(child.id()));
         std::thread::sleep(Duration::from_millis(20));
     }
-    let (sps, update_s) = steady_sps(&runs.join(format!("bench-{task}")).join("metrics.csv"));
-    (sps, update_s, peak_kb)
+    let (sps, update_s, collect_s) =
+        steady_sps(&runs.join(format!("bench-{task}")).join("metrics.csv"));
+    Run {
+        sps,
+        update_s,
+        collect_s,
+        peak_kb,
+    }
 }
 
 /// Steps/s over the rows after the first, evaluation time excluded, and the
-/// mean update time per iteration.
-fn steady_sps(metrics: &Path) -> (f64, f64) {
+/// mean update and collection times per iteration over the same rows.
+fn steady_sps(metrics: &Path) -> (f64, f64, f64) {
     let text = std::fs::read_to_string(metrics).expect("metrics.csv of the bench run");
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -189,9 +238,8 @@ fn steady_sps(metrics: &Path) -> (f64, f64) {
     let eval: f64 = rows[1..].iter().map(|r| r[col("eval_s")]).sum();
     let steps = last[col("env_steps")] - first[col("env_steps")];
     let secs = last[col("wall_s")] - first[col("wall_s")] - eval;
-    let update =
-        rows[1..].iter().map(|r| r[col("update_s")]).sum::<f64>() / (rows.len() - 1) as f64;
-    (steps / secs, update)
+    let mean = |c: &str| rows[1..].iter().map(|r| r[col(c)]).sum::<f64>() / (rows.len() - 1) as f64;
+    (steps / secs, mean("update_s"), mean("collect_s"))
 }
 
 /// The peer's steps/s with `threads` torch threads, gSDE (`use_sde=True,
