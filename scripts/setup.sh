@@ -10,7 +10,7 @@
 # What it sets up:
 #   1. apt, for both: the C compiler for MuJoCo's shim, EGL with Mesa's
 #      software OpenGL (the actors crate links it; segments render headless),
-#      rsvg-convert and a font (the report's PNG plots; SQLite, the raters'
+#      a font (the report's PNG plots, rendered in process by resvg; SQLite, the raters'
 #      store, is built in: rusqlite's `bundled`). For the tests also: ffmpeg (segment videos, `mlrl rollout
 #      --video`), SLURM with munge (the sweep's cluster executor and its
 #      one-node test cluster), Chromium and Node.js (the web rater's browser test).
@@ -34,7 +34,7 @@ case $mode in
   *) echo "usage: scripts/setup.sh [run|test]" >&2; exit 2 ;;
 esac
 apt_pkgs=(gcc g++ libc6-dev libegl1 libgl1-mesa-dri libegl-dev
-  librsvg2-bin fonts-dejavu-core)
+  fonts-dejavu-core)
 if [ "$mode" = test ]; then
   apt_pkgs+=(ffmpeg slurm-wlm munge chromium)
   # Node.js and npm: the machine's own if it has them, else Debian's.

@@ -43,11 +43,12 @@ fn curve(last: f64) -> Vec<(u64, f64)> {
     vec![(0, 10.0), (50_000, last / 2.0), (100_000, last)]
 }
 
-fn report(args: &[&str], path: Option<&str>) -> Output {
+/// `mlrl report ARGS`, with the PNGs' fonts from `font_dir` only where given.
+fn report(args: &[&str], font_dir: Option<&str>) -> Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_mlrl"));
     cmd.arg("report").args(args);
-    if let Some(p) = path {
-        cmd.env("PATH", p);
+    if let Some(dir) = font_dir {
+        cmd.env("MLRL_FONT_DIR", dir);
     }
     cmd.output().expect("start mlrl")
 }
@@ -85,13 +86,6 @@ fn num(field: &str) -> f64 {
 
 fn close(got: f64, want: f64, tol: f64) {
     assert!((got - want).abs() <= tol, "got {got}, want {want}");
-}
-
-fn has_rsvg() -> bool {
-    Command::new("rsvg-convert")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success())
 }
 
 /// Width and height from a PNG's IHDR chunk; panics if it is not a PNG.
@@ -302,30 +296,48 @@ fn unfinished_sweep_gives_tables_missing_runs_and_figures() {
         !out.join("curves/overview.svg").exists(),
         "one panel: no overview"
     );
-    if has_rsvg() {
-        assert_eq!(
-            png_size(&out.join("curves/cartpole-balance_n3.png")),
-            (1520, 880)
-        );
-        assert!(md.contains("![cartpole-balance, n = 3](curves/cartpole-balance_n3.png) ([SVG](curves/cartpole-balance_n3.svg))"));
-    } else {
-        eprintln!("rsvg-convert not installed: PNG checks skipped");
-    }
+    // Rendered in process at twice the SVG's 760×440.
+    let png = out.join("curves/cartpole-balance_n3.png");
+    assert_eq!(png_size(&png), (1520, 880));
+    assert!(md.contains("![cartpole-balance, n = 3](curves/cartpole-balance_n3.png) ([SVG](curves/cartpole-balance_n3.svg))"));
+    // The title is text alone (the plot starts below it): its glyphs are
+    // there only if a font was found and drawn.
+    let title = dark_pixels(&png, 0..70);
+    assert!(
+        title > 500,
+        "{}: {title} dark pixels in the title band",
+        png.display()
+    );
+}
+
+/// Pixels darker than mid-grey in the rows `rows` of a PNG.
+fn dark_pixels(path: &Path, rows: std::ops::Range<u32>) -> usize {
+    let pixmap = resvg::tiny_skia::Pixmap::load_png(path).unwrap();
+    let width = pixmap.width() as usize;
+    pixmap
+        .pixels()
+        .chunks(width)
+        .skip(rows.start as usize)
+        .take(rows.len())
+        .flatten()
+        .filter(|p| p.alpha() > 0 && p.red().max(p.green()).max(p.blue()) < 128)
+        .count()
 }
 
 #[test]
-fn without_rsvg_convert_the_svgs_are_written_and_a_warning_says_so() {
-    let root = sweep("report-no-rsvg");
+fn without_a_font_the_svgs_are_written_and_a_warning_says_so() {
+    let root = sweep("report-no-font");
     let out = root.join("elsewhere");
-    let empty = scratch("report-no-rsvg-path");
+    let empty = scratch("report-no-font-dir");
     let (stdout, stderr) = ok(&report(
         &[root.to_str().unwrap(), "--out", out.to_str().unwrap()],
         Some(empty.to_str().unwrap()),
     ));
     assert!(
-        stderr.contains(
-            "WARN mlrl report: PNGs skipped, SVGs written: rsvg-convert could not be started"
-        ),
+        stderr.contains(&format!(
+            "WARN mlrl report: PNGs skipped, SVGs written: no font found in MLRL_FONT_DIR={}",
+            empty.display()
+        )),
         "{stderr}"
     );
     assert!(stdout.contains("(SVG only)"), "{stdout}");
@@ -333,7 +345,7 @@ fn without_rsvg_convert_the_svgs_are_written_and_a_warning_says_so() {
     assert!(!out.join("curves/cartpole-balance_n3.png").exists());
     let md = read(&out.join("report.md"));
     assert!(
-        md.contains("PNGs were not made (rsvg-convert could not be started"),
+        md.contains("PNGs were not made (no font found in MLRL_FONT_DIR="),
         "{md}"
     );
     assert!(md.contains("![cartpole-balance, n = 3](curves/cartpole-balance_n3.svg)"));

@@ -29,10 +29,13 @@
 //! --video FILE` in a process of its own (rendering stays out of any
 //! process that loads libtorch); report.md lists them under "Videos".
 //!
-//! `curves/` is rewritten each time. PNGs are made by `rsvg-convert`
-//! (Debian's librsvg2-bin, which scripts/setup.sh installs) at twice the
-//! SVG's size; without it the SVGs are written, a warning on stderr says
-//! why the PNGs were skipped, and the report still succeeds. A run whose
+//! `curves/` is rewritten each time. PNGs are rendered in process by resvg
+//! at twice the SVG's size, with the system's fonts (the figures ask for
+//! DejaVu Sans: Debian's fonts-dejavu-core, which scripts/setup.sh
+//! installs), or only those in the folder `MLRL_FONT_DIR` names where it is
+//! set; with no font at all the SVGs are written, a warning on stderr says
+//! why the PNGs were skipped (text would be missing from them), and the
+//! report still succeeds. A run whose
 //! files do not parse is listed as broken with the error and warned about
 //! on stderr; `--strict` makes it an input error (exit 2) instead. Prints a
 //! short summary on stdout.
@@ -49,6 +52,7 @@ use mlrl_shared::policy_file::{BEST_POLICY_FILE, POLICY_FILE};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::Arc;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -75,7 +79,8 @@ pub struct Args {
     video_steps: Option<usize>,
 }
 
-const RSVG: &str = "rsvg-convert";
+/// A folder of fonts to render the PNGs' text with, instead of the system's.
+pub const FONT_DIR_VAR: &str = "MLRL_FONT_DIR";
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let out = args.out.clone().unwrap_or_else(|| args.dir.join("report"));
@@ -432,10 +437,13 @@ fn write_figures(
     })
 }
 
-/// Writes SVGs and converts them, remembering whether `rsvg-convert` is missing.
+/// Writes SVGs and renders them to PNG, with the fonts loaded once.
 #[derive(Default)]
 struct Png {
-    /// Why PNGs are not being made; set at the first failure to start the tool.
+    /// The renderer's options with its font database; `None` until the
+    /// first figure, and after it when there is no font.
+    options: Option<resvg::usvg::Options<'static>>,
+    /// Why PNGs are not being made; set when no font is found.
     skipped: Option<String>,
 }
 
@@ -456,32 +464,72 @@ impl Png {
             svg: format!("curves/{name}.svg"),
             png: None,
         };
-        if self.skipped.is_some() {
-            return Ok(figure);
-        }
-        let png_path = dir.join(format!("{name}.png"));
-        let result = Command::new(RSVG)
-            .args(["--zoom", "2", "--output"])
-            .arg(&png_path)
-            .arg(&svg_path)
-            .output();
-        match result {
-            Ok(o) if o.status.success() => figure.png = Some(format!("curves/{name}.png")),
-            Ok(o) => tracing::warn!(
-                "mlrl report: {RSVG} failed on {} ({}): {}; the SVG is written",
-                svg_path.display(),
-                o.status,
-                String::from_utf8_lossy(&o.stderr).trim()
-            ),
-            Err(e) => {
-                let why = format!(
-                    "{RSVG} could not be started: {e}; it is in Debian's librsvg2-bin, which \
-                     scripts/setup.sh installs"
-                );
-                tracing::warn!("mlrl report: PNGs skipped, SVGs written: {why}");
-                self.skipped = Some(why);
+        if self.options.is_none() && self.skipped.is_none() {
+            match fonts() {
+                Ok(options) => self.options = Some(options),
+                Err(why) => {
+                    tracing::warn!("mlrl report: PNGs skipped, SVGs written: {why}");
+                    self.skipped = Some(why);
+                }
             }
+        }
+        let Some(options) = &self.options else {
+            return Ok(figure);
+        };
+        let png_path = dir.join(format!("{name}.png"));
+        match render_png(&svg.text, options, 2.0) {
+            Ok(bytes) => {
+                std::fs::write(&png_path, bytes)
+                    .with_context(|| format!("cannot write {}", png_path.display()))?;
+                figure.png = Some(format!("curves/{name}.png"));
+            }
+            Err(e) => tracing::warn!(
+                "mlrl report: {} not rendered ({e:#}); the SVG is written",
+                png_path.display()
+            ),
         }
         Ok(figure)
     }
+}
+
+/// The renderer's options with the fonts of `MLRL_FONT_DIR` where it is
+/// set, else the system's; an error that says so where there are none.
+fn fonts() -> Result<resvg::usvg::Options<'static>, String> {
+    let mut options = resvg::usvg::Options::default();
+    let db = Arc::make_mut(&mut options.fontdb);
+    let from = match std::env::var_os(FONT_DIR_VAR) {
+        Some(dir) => {
+            db.load_fonts_dir(&dir);
+            format!("{FONT_DIR_VAR}={}", Path::new(&dir).display())
+        }
+        None => {
+            db.load_system_fonts();
+            "the system's font folders".to_string()
+        }
+    };
+    if db.is_empty() {
+        return Err(format!(
+            "no font found in {from} for the figures' text (DejaVu Sans is in Debian's \
+             fonts-dejavu-core, which scripts/setup.sh installs)"
+        ));
+    }
+    Ok(options)
+}
+
+/// PNG bytes of SVG text rendered at `zoom` times its size.
+fn render_png(svg: &str, options: &resvg::usvg::Options, zoom: f32) -> anyhow::Result<Vec<u8>> {
+    let tree = resvg::usvg::Tree::from_str(svg, options).context("parsing the SVG")?;
+    let size = tree.size();
+    let (width, height) = (
+        (size.width() * zoom).ceil() as u32,
+        (size.height() * zoom).ceil() as u32,
+    );
+    let mut pixmap = resvg::tiny_skia::Pixmap::new(width, height)
+        .with_context(|| format!("a {width}×{height} image"))?;
+    resvg::render(
+        &tree,
+        resvg::tiny_skia::Transform::from_scale(zoom, zoom),
+        &mut pixmap.as_mut(),
+    );
+    pixmap.encode_png().context("encoding the PNG")
 }

@@ -295,7 +295,7 @@ mod tests {
             paper_source: "configs/paper/results.csv (bundled)",
             figures: &figures,
             overview: None,
-            png_skipped: Some("rsvg-convert not found"),
+            png_skipped: Some("no font found"),
         });
         assert!(md.starts_with(
             "# mlrl report\n\nRuns from `sweep`: sweep `s\\|1` (3 runs planned in manifest.json).\n\
@@ -306,7 +306,7 @@ mod tests {
         assert!(md.contains("### Runs not counted (2)\n\n| run | task |"));
         assert!(md.contains("| runs/b | walker-walk | ppo |  | 1 | failed: a, \"b\" c |\n"));
         assert!(md.contains("| runs/c |  |  |  |  | broken: runs/c/config.toml: bad |\n"));
-        assert!(md.contains("PNGs were not made (rsvg-convert not found)"));
+        assert!(md.contains("PNGs were not made (no font found)"));
         assert!(md.contains(
             "![walker-walk, n = 3](curves/walker-walk_n3.svg) ([SVG](curves/walker-walk_n3.svg))\n"
         ));

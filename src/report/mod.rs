@@ -11,8 +11,8 @@
 //! [`render`] writes them as Markdown, CSV and LaTeX; [`curves`] averages
 //! learning curves over seeds; [`plot`] draws them as SVG; [`document`]
 //! composes `report.md` and `missing.csv`.
-//! Not for: running or scheduling runs (`mlrl sweep`), or converting SVG to
-//! PNG (the command runs `rsvg-convert`).
+//! Not for: running or scheduling runs (`mlrl sweep`), or rendering SVG to
+//! PNG (the command does, with resvg).
 //!
 //! The paper compares [`PAPER_ALGORITHMS`] only; PPO and the random policy
 //! are baselines without rating classes: one row per task in Table 2 (n

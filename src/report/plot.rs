@@ -2,8 +2,8 @@
 //! over seeds with a ±1 standard-error band, one line per algorithm.
 //!
 //! For: one figure per task × n ([`figure`]) and an overview grid of them
-//! ([`overview`]), as SVG text that `rsvg-convert` and browsers render the
-//! same. Pure; the command writes the files and makes the PNGs.
+//! ([`overview`]), as SVG text that resvg (the command's PNGs) and browsers
+//! render the same. Pure; the command writes the files and makes the PNGs.
 //! Not for: averaging ([`super::curves`]).
 //!
 //! Each algorithm has one colour from the Okabe–Ito palette, which readers
@@ -21,7 +21,8 @@
 //!
 //! Why by hand and not plotters (issue 15; docs/plots-eval/ has both PNGs and
 //! the program that made them): plotters 0.3.7's SVG is as good, but its PNGs,
-//! which would replace `rsvg-convert`, read worse. With the one text path that
+//! which would have replaced `rsvg-convert` (then the PNGs' renderer; resvg is
+//! now), read worse. With the one text path that
 //! needs no system library (ab_glyph), glyphs are placed without their side
 //! bearings, so letter spacing is uneven ("en vironment"), and text comes out
 //! 14 % smaller than the same size in SVG; plotters-bitmap draws lines, dashes
