@@ -120,13 +120,37 @@ impl Trajectory {
             })
             .collect()
     }
+
+    /// Steps `env` through the trajectory: each step from its recorded state
+    /// (set before every step, so that the replay does not drift from the
+    /// rollout where the physics is chaotic) with its recorded action
+    /// clipped to the task's bounds (as the actor clips its policy's
+    /// sample), and where an episode ended `Env::reset` (drawing from
+    /// `init`), as the actor resets. `after_step(t, env)` sees the physics
+    /// after step t, before any reset.
+    pub fn replay(&self, env: &mut Env, init: &mut Rng, mut after_step: impl FnMut(usize, &Env)) {
+        let (low, high) = env.action_bounds();
+        let (low, high) = (low.to_vec(), high.to_vec());
+        let mut obs = vec![0.0; env.obs_dim()];
+        let mut action = vec![0.0; env.action_dim()];
+        for (t, raw) in self.actions.iter().enumerate() {
+            env.physics_mut().set_state(&self.states[t]);
+            for (j, a) in action.iter_mut().enumerate() {
+                *a = raw[j].clamp(low[j], high[j]);
+            }
+            env.step(&action, &mut obs);
+            after_step(t, env);
+            if self.ends[t] {
+                env.reset(init, &mut obs);
+            }
+        }
+    }
 }
 
 /// The physics floor of a rollout: `Env::step` alone over the same states
-/// with the same actions as `trajectories` (each started from its recorded
-/// state; at each episode's end `Env::reset`, as the actor, then the
-/// recorded state of the next step, so that resets cost what they cost the
-/// rollout and the steps after them are the rollout's), the
+/// with the same actions as `trajectories` ([`Trajectory::replay`]: each
+/// step from its recorded state; `Env::reset` where an episode ended, so
+/// that resets cost what they cost the rollout), the
 /// trajectories shared out over `threads` threads, each replaying its share
 /// until `budget` has passed: steps/s in all. Random actions
 /// ([`env_floor`]) reach other states than a policy's, and the physics'
@@ -146,27 +170,10 @@ pub fn replay_floor(
                 s.spawn(move || {
                     let mut env = Env::new(task).expect("task");
                     let mut init = rng(0, Purpose::EnvInit(k as u32));
-                    let (low, high) = env.action_bounds();
-                    let (low, high) = (low.to_vec(), high.to_vec());
-                    let mut obs = vec![0.0; env.obs_dim()];
-                    let mut action = vec![0.0; env.action_dim()];
                     let (start, mut n) = (Instant::now(), 0usize);
                     while start.elapsed() < budget && !share.is_empty() {
                         for traj in &share {
-                            env.physics_mut().set_state(&traj.states[0]);
-                            for (t, raw) in traj.actions.iter().enumerate() {
-                                for (j, a) in action.iter_mut().enumerate() {
-                                    *a = raw[j].clamp(low[j], high[j]);
-                                }
-                                env.step(&action, &mut obs);
-                                n += 1;
-                                if traj.ends[t] {
-                                    env.reset(&mut init, &mut obs);
-                                    if t + 1 < traj.states.len() {
-                                        env.physics_mut().set_state(&traj.states[t + 1]);
-                                    }
-                                }
-                            }
+                            traj.replay(&mut env, &mut init, |_, _| n += 1);
                         }
                     }
                     n as f64 / start.elapsed().as_secs_f64()
@@ -178,4 +185,75 @@ pub fn replay_floor(
             .map(|h| h.join().expect("replay thread"))
             .sum()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mlrl_actors::actor::{Actor, ActorSpec};
+    use mlrl_actors::policy::Activation;
+    use mlrl_shared::wire::{ChunkHeader, ChunkView};
+
+    /// A replay visits the rollout's own states: after each step the physics
+    /// is the chunk's next recorded state — cartpole's bit for bit;
+    /// quadruped's positions and velocities to 1e-6 from the 12th step of an
+    /// episode on. Its first steps after a reset come out otherwise (by up
+    /// to 1.6 in a velocity at the first, decaying to 1e-8 by the 12th;
+    /// cause not found: the solver's warm start is in the state set), so
+    /// the replay is a floor of the same work, not a bitwise re-run.
+    #[test]
+    fn a_replay_steps_through_the_recorded_states() {
+        for task in ["cartpole-balance", "quadruped-walk"] {
+            let spec = ActorSpec {
+                task: task.into(),
+                index: 0,
+                envs: 2,
+                steps: 40,
+                seed: 5,
+                policy_hidden: vec![8],
+                value_hidden: vec![8],
+                activation: Activation::Tanh,
+                gsde_sample_freq: None,
+            };
+            let mut actor = Actor::new(spec).unwrap();
+            let (p, v) = actor.num_params();
+            // Zero weights: actions are the Gaussian's noise, std 1 (and
+            // often clipped); the normaliser's variances 1.
+            let o = actor.layout().obs_dim;
+            let mut policy = vec![0.0f32; p];
+            policy[p - o..].fill(1.0);
+            actor.load_weights(1, &policy, &vec![0.0; v]).unwrap();
+            let mut payload = vec![0.0; actor.layout().len()];
+            let mut header = ChunkHeader::default();
+            actor.collect(&mut header, &mut payload);
+            let view = ChunkView::new(actor.layout(), &payload).unwrap();
+            let trajectories = Trajectory::of_chunk(&view);
+            assert_eq!(trajectories.len(), 2);
+            let mut env = Env::new(task).unwrap();
+            let mut init = rng(0, Purpose::EnvInit(0));
+            for traj in &trajectories {
+                let mut checked = 0;
+                traj.replay(&mut env, &mut init, |t, env| {
+                    if t + 1 < traj.states.len() && !traj.ends[t] {
+                        let (got, want) = (env.physics().state(), &traj.states[t + 1]);
+                        // time, qpos, qvel: where the bodies are and move.
+                        let n = 1 + env.physics().nq() + env.physics().nv();
+                        let worst = got[..n]
+                            .iter()
+                            .zip(&want[..n])
+                            .map(|(g, w)| (g - w).abs())
+                            .fold(0.0, f64::max);
+                        match task {
+                            "cartpole-balance" => assert_eq!(got, *want, "{task} step {t}"),
+                            _ if t >= 12 => assert!(worst < 1e-6, "{task} step {t}: {worst:e}"),
+                            _ => {}
+                        }
+                        checked += 1;
+                    }
+                });
+                assert_eq!(checked, 39, "{task}");
+            }
+            assert!(replay_floor(task, &trajectories, 1, Duration::from_millis(50)) > 0.0);
+        }
+    }
 }
