@@ -90,7 +90,7 @@ def settings(run):
         c = tomllib.load(f)
     rollout = c["actors"]["processes"] * c["actors"]["envs_per_process"] * c["ppo"]["steps_per_env"]
     r = c["rating"]
-    return rollout, r["pretrain_steps"], r["budget"] // r["round_size"], r["round_size"], \
+    return c["run"]["task"], rollout, r["pretrain_steps"], r["budget"] // r["round_size"], \
         c["eval"]["every_steps"]
 
 
@@ -111,11 +111,11 @@ def main():
                 print(f"{task:<18} {algo:<8} (no run)")
                 continue
             p = phases(run)
-            rollout, pretrain, n_rounds, round_size, every = settings(run)
+            _, rollout, pretrain, n_rounds, every = settings(run)
             iterations = STEPS // rollout
             pre_it = -(-pretrain // rollout)
             measured = p["round_extra"]
-            if long and task == long.name.rsplit("-", 1)[0].removesuffix("-rbrl"):
+            if long and settings(long)[0] == task:
                 measured = phases(long)["round_extra"]
             m = len(measured)
             extra = measured[:n_rounds] + [measured[-1] * r / m for r in range(m + 1, n_rounds + 1)]

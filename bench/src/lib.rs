@@ -67,33 +67,36 @@ pub fn random_actions(env: &Env, n: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// `Env::step` with random actions on `threads` threads at once: steps/s in all.
-pub fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
+/// `work(i)` on threads i = 0..`threads` at once, each returning its own
+/// rate: the rates summed.
+pub fn summed_rates(threads: usize, work: impl Fn(usize) -> f64 + Sync) -> f64 {
+    let work = &work;
     std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|i| {
-                s.spawn(move || {
-                    let mut env = Env::new(task).expect("task");
-                    let mut init = rng(0, Purpose::EnvInit(i as u32));
-                    let mut act = rng(0, Purpose::Actions(i as u32));
-                    let actions = random_actions(&env, 1024, &mut act);
-                    let mut obs = vec![0.0; env.obs_dim()];
-                    env.reset(&mut init, &mut obs);
-                    let (start, mut n) = (Instant::now(), 0usize);
-                    while start.elapsed() < budget {
-                        if env.step(&actions[n % actions.len()], &mut obs).last {
-                            env.reset(&mut init, &mut obs);
-                        }
-                        n += 1;
-                    }
-                    n as f64 / start.elapsed().as_secs_f64()
-                })
-            })
-            .collect();
+        let handles: Vec<_> = (0..threads).map(|i| s.spawn(move || work(i))).collect();
         handles
             .into_iter()
-            .map(|h| h.join().expect("floor thread"))
+            .map(|h| h.join().expect("bench thread"))
             .sum()
+    })
+}
+
+/// `Env::step` with random actions on `threads` threads at once: steps/s in all.
+pub fn env_floor(task: &str, threads: usize, budget: Duration) -> f64 {
+    summed_rates(threads, |i| {
+        let mut env = Env::new(task).expect("task");
+        let mut init = rng(0, Purpose::EnvInit(i as u32));
+        let mut act = rng(0, Purpose::Actions(i as u32));
+        let actions = random_actions(&env, 1024, &mut act);
+        let mut obs = vec![0.0; env.obs_dim()];
+        env.reset(&mut init, &mut obs);
+        let (start, mut n) = (Instant::now(), 0usize);
+        while start.elapsed() < budget {
+            if env.step(&actions[n % actions.len()], &mut obs).last {
+                env.reset(&mut init, &mut obs);
+            }
+            n += 1;
+        }
+        n as f64 / start.elapsed().as_secs_f64()
     })
 }
 
@@ -162,28 +165,17 @@ pub fn replay_floor(
     threads: usize,
     budget: Duration,
 ) -> f64 {
-    std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|k| {
-                let share: Vec<&Trajectory> =
-                    trajectories.iter().skip(k).step_by(threads).collect();
-                s.spawn(move || {
-                    let mut env = Env::new(task).expect("task");
-                    let mut init = rng(0, Purpose::EnvInit(k as u32));
-                    let (start, mut n) = (Instant::now(), 0usize);
-                    while start.elapsed() < budget && !share.is_empty() {
-                        for traj in &share {
-                            traj.replay(&mut env, &mut init, |_, _| n += 1);
-                        }
-                    }
-                    n as f64 / start.elapsed().as_secs_f64()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("replay thread"))
-            .sum()
+    summed_rates(threads, |k| {
+        let share: Vec<&Trajectory> = trajectories.iter().skip(k).step_by(threads).collect();
+        let mut env = Env::new(task).expect("task");
+        let mut init = rng(0, Purpose::EnvInit(k as u32));
+        let (start, mut n) = (Instant::now(), 0usize);
+        while start.elapsed() < budget && !share.is_empty() {
+            for traj in &share {
+                traj.replay(&mut env, &mut init, |_, _| n += 1);
+            }
+        }
+        n as f64 / start.elapsed().as_secs_f64()
     })
 }
 

@@ -13,7 +13,7 @@
 use mlrl_actors::actor::{Actor, ActorSpec};
 use mlrl_actors::policy::Activation;
 use mlrl_actors::TASK_NAMES;
-use mlrl_bench::{arg, env_floor, median};
+use mlrl_bench::{arg, env_floor, median, summed_rates};
 use mlrl_shared::seeding::{rng, Purpose};
 use mlrl_shared::wire::ChunkHeader;
 use rand::Rng;
@@ -82,43 +82,33 @@ fn main() {
 
 /// K actor threads with E environments each: steps/s in all.
 fn rollout(task: &str, k: usize, e: usize, budget: Duration) -> f64 {
-    std::thread::scope(|s| {
-        let handles: Vec<_> = (0..k)
-            .map(|index| {
-                s.spawn(move || {
-                    let spec = ActorSpec {
-                        task: task.to_string(),
-                        index: index as u32,
-                        envs: e,
-                        steps: CHUNK_STEPS,
-                        seed: 0,
-                        policy_hidden: vec![256; 3],
-                        value_hidden: vec![256; 3],
-                        activation: Activation::Tanh,
-                        gsde_sample_freq: None,
-                    };
-                    let mut actor = Actor::new(spec).expect("actor");
-                    let (p, v) = actor.num_params();
-                    let mut r = rng(1, Purpose::Actions(100 + index as u32));
-                    let mut policy: Vec<f32> = (0..p).map(|_| r.gen_range(-0.05..0.05)).collect();
-                    let o = actor.layout().obs_dim;
-                    policy[p - o..].iter_mut().for_each(|x| *x = 1.0); // obs var
-                    let value: Vec<f32> = (0..v).map(|_| r.gen_range(-0.05..0.05)).collect();
-                    actor.load_weights(1, &policy, &value).expect("weights");
-                    let mut header = ChunkHeader::default();
-                    let mut payload = vec![0.0; actor.layout().len()];
-                    let (start, mut n) = (Instant::now(), 0usize);
-                    while start.elapsed() < budget {
-                        actor.collect(&mut header, &mut payload);
-                        n += e * CHUNK_STEPS;
-                    }
-                    n as f64 / start.elapsed().as_secs_f64()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("actor thread"))
-            .sum()
+    summed_rates(k, |index| {
+        let spec = ActorSpec {
+            task: task.to_string(),
+            index: index as u32,
+            envs: e,
+            steps: CHUNK_STEPS,
+            seed: 0,
+            policy_hidden: vec![256; 3],
+            value_hidden: vec![256; 3],
+            activation: Activation::Tanh,
+            gsde_sample_freq: None,
+        };
+        let mut actor = Actor::new(spec).expect("actor");
+        let (p, v) = actor.num_params();
+        let mut r = rng(1, Purpose::Actions(100 + index as u32));
+        let mut policy: Vec<f32> = (0..p).map(|_| r.gen_range(-0.05..0.05)).collect();
+        let o = actor.layout().obs_dim;
+        policy[p - o..].iter_mut().for_each(|x| *x = 1.0); // obs var
+        let value: Vec<f32> = (0..v).map(|_| r.gen_range(-0.05..0.05)).collect();
+        actor.load_weights(1, &policy, &value).expect("weights");
+        let mut header = ChunkHeader::default();
+        let mut payload = vec![0.0; actor.layout().len()];
+        let (start, mut n) = (Instant::now(), 0usize);
+        while start.elapsed() < budget {
+            actor.collect(&mut header, &mut payload);
+            n += e * CHUNK_STEPS;
+        }
+        n as f64 / start.elapsed().as_secs_f64()
     })
 }
